@@ -1,0 +1,14 @@
+"""Projection geometry: pure, typed functions on numpy arrays or torch tensors (any device).
+
+Every projection maps pixel index coordinates to unit rays and back (with a validity mask);
+:func:`remap.build_map` / :func:`remap.remap` resample between any two of them.
+"""
+
+from .base import Projection
+from .cassini import Cassini
+from .cylindrical import Cylindrical
+from .erp import ERP
+from .perspective import Perspective
+from .remap import SamplingMap, build_map, remap
+
+__all__ = ["Projection", "ERP", "Cassini", "Cylindrical", "Perspective", "SamplingMap", "build_map", "remap"]

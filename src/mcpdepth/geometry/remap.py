@@ -1,0 +1,170 @@
+"""One resampling entry point between any two projections, with a rotation between their frames.
+
+:func:`build_map` computes, once per (source, destination, rotation), the source index coordinates of
+every destination pixel and caches them read-only; :func:`remap` applies a map to numpy images (OpenCV,
+float32 maps: fixed-point maps lose precision on depth) or to torch tensors (``grid_sample``), and
+the two paths agree. Images are bilinear; disparity, depth and masks take ``mode="nearest"`` so that
+depth is never blended across an edge. The 360° axis of the source wraps around its seam; destination
+pixels whose ray leaves the source image, or that have no ray, are ``fill`` and False in ``map.valid``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Literal
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .backend import Array, apply_rotation
+from .base import Projection
+
+Mode = Literal["bilinear", "nearest"]
+
+
+@dataclass(frozen=True, eq=False)
+class SamplingMap:
+    """Source index coordinates ``u, v`` (float32, ``(H_dst, W_dst)``) for every destination pixel.
+
+    ``u`` and ``v`` already include the one-pixel pad that :func:`remap` adds around the source (so a
+    coordinate of 0 is the pad), periodic coordinates are wrapped into range. All arrays are read-only.
+    """
+
+    src: Projection
+    dst: Projection
+    u: np.ndarray
+    v: np.ndarray
+    valid: np.ndarray
+    _torch_grids: dict = field(default_factory=dict, repr=False)
+
+    def torch_grid(self, device, dtype) -> torch.Tensor:
+        """The map as a ``(1, H_dst, W_dst, 2)`` grid for ``grid_sample(align_corners=True)``, cached per device."""
+        key = (str(device), dtype)
+        if key not in self._torch_grids:
+            hp, wp = self.src.height + 2, self.src.width + 2
+            gx = self.u.astype(np.float64) * (2.0 / (wp - 1)) - 1.0
+            gy = self.v.astype(np.float64) * (2.0 / (hp - 1)) - 1.0
+            grid = np.stack([gx, gy], -1)[None]
+            self._torch_grids[key] = torch.as_tensor(grid, dtype=dtype, device=device)
+        return self._torch_grids[key]
+
+
+def _torch_valid(self, device) -> torch.Tensor:
+    key = (str(device), "valid")
+    if key not in self._torch_grids:
+        self._torch_grids[key] = torch.from_numpy(self.valid.copy()).to(device)
+    return self._torch_grids[key]
+
+
+SamplingMap.torch_valid = _torch_valid
+
+
+def _rotation_key(rotation) -> tuple:
+    if rotation is None:
+        return ()
+    r = np.asarray(rotation, dtype=np.float64).reshape(3, 3)
+    return tuple(np.round(r, 12).ravel().tolist())
+
+
+def build_map(src: Projection, dst: Projection, rotation=None) -> SamplingMap:
+    """Sampling map from ``src`` into ``dst``; ``rotation`` (3x3) takes destination-frame rays into the source frame.
+
+    Maps are cached: building the same map twice returns the same read-only object.
+    """
+    return _build_map_cached(src, dst, _rotation_key(rotation))
+
+
+@lru_cache(maxsize=64)
+def _build_map_cached(src: Projection, dst: Projection, rot_key: tuple) -> SamplingMap:
+    rays, valid = dst.rays(np.float64)
+    if rot_key:
+        rays = apply_rotation(np.asarray(rot_key, dtype=np.float64).reshape(3, 3), rays)
+    u, v, ok = src.ray_to_pixel(rays)
+    valid = valid & ok
+    if src.periodic_axis == "u":
+        u = np.mod(u + 0.5, src.width) - 0.5
+    elif src.periodic_axis == "v":
+        v = np.mod(v + 0.5, src.height) - 0.5
+    u = np.where(valid, u + 1.0, -10.0).astype(np.float32)
+    v = np.where(valid, v + 1.0, -10.0).astype(np.float32)
+    for a in (u, v, valid):
+        a.flags.writeable = False
+    return SamplingMap(src=src, dst=dst, u=u, v=v, valid=valid)
+
+
+def clear_cache() -> None:
+    _build_map_cached.cache_clear()
+
+
+def _pad_numpy(image: np.ndarray, periodic_axis) -> np.ndarray:
+    """One-pixel pad: circular along the 360° axis, edge-replicated along the other."""
+    pad = [(1, 1), (1, 1)] + [(0, 0)] * (image.ndim - 2)
+    if periodic_axis == "u":
+        image = np.concatenate([image[:, -1:], image, image[:, :1]], axis=1)
+        return np.pad(image, [(1, 1), (0, 0)] + pad[2:], mode="edge")
+    if periodic_axis == "v":
+        image = np.concatenate([image[-1:], image, image[:1]], axis=0)
+        return np.pad(image, [(0, 0), (1, 1)] + pad[2:], mode="edge")
+    return np.pad(image, pad, mode="edge")
+
+
+def _pad_torch(image: torch.Tensor, periodic_axis) -> torch.Tensor:
+    if periodic_axis == "u":
+        image = torch.cat([image[..., -1:], image, image[..., :1]], dim=-1)
+        return F.pad(image, (0, 0, 1, 1), mode="replicate")
+    if periodic_axis == "v":
+        image = torch.cat([image[..., -1:, :], image, image[..., :1, :]], dim=-2)
+        return F.pad(image, (1, 1, 0, 0), mode="replicate")
+    return F.pad(image, (1, 1, 1, 1), mode="replicate")
+
+
+def remap(image: Array, smap: SamplingMap, mode: Mode = "bilinear", fill: float = 0.0) -> Array:
+    """Resample ``image`` from ``smap.src`` into ``smap.dst``.
+
+    numpy: ``(H, W)`` or ``(H, W, C)``, any dtype OpenCV remaps (bool is handled), result of the same dtype.
+    torch: ``(..., H, W)`` channels first (e.g. ``(B, C, H, W)``), floating, on any device; result on it.
+    """
+    if mode not in ("bilinear", "nearest"):
+        raise ValueError(f"mode must be 'bilinear' or 'nearest', got {mode!r}")
+    if isinstance(image, torch.Tensor):
+        return _remap_torch(image, smap, mode, fill)
+    return _remap_numpy(np.asarray(image), smap, mode, fill)
+
+
+def _check_size(shape, smap: SamplingMap) -> None:
+    if tuple(shape) != (smap.src.height, smap.src.width):
+        raise ValueError(f"image is {shape[0]}x{shape[1]} but the map expects {smap.src.height}x{smap.src.width}")
+
+
+def _remap_numpy(image: np.ndarray, smap: SamplingMap, mode: Mode, fill: float) -> np.ndarray:
+    _check_size(image.shape[:2], smap)
+    dtype = image.dtype
+    work = image.astype(np.uint8) if dtype == np.bool_ else image
+    if work.dtype not in (np.uint8, np.uint16, np.int16, np.float32, np.float64):
+        work = work.astype(np.float32)
+    padded = _pad_numpy(work, smap.src.periodic_axis)
+    interp = cv2.INTER_LINEAR if mode == "bilinear" else cv2.INTER_NEAREST
+    chans = [padded] if padded.ndim == 2 or padded.shape[2] <= 4 else [padded[..., i] for i in range(padded.shape[2])]
+    outs = [cv2.remap(np.ascontiguousarray(c), smap.u, smap.v, interp, borderMode=cv2.BORDER_REPLICATE) for c in chans]
+    out = outs[0] if len(outs) == 1 else np.stack(outs, -1)
+    if out.ndim < image.ndim:  # OpenCV drops a trailing channel axis of size 1
+        out = out[..., None]
+    out = out.astype(dtype, copy=False) if dtype != np.bool_ else out.astype(bool)
+    out[~smap.valid] = fill
+    return out
+
+
+def _remap_torch(image: torch.Tensor, smap: SamplingMap, mode: Mode, fill: float) -> torch.Tensor:
+    _check_size(image.shape[-2:], smap)
+    lead = image.shape[:-2]
+    x = image.reshape(1, -1, *image.shape[-2:])
+    work = x if x.is_floating_point() else x.float()
+    padded = _pad_torch(work, smap.src.periodic_axis)
+    grid = smap.torch_grid(work.device, work.dtype)
+    out = F.grid_sample(padded, grid, mode=mode, padding_mode="border", align_corners=True)
+    valid = smap.torch_valid(work.device)
+    out = torch.where(valid, out, torch.full_like(out, fill))
+    return out.to(image.dtype).reshape(*lead, smap.dst.height, smap.dst.width)
