@@ -41,46 +41,47 @@ def test_cylinder_defaults_and_fov():
     np.testing.assert_allclose(ray, [0, 0, 1], atol=1e-12)
 
 
-def _pixel(proj, pair, cam_pos, point):
-    d = pair.rotation.T @ (point - cam_pos)
-    return proj.ray_to_pixel(d / np.linalg.norm(d))
+def _triangulate(c_l, d_l, c_r, d_r) -> np.ndarray:
+    """Midpoint of the shortest segment between the rays ``c_l + s d_l`` and ``c_r + t d_r``."""
+    a = np.stack([d_l, -d_r], axis=1)
+    s, t = np.linalg.lstsq(a, c_r - c_l, rcond=None)[0]
+    return 0.5 * ((c_l + s * d_l) + (c_r + t * d_r))
 
 
-@pytest.mark.parametrize("proj", [Cylindrical.for_pair(512), Cassini(512, 256)])
+@pytest.mark.parametrize("proj", [Cylindrical.for_pair(512), Cassini(512, 256)], ids=["cylindrical", "cassini"])
 def test_disparity_matches_triangulation(proj):
+    """A point on an L pixel center: its R column gives d, and the library's range of d is the true range."""
     rig = make_rig({"a": (0.1, 0.0, 0.2), "b": (0.4, 0.2, -0.3)})
     pair = rig.pairs()[0]
-    rng = np.random.default_rng(0)
-    for _ in range(20):
-        point = rng.normal(size=3) * 3
-        ul, vl, okl = _pixel(proj, pair, pair.left.position, point)
-        ur, vr, okr = _pixel(proj, pair, pair.right.position, point)
-        if not (okl and okr):
-            continue
-        assert abs(vl - vr) < 1e-9  # epipolar lines are rows
-        d = ul - ur
+    to_range = cylindrical_disparity_to_range if isinstance(proj, Cylindrical) else cassini_disparity_to_range
+    gen = np.random.default_rng(0)
+    cols = gen.integers(proj.width // 8, proj.width - proj.width // 8, size=25)
+    rows = gen.integers(0, proj.height, size=25)
+    ranges = gen.uniform(0.5, 30.0, size=25)
+    checked = 0
+    for u0, v0, r_true in zip(cols, rows, ranges):
+        ray_l, _ = proj.pixel_to_ray(np.float64(u0), np.float64(v0))  # pair frame
+        point = pair.left.position + pair.rotation @ (r_true * ray_l)  # rig frame
+        d_r = pair.rotation.T @ (point - pair.right.position)
+        u_r, v_r, ok = proj.ray_to_pixel(d_r / np.linalg.norm(d_r))
+        if not ok:
+            continue  # R sees it outside the cylinder's FoV
+        assert abs(v_r - v0) < 1e-9  # epipolar lines are rows
+        d = u0 - u_r
         assert d > 0
-        true_range = np.linalg.norm(point - pair.left.position)
-        # evaluate the formula at the exact (fractional) column by shifting the map's column grid
-        frac_proj = type(proj)(**{**proj.__dict__, "width": proj.width})
-        col = int(np.floor(ul))
         dmap = np.zeros((1, proj.width))
-        dmap[0, col] = d
-        fn = cylindrical_disparity_to_range if isinstance(proj, Cylindrical) else cassini_disparity_to_range
-        # move the point's column onto an integer column: shift by the fractional part via a matching width
-        r_col = fn(dmap, frac_proj, pair.baseline)[0, col]
-        # exact check with the column-continuous formula
-        if isinstance(proj, Cylindrical):
-            tan_l = proj.column_to_tan_phi(ul)
-            r = proj.radius * pair.baseline / d * math.sqrt(1 + tan_l ** 2)
-        else:
-            phi_l = proj.column_to_phi(ul)
-            r = pair.baseline * math.cos(phi_l - d * math.pi / proj.width) / math.sin(d * math.pi / proj.width)
-        assert abs(r - true_range) / true_range < 1e-6
-        assert r_col > 0
+        dmap[0, u0] = d
+        r_lib = to_range(dmap, proj, pair.baseline)[0, u0]
+        assert abs(r_lib - r_true) / r_true < 1e-6
+        # and the same point triangulated from the two pixels' rays
+        ray_r, _ = proj.pixel_to_ray(np.float64(u_r), np.float64(v_r))
+        tri = _triangulate(pair.left.position, pair.rotation @ ray_l, pair.right.position, pair.rotation @ ray_r)
+        assert abs(np.linalg.norm(tri - pair.left.position) - r_lib) / r_true < 1e-6
+        checked += 1
+    assert checked >= 15
 
 
-@pytest.mark.parametrize("proj", [Cylindrical.for_pair(256), Cassini(256, 128)])
+@pytest.mark.parametrize("proj", [Cylindrical.for_pair(256), Cassini(256, 128)], ids=["cylindrical", "cassini"])
 def test_disparity_range_round_trip(proj):
     rng = np.random.default_rng(1).uniform(0.5, 50, size=(256, proj.width))
     to_d = range_to_cylindrical_disparity if isinstance(proj, Cylindrical) else range_to_cassini_disparity

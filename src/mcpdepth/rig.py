@@ -155,7 +155,7 @@ class Rig:
 
 def _finite_array(value: Any, shape: tuple, what: str, where: str | None) -> np.ndarray:
     try:
-        a = np.asarray(value, dtype=np.float64)
+        a = np.array(value, dtype=np.float64)  # a copy: Camera freezes it, the caller's array must stay writable
     except (TypeError, ValueError):
         raise InputError(f"{what} must be numbers with shape {shape}", where) from None
     if a.shape != shape:

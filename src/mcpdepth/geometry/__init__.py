@@ -6,9 +6,10 @@ Every projection maps pixel index coordinates to unit rays and back (with a vali
 
 from .base import Projection
 from .cassini import Cassini
+from .cubemap import Cubemap
 from .cylindrical import Cylindrical
 from .erp import ERP
 from .perspective import Perspective
 from .remap import SamplingMap, build_map, remap
 
-__all__ = ["Projection", "ERP", "Cassini", "Cylindrical", "Perspective", "SamplingMap", "build_map", "remap"]
+__all__ = ["Projection", "ERP", "Cassini", "Cylindrical", "Cubemap", "Perspective", "SamplingMap", "build_map", "remap"]

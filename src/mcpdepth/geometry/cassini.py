@@ -58,4 +58,5 @@ class Cassini(Projection):
         u = self.phi_to_column(phi)
         v = row_of_theta(theta, self.height)
         n2 = x * x + y * y + z * z
-        return u, v, (n2 > 0) & xp.isfinite(n2) & inside(xp, u, v, self.height, self.width, "v")
+        # phi in [-pi/2, pi/2] always lands on the image; a range check would drop the ray along +x
+        return u, v, (n2 > 0) & xp.isfinite(n2)

@@ -24,6 +24,9 @@ from .base import Projection
 
 Mode = Literal["bilinear", "nearest"]
 
+#: the float type cached maps are computed in (see :func:`map_coordinates`)
+MAP_DTYPE = np.float32
+
 
 @dataclass(frozen=True, eq=False)
 class SamplingMap:
@@ -79,20 +82,33 @@ def build_map(src: Projection, dst: Projection, rotation=None) -> SamplingMap:
 
 @lru_cache(maxsize=64)
 def _build_map_cached(src: Projection, dst: Projection, rot_key: tuple) -> SamplingMap:
-    rays, valid = dst.rays(np.float64)
-    if rot_key:
-        rays = apply_rotation(np.asarray(rot_key, dtype=np.float64).reshape(3, 3), rays)
+    rotation = np.asarray(rot_key, dtype=np.float64).reshape(3, 3) if rot_key else None
+    u, v, valid = map_coordinates(src, dst, rotation, MAP_DTYPE)
+    u = np.where(valid, u + 1, -10).astype(np.float32)  # + 1: the pad that remap adds
+    v = np.where(valid, v + 1, -10).astype(np.float32)
+    for a in (u, v, valid):
+        a.flags.writeable = False
+    return SamplingMap(src=src, dst=dst, u=u, v=v, valid=valid)
+
+
+def map_coordinates(src: Projection, dst: Projection, rotation=None, dtype=MAP_DTYPE):
+    """Source index coordinates ``u, v`` (unpadded, periodic ones wrapped) and ``valid``, each ``(H_dst, W_dst)``.
+
+    Computed in ``dtype``: float32 is 3-4x faster than float64 (SIMD transcendentals) and the cached map
+    is stored in float32 anyway. Against float64 it moves coordinates by ~1e-4 px at 1024 px, up to
+    ~3e-3 px in ERP columns next to the poles, where a column spans a tiny angle (``benchmarks/geometry.py``
+    prints the figures, ``tests/test_geometry_remap.py`` bounds them).
+    """
+    rays, valid = dst.rays(dtype)
+    if rotation is not None:
+        rays = apply_rotation(np.asarray(rotation, dtype=dtype).reshape(3, 3), rays)
     u, v, ok = src.ray_to_pixel(rays)
     valid = valid & ok
     if src.periodic_axis == "u":
         u = np.mod(u + 0.5, src.width) - 0.5
     elif src.periodic_axis == "v":
         v = np.mod(v + 0.5, src.height) - 0.5
-    u = np.where(valid, u + 1.0, -10.0).astype(np.float32)
-    v = np.where(valid, v + 1.0, -10.0).astype(np.float32)
-    for a in (u, v, valid):
-        a.flags.writeable = False
-    return SamplingMap(src=src, dst=dst, u=u, v=v, valid=valid)
+    return u, v, valid
 
 
 def clear_cache() -> None:
@@ -152,6 +168,8 @@ def _remap_numpy(image: np.ndarray, smap: SamplingMap, mode: Mode, fill: float) 
     out = outs[0] if len(outs) == 1 else np.stack(outs, -1)
     if out.ndim < image.ndim:  # OpenCV drops a trailing channel axis of size 1
         out = out[..., None]
+    if work.dtype != dtype and np.issubdtype(dtype, np.integer):  # e.g. int32 went through float32
+        out = np.rint(out)
     out = out.astype(dtype, copy=False) if dtype != np.bool_ else out.astype(bool)
     out[~smap.valid] = fill
     return out
@@ -167,4 +185,7 @@ def _remap_torch(image: torch.Tensor, smap: SamplingMap, mode: Mode, fill: float
     out = F.grid_sample(padded, grid, mode=mode, padding_mode="border", align_corners=True)
     valid = smap.torch_valid(work.device)
     out = torch.where(valid, out, torch.full_like(out, fill))
+    if not image.is_floating_point():  # round as OpenCV does, instead of truncating toward 0
+        info = torch.iinfo(image.dtype) if image.dtype != torch.bool else None
+        out = out.round() if info is None else out.round().clamp(info.min, info.max)
     return out.to(image.dtype).reshape(*lead, smap.dst.height, smap.dst.width)

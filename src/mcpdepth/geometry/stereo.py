@@ -96,6 +96,8 @@ def cylindrical_to_cassini_disparity(disp: Array, cyl: Cylindrical, cas: Cassini
     """
     if disp.shape[-2] != cyl.height or cas.height != cyl.height:
         raise ValueError(f"row counts differ: disparity {disp.shape[-2]}, cylinder {cyl.height}, Cassini {cas.height}")
+    if disp.shape[-1] != cyl.width:
+        raise ValueError(f"disparity has {disp.shape[-1]} columns but the cylinder {cyl.width}")
     xp = xp_of(disp)
     disp = to_float(disp)
     phi_l = cas.column_to_phi(np.arange(cas.width, dtype=np.float64))
@@ -113,4 +115,37 @@ def cylindrical_to_cassini_disparity(disp: Array, cyl: Cylindrical, cas: Cassini
     phi_r = xp.arctan(tan_l - d / cyl.radius)
     out = (phi_l_a - phi_r) * (cas.width / math.pi)
     ok = (inside_a > 0) & xp.isfinite(d) & (d > 0)
+    return xp.where(ok, out, xp.zeros_like(out))
+
+
+def cassini_to_cylindrical_disparity(disp: Array, cas: Cassini, cyl: Cylindrical) -> Array:
+    """Convert an angular Cassini disparity map ``(..., H, W_cas)`` into the cylinder's ``(..., H, W_cyl)``.
+
+    The inverse of :func:`cylindrical_to_cassini_disparity`: each cylinder pixel takes the disparity of the
+    nearest Cassini pixel on the same row (never blended), and the cylindrical disparity of that pixel's
+    point, ``R (tan phi_L - tan phi_R)`` with ``phi_R = phi_L - d π / W_cas`` at the Cassini column's
+    ``phi_L`` (this is ``R B / rho``, the same for every column that sees the point). Invalid disparities
+    and points the right camera would see at ``phi_R <= -π/2`` are 0.
+    """
+    if disp.shape[-2] != cas.height or cas.height != cyl.height:
+        raise ValueError(f"row counts differ: disparity {disp.shape[-2]}, Cassini {cas.height}, cylinder {cyl.height}")
+    if disp.shape[-1] != cas.width:
+        raise ValueError(f"disparity has {disp.shape[-1]} columns but the Cassini image {cas.width}")
+    xp = xp_of(disp)
+    disp = to_float(disp)
+    tan_cyl = cyl.column_to_tan_phi(np.arange(cyl.width, dtype=np.float64))
+    # every cylinder column lies inside the Cassini image (it spans phi in (-pi/2, pi/2))
+    idx = np.clip(np.floor(cas.phi_to_column(np.arctan(tan_cyl)) + 0.5), 0, cas.width - 1).astype(np.int64)
+    phi_l = cas.column_to_phi(idx.astype(np.float64))
+    if xp is np:
+        d = disp[..., idx]
+    else:
+        import torch
+
+        d = disp.index_select(-1, torch.as_tensor(idx, device=disp.device))
+    phi_l_a = as_like(phi_l, d)
+    phi_r = phi_l_a - d * (math.pi / cas.width)
+    ok = xp.isfinite(d) & (d > 0) & (phi_r > -math.pi / 2)
+    safe = xp.where(ok, phi_r, xp.zeros_like(phi_r))
+    out = cyl.radius * (xp.tan(phi_l_a) - xp.tan(safe))
     return xp.where(ok, out, xp.zeros_like(out))

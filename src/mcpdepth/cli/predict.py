@@ -1,0 +1,82 @@
+"""``mcpdepth predict``: depth, confidence and a point cloud from one frame of a calibrated rig."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from ..errors import InputError
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "predict", help="metric 360° depth from the images of a calibrated rig",
+        description="Match every camera pair of the rig on cylindrical panoramas, splat the pairs' range into the "
+                    "reference camera's ERP grid and fuse them. Writes depth.npy (float32 range in m, 0 = unknown), "
+                    "depth.png (uint16 mm), confidence.npy, points.ply and colorized PNGs into --out.")
+    p.add_argument("images", nargs="*", type=Path, help="one image per camera, in rig order (default: the rig's 'image' paths)")
+    p.add_argument("--rig", required=True, type=Path, help="rig JSON file (shared/spec/conventions.md)")
+    p.add_argument("--out", required=True, type=Path, help="output folder (created if needed)")
+    add_backend_arguments(p)
+    p.add_argument("--height", type=int, default=None,
+                   help="output ERP rows (width = 2x); default the reference ERP image's, else --pair-height / 2")
+    p.add_argument("--pair-height", type=int, default=None, help="rows of the cylindrical pair panoramas (default 2 x --height)")
+    p.add_argument("--min-depth", type=float, default=0.3, help="nearest distance to a baseline to search for (m)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=run)
+    return p
+
+
+def add_backend_arguments(p: argparse.ArgumentParser, default_matcher: str = "sgbm") -> None:
+    """The options shared by predict and demo that choose and place the stage-1 and stage-2 backends."""
+    p.add_argument("--matcher", choices=["sgbm", "net", "onnx"], default=default_matcher,
+                   help=f"stage 1: classical SGBM (no weights), the stereo network, or its ONNX export (default {default_matcher})")
+    p.add_argument("--weights", type=Path, default=None, help="network weights (.safetensors) or .onnx file")
+    p.add_argument("--fusion", choices=["classical", "net"], default="classical", help="stage 2 (default classical)")
+    p.add_argument("--fusion-weights", type=Path, default=None, help="fusion network weights (.safetensors)")
+    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
+    p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32", help="network precision")
+
+
+def check_backend_arguments(args) -> None:
+    if args.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise InputError("--device cuda: no CUDA device is available here")
+    if args.matcher == "sgbm" and args.weights is not None:
+        raise InputError("--weights is for --matcher net or onnx; SGBM needs none", str(args.weights))
+
+
+def run(args) -> int:
+    from ..io.atomic import check_writable_dir
+    from ..matching.factory import create_matcher, load_fusion_model
+    from ..pipeline import PipelineConfig, load_rig_images, predict, write_outputs
+    from ..rig import load_rig
+
+    for name in ("height", "pair_height"):
+        v = getattr(args, name)
+        if v is not None and v < 8:
+            raise InputError(f"--{name.replace('_', '-')} must be at least 8, got {v}")
+    if not args.min_depth > 0:
+        raise InputError(f"--min-depth must be positive, got {args.min_depth}")
+    check_backend_arguments(args)
+    t0 = time.perf_counter()
+    rig = load_rig(args.rig)
+    out = check_writable_dir(args.out)  # before any work: fail fast, write nothing
+    images = load_rig_images(rig, args.images)
+    matcher = create_matcher(args.matcher, args.weights, args.device, args.precision)
+    fusion_model = load_fusion_model(args.fusion_weights, args.device) if args.fusion == "net" else None
+    config = PipelineConfig(height=args.height, pair_height=args.pair_height, min_depth=args.min_depth,
+                            fusion=args.fusion)
+    pred = predict(rig, images, matcher, config, device=args.device, fusion_model=fusion_model,
+                   progress=not args.quiet and sys.stderr.isatty())
+    files = write_outputs(pred, out)
+    if not args.quiet:
+        cover = float((pred.depth > 0).mean())
+        print(f"{len(pred.pairs)} pairs, {matcher.name} + {args.fusion} fusion, {pred.grid.width}x{pred.grid.height} "
+              f"ERP of {pred.reference.name}, coverage {cover:.1%}, {time.perf_counter() - t0:.1f} s")
+        print(f"wrote {', '.join(files)} to {out}")
+    return 0

@@ -1,0 +1,117 @@
+"""``mcpdepth rig``: write a rig file from a calibration (OCamCalib folder, OpenCV YAML) or for an ERP top-bottom pair.
+
+    mcpdepth rig from-ocamcalib DIR --out RIG.json [--fov-deg 220] [--frame 00001]
+    mcpdepth rig from-opencv CALIB.yaml --out RIG.json [--units-to-m 0.001] [--image cam0=left.png ...]
+    mcpdepth rig top-bottom UP.png DOWN.png --out RIG.json [--baseline 0.2]
+
+The rig is validated (as ``load_rig`` would) before it is written, atomically; image paths are stored
+relative to the rig file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from ..errors import InputError
+from ..io.atomic import write_text_atomic
+from ..rig import rig_from_json
+
+#: default baseline of a top-bottom 360° pair (m): the 360SD-Net authors' synthetic data use 0.2 m
+DEFAULT_TOP_BOTTOM_BASELINE_M = 0.2
+
+
+def _image_arg(text: str) -> tuple[str, str]:
+    name, sep, path = text.partition("=")
+    if not sep or not name or not path:
+        raise argparse.ArgumentTypeError(f"expected NAME=PATH, got {text!r}")
+    return name, path
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("rig", help="write a rig file from a calibration", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="rig_command", metavar="SOURCE", required=True)
+
+    o = sub.add_parser("from-ocamcalib", help="OCamCalib ocam<i>.txt files + poses.txt (SweepNet layout)")
+    o.add_argument("folder", type=Path, help="folder with ocam1.txt, ocam2.txt, ... and poses.txt")
+    o.add_argument("--poses", type=Path, help="pose file (default FOLDER/poses.txt)")
+    o.add_argument("--fov-deg", type=float, help="full lens FoV in degrees (SweepNet: 220); default: the "
+                   "largest circle around the center inside the image")
+    o.add_argument("--frame", help="set each camera's image to FOLDER/cam<i>/FRAME.png")
+
+    c = sub.add_parser("from-opencv", help="OpenCV calibration YAML/XML (K, D, R, T; fisheye or pinhole)")
+    c.add_argument("calibration", type=Path, help="cv2.FileStorage file")
+    c.add_argument("--units-to-m", type=float, default=1.0, help="factor from the file's translation units to "
+                   "metres (0.001 for mm; default 1)")
+    c.add_argument("--fov-deg", type=float, help="full FoV of fisheye cameras (default 180)")
+    c.add_argument("--names", default="cam0,cam1", help="names of a stereo file's two cameras (default cam0,cam1)")
+
+    t = sub.add_parser("top-bottom", help="two ERP 360° cameras, one above the other (e.g. 360SD-Net)")
+    t.add_argument("up", type=Path, help="image of the upper camera (the reference)")
+    t.add_argument("down", type=Path, help="image of the lower camera")
+    t.add_argument("--baseline", type=float, default=DEFAULT_TOP_BOTTOM_BASELINE_M,
+                   help=f"vertical distance between the camera centers, m (default {DEFAULT_TOP_BOTTOM_BASELINE_M})")
+
+    for s in (o, c, t):
+        s.add_argument("--out", type=Path, required=True, help="rig JSON file to write")
+        s.add_argument("--reference", help="reference camera (default: the first)")
+        if s is not t:
+            s.add_argument("--image", type=_image_arg, action="append", default=[], metavar="NAME=PATH",
+                           help="image of camera NAME (repeatable)")
+        s.set_defaults(func=run)
+    return p
+
+
+def _relative_to(out: Path, image: Path) -> str:
+    """``image`` as the rig file stores it: relative to the rig file's folder when inside it, else absolute."""
+    if not image.is_file():
+        raise InputError("image file not found", str(image))
+    image, base = image.resolve(), out.resolve().parent
+    return os.path.relpath(image, base) if image.is_relative_to(base) else str(image)
+
+
+def top_bottom_rig(baseline: float, images: dict[str, str] | None = None) -> dict:
+    """Rig JSON of two level ERP cameras, ``up`` (reference, origin) above ``down`` (``baseline`` m lower, +y)."""
+    images = images or {}
+    cams = [{"name": n, "model": "erp", "position": [0.0, y, 0.0], "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+             **({"image": images[n]} if n in images else {})} for n, y in (("up", 0.0), ("down", float(baseline)))]
+    return {"reference": "up", "cameras": cams}
+
+
+def run(args) -> int:
+    from ..calibration import rig_from_ocamcalib, rig_from_opencv_yaml
+
+    out: Path = args.out
+    images = {n: _relative_to(out, Path(p)) for n, p in getattr(args, "image", [])}
+    if args.rig_command == "from-ocamcalib":
+        data = rig_from_ocamcalib(args.folder, poses=args.poses, fov_deg=args.fov_deg)
+        if args.frame:
+            for cam in data["cameras"]:
+                images.setdefault(cam["name"], _relative_to(out, args.folder / cam["name"] / f"{args.frame}.png"))
+    elif args.rig_command == "from-opencv":
+        names = tuple(n.strip() for n in args.names.split(","))
+        if len(names) != 2 or not all(names):
+            raise InputError(f"--names must be two names separated by a comma, got {args.names!r}", str(args.calibration))
+        data = rig_from_opencv_yaml(args.calibration, units_to_m=args.units_to_m, fov_deg=args.fov_deg, names=names)
+    else:
+        if not args.baseline > 0:
+            raise InputError(f"--baseline must be positive, got {args.baseline:g}", str(out))
+        images = {"up": _relative_to(out, args.up), "down": _relative_to(out, args.down)}
+        data = top_bottom_rig(args.baseline, images)
+    for cam in data["cameras"]:
+        if cam["name"] in images:
+            cam["image"] = images[cam["name"]]
+    unknown = sorted(set(images) - {c["name"] for c in data["cameras"]})
+    if unknown:
+        raise InputError(f"--image names unknown camera(s): {', '.join(unknown)}", str(out))
+    if args.reference:
+        data["reference"] = args.reference
+    rig = rig_from_json(data, out)  # validate before writing
+    write_text_atomic(out, json.dumps(data, indent=2) + "\n")
+    pairs = ", ".join(f"{p.name} {p.baseline:.3f} m" for p in rig.pairs())
+    print(f"wrote {out}: {len(rig.cameras)} cameras ({', '.join(rig.names)}), reference {rig.reference}; "
+          f"pairs: {pairs}")
+    return 0

@@ -1,0 +1,83 @@
+"""3D60 (Matterport3D, Stanford2D3D, SunCG renders): three ERP views -> the pairs lr, ud, ur.
+
+Layout (``shared/spec/datasets.md``): per view ``<idx>_<scene>_color_0_<tag>_0.0.png`` and
+``<idx>_<scene>_depth_0_<tag>_0.0.exr`` with tags Left_Down (center), Right, Up; split files list 9
+paths per line (color, depth, normal of each view, relative to the root). Depth is range in meters,
+invalid = inf, max 20 m. Rig, pairs and baselines (Up-Right 0.26·√2) come from :mod:`.frames`.
+
+Depth EXR: OpenCV decodes EXR only when ``OPENCV_IO_ENABLE_OPENEXR=1`` is in the environment when it is
+first asked to; this module sets it (if unset) on import, and :func:`read_depth` also reads the same
+depth as ``.npy``/``.npz`` next to the EXR name (some OpenCV wheels are built without EXR at all).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from .base import ErpFrame, ErpRigPairs, read_array, read_exr, require_dir, valid_range
+from .frames import THREED60_FILE_TAGS, THREED60_MAX_DEPTH_M, threed60_pairs
+
+os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
+
+_TAG_TO_VIEW = {tag: view for view, tag in THREED60_FILE_TAGS.items()}
+_FILE = re.compile(r"^(?P<stem>.+)_(?P<kind>color|depth|normal)_(?P<k>\d+)_(?P<tag>Left_Down|Right|Up)_(?P<rest>.*)$")
+
+
+def _classify(path: Path) -> tuple[str, str, str] | None:
+    """(frame key, kind, view) of a 3D60 file name, or None."""
+    m = _FILE.match(path.name)
+    if not m:
+        return None
+    return f"{path.parent.as_posix()}/{m['stem']}", m["kind"], _TAG_TO_VIEW[m["tag"]]
+
+
+def _frames_from_paths(paths: list[Path], where: str) -> list[ErpFrame]:
+    frames: dict[str, dict[str, dict[str, Path]]] = {}
+    for p in paths:
+        c = _classify(p)
+        if c is not None and c[1] in ("color", "depth"):
+            frames.setdefault(c[0], {"color": {}, "depth": {}})[c[1]][c[2]] = p
+    out = [ErpFrame(name=Path(k).name, images=v["color"], ranges=v["depth"]) for k, v in sorted(frames.items())
+           if len(v["color"]) == len(THREED60_FILE_TAGS)]
+    if not out:
+        raise InputError("no complete 3D60 frame (color of Left_Down, Right and Up)", where)
+    return out
+
+
+def scan_frames(root: str | Path, split_file: str | Path | None = None) -> list[ErpFrame]:
+    """Frames listed in ``split_file`` (paths relative to ``root``), or every frame found under ``root``."""
+    root = require_dir(root, "3D60")
+    if split_file is None:
+        return _frames_from_paths(sorted(p for p in root.rglob("*") if p.is_file() and _classify(p)), str(root))
+    split = Path(split_file)
+    split = split if split.is_absolute() or split.is_file() else root / split
+    if not split.is_file():
+        raise InputError("3D60 split file not found", str(split))
+    paths = [root / tok for line in split.read_text().splitlines() for tok in line.split()]
+    return _frames_from_paths(paths, str(split))
+
+
+def read_depth(path: str | Path, camera: str = "") -> np.ndarray:
+    """A 3D60 depth map as range in meters, 0 where invalid (inf) or beyond 20 m."""
+    path = Path(path)
+    for alt in (path.with_suffix(".npy"), path.with_suffix(".npz")):
+        if path.suffix == ".exr" and not path.is_file() and alt.is_file():
+            path = alt
+    data = read_exr(path) if path.suffix == ".exr" else read_array(path)
+    return valid_range(data, THREED60_MAX_DEPTH_M)
+
+
+class ThreeD60Pairs(ErpRigPairs):
+    """Stage-1 items of 3D60: (frame, pair) for pairs lr, ud, ur (see :class:`~.base.ErpRigPairs`).
+
+    ``split`` is a split file (absolute or relative to ``root``) or None for every frame under ``root``.
+    """
+
+    def __init__(self, root: str | Path, split: str | Path | None = None, projection: str = "cylindrical",
+                 limit: int = 0):
+        super().__init__(scan_frames(root, split), threed60_pairs(), read_depth, projection, limit)

@@ -1,0 +1,77 @@
+"""Training-free fusion of any number of aligned range maps: the nearest well-supported surface, robustly.
+
+At every pixel each aligned pair gives a candidate range ``r_i`` with confidence ``c_i`` (0 = none).
+Candidates *agree* when they differ by at most ``rel_tolerance`` of the smaller one; a candidate's
+*support* is the confidence summed over the candidates that agree with it (itself included).
+
+- The anchor is the nearest candidate whose support reaches ``min_support``: along the reference ray the
+  visible surface is the first one, and a pair that sees a farther surface there (because the near one is
+  hidden from it) must not outvote it. When no candidate is supported enough, the best-supported one is
+  the anchor.
+- The fused range is the confidence-weighted median of the candidates that agree with the anchor.
+- The fused confidence is ``S / (S + W_near) · (1 - Π (1 - c_j))``: ``S`` the anchor's support, ``W_near`` the
+  confidence of nearer candidates that disagree (they claim the ray is blocked before the anchor), and the
+  product over the agreeing candidates (the chance that at least one of them is right). Farther
+  disagreeing candidates are consistent with occlusion and do not lower it. One candidate of confidence
+  c gives c; pixels with no candidate give range 0 and confidence 0.
+
+Vectorized over pairs and pixels (an ``N x N`` agreement tensor per pixel; N is the number of pairs).
+"""
+
+from __future__ import annotations
+
+import torch
+
+#: weight given to a candidate of confidence 0, so that such a candidate still counts (weakly)
+MIN_WEIGHT = 1e-6
+
+
+def fuse_classical(ranges: torch.Tensor, confidences: torch.Tensor, rel_tolerance: float = 0.05,
+                   min_support: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Fuse aligned range maps ``(B, N, H, W)`` (m, 0 = none) and their confidences ``(B, N, H, W)`` in [0, 1].
+
+    Args:
+        rel_tolerance: relative range difference within which two candidates agree (0.05 = 5 %).
+        min_support: summed confidence a candidate needs to be preferred for being nearest (1.0: one fully
+            confident pair, or two fairly confident ones).
+
+    Returns:
+        range ``(B, H, W)`` in meters (0 where no pair gives a candidate) and confidence ``(B, H, W)`` in [0, 1].
+    """
+    if ranges.ndim != 4 or ranges.shape != confidences.shape:
+        raise ValueError(f"ranges {tuple(ranges.shape)} and confidences {tuple(confidences.shape)} must both be (B, N, H, W)")
+    r = ranges if ranges.is_floating_point() else ranges.float()
+    valid = torch.isfinite(r) & (r > 0)
+    r = torch.where(valid, r, torch.zeros_like(r))
+    c = torch.where(valid, confidences.to(r.dtype).nan_to_num(0.0).clamp(0, 1), torch.zeros_like(r))
+    w = torch.where(valid, c.clamp_min(MIN_WEIGHT), torch.zeros_like(r))
+
+    ri, rj = r[:, :, None], r[:, None, :]  # (B, N, 1, H, W) against (B, 1, N, H, W)
+    agree = valid[:, :, None] & valid[:, None, :] & ((ri - rj).abs() <= rel_tolerance * torch.minimum(ri, rj))
+    support = (agree * w[:, None]).sum(2)  # (B, N, H, W)
+
+    inf = torch.full_like(r, float("inf"))
+    nearest_ok = torch.where(valid & (support >= min_support), r, inf).argmin(1, keepdim=True)
+    has_ok = (valid & (support >= min_support)).any(1, keepdim=True)
+    # fallback: the best-supported candidate (nearest among ties, via a tiny range penalty)
+    best = torch.where(valid, support - 1e-9 * r, torch.full_like(r, -1.0)).argmax(1, keepdim=True)
+    anchor = torch.where(has_ok, nearest_ok, best)  # (B, 1, H, W)
+
+    members = agree.gather(1, anchor[:, :, None].expand(-1, 1, r.shape[1], -1, -1))[:, 0]  # (B, N, H, W)
+    w_m = torch.where(members, w, torch.zeros_like(w))
+    order = torch.where(members, r, inf).argsort(1)
+    r_sorted, w_sorted = r.gather(1, order), w_m.gather(1, order)
+    cum = w_sorted.cumsum(1)
+    total = cum[:, -1:]
+    median_idx = (cum < 0.5 * total).sum(1, keepdim=True).clamp(max=r.shape[1] - 1)
+    fused = r_sorted.gather(1, median_idx)[:, 0]
+
+    r_anchor = r.gather(1, anchor)
+    s_anchor = support.gather(1, anchor)[:, 0]
+    w_near = torch.where(valid & ~members & (r < r_anchor), w, torch.zeros_like(w)).sum(1)
+    agreement = s_anchor / (s_anchor + w_near).clamp_min(MIN_WEIGHT)
+    quality = 1 - torch.where(members, 1 - c, torch.ones_like(c)).prod(1)
+    any_valid = valid.any(1)
+    fused = torch.where(any_valid, fused, torch.zeros_like(fused))
+    conf = torch.where(any_valid, (agreement * quality).clamp(0, 1), torch.zeros_like(fused))
+    return fused, conf

@@ -1,0 +1,212 @@
+"""The learned fusion network (the paper follows MODE): aligned depth + confidence and panoramas -> one range map.
+
+Inputs, all in the reference grid (ERP of the reference camera, or the first pair's Cassini grid):
+
+- ``depth`` ``(B, n, H, W)``: the n pairs' aligned ranges in meters (0 = none), scaled by ``1 / max_depth``
+  inside the network;
+- ``confidence`` ``(B, n, H, W)`` in [0, 1];
+- ``panoramas`` ``(B, 3m, H, W)`` in [0, 1]: the RGB image of every one of the m cameras, turned into the
+  reference grid by rotation only (:func:`mcpdepth.fusion.splat.panoramas_in_grid`), cameras in rig order.
+  The paper's supplement feeds "6 depth maps, 6 confidence maps, and 4 panoramas" for Deep360's 4 cameras
+  (and 3/3/3 for 3D60), i.e. one panorama per camera, not per pair: so the channel counts are
+  ``2n`` into the depth encoder and ``3m`` into the image encoder.
+
+Architecture: two encoders (depth+confidence, panoramas) of ``channels`` = 32/64/128/256 (two 3x3
+conv-BN-ReLU per scale, stride 2 between scales); at each scale the two are fused (concat, 1x1 conv) and
+the fused map feeds the next depth stage and the decoder's skip; a U-Net decoder (bilinear x2, concat
+skip, two 3x3 convs) and a 3x3 head give ``sigmoid(.) · max_depth``, so the output is in (0, max_depth).
+Convolutions wrap around the grid's 360° axis (``periodic_axis``: "u" for ERP, "v" for Cassini) by
+concatenating slices, which exports to standard ONNX ops. H and W must be multiples of
+``2 ** (len(channels) - 1)``.
+
+Weights are stored as safetensors next to a JSON config (:func:`save_fusion_net`, :func:`load_fusion_net`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from safetensors.torch import load_file, save_file
+
+from ..errors import InputError
+from ..io.atomic import atomic_path, write_text_atomic
+
+FORMAT = "mcpdepth.fusion/1"
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    n_pairs: int
+    n_cameras: int
+    max_depth: float
+    channels: tuple[int, ...] = (32, 64, 128, 256)
+    image_channels: int = 3
+    periodic_axis: str | None = "u"
+
+    @property
+    def depth_in(self) -> int:
+        return 2 * self.n_pairs
+
+    @property
+    def image_in(self) -> int:
+        return self.image_channels * self.n_cameras
+
+
+class PeriodicConv(nn.Module):
+    """3x3 (or kxk) conv-BN-ReLU whose padding wraps around ``periodic_axis`` and is zero on the other axis."""
+
+    def __init__(self, c_in: int, c_out: int, kernel: int = 3, stride: int = 1, periodic_axis: str | None = "u",
+                 act: bool = True):
+        super().__init__()
+        self.pad = kernel // 2
+        self.periodic_axis = periodic_axis
+        self.conv = nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=0, bias=False)
+        self.bn = nn.BatchNorm2d(c_out)
+        self.act = act
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        p = self.pad
+        if p:
+            if self.periodic_axis == "u":
+                x = F.pad(torch.cat([x[..., -p:], x, x[..., :p]], dim=-1), (0, 0, p, p))
+            elif self.periodic_axis == "v":
+                x = F.pad(torch.cat([x[..., -p:, :], x, x[..., :p, :]], dim=-2), (p, p, 0, 0))
+            else:
+                x = F.pad(x, (p, p, p, p))
+        x = self.bn(self.conv(x))
+        return F.relu(x) if self.act else x
+
+
+def _block(c_in: int, c_out: int, stride: int, axis: str | None) -> nn.Sequential:
+    return nn.Sequential(PeriodicConv(c_in, c_out, 3, stride, axis), PeriodicConv(c_out, c_out, 3, 1, axis))
+
+
+class FusionNet(nn.Module):
+    """MODE-style fusion for a rig of ``n_cameras`` cameras and ``n_pairs`` pairs; output range in (0, max_depth)."""
+
+    def __init__(self, n_pairs: int, n_cameras: int, max_depth: float, channels: tuple[int, ...] = (32, 64, 128, 256),
+                 image_channels: int = 3, periodic_axis: str | None = "u"):
+        super().__init__()
+        if n_pairs < 1 or n_cameras < 2 or not max_depth > 0:
+            raise ValueError(f"FusionNet needs n_pairs >= 1, n_cameras >= 2, max_depth > 0; got {n_pairs}, "
+                             f"{n_cameras}, {max_depth}")
+        if periodic_axis not in ("u", "v", None):
+            raise ValueError(f"periodic_axis must be 'u', 'v' or None, got {periodic_axis!r}")
+        self.config = FusionConfig(int(n_pairs), int(n_cameras), float(max_depth), tuple(int(c) for c in channels),
+                                   int(image_channels), periodic_axis)
+        cfg, ax = self.config, periodic_axis
+        ch = cfg.channels
+        self.depth_encoder = nn.ModuleList(
+            [_block(cfg.depth_in if s == 0 else ch[s - 1], ch[s], 1 if s == 0 else 2, ax) for s in range(len(ch))])
+        self.image_encoder = nn.ModuleList(
+            [_block(cfg.image_in if s == 0 else ch[s - 1], ch[s], 1 if s == 0 else 2, ax) for s in range(len(ch))])
+        self.fuse = nn.ModuleList([PeriodicConv(2 * c, c, 1, 1, ax) for c in ch])
+        self.decoder = nn.ModuleList([_block(ch[s + 1] + ch[s], ch[s], 1, ax) for s in range(len(ch) - 1)])
+        self.head = nn.Conv2d(ch[0], 1, 3, padding=0)
+
+    @property
+    def multiple(self) -> int:
+        """H and W must be multiples of this."""
+        return 2 ** (len(self.config.channels) - 1)
+
+    def forward(self, depth: torch.Tensor, confidence: torch.Tensor, panoramas: torch.Tensor) -> torch.Tensor:
+        """``depth``, ``confidence`` ``(B, n, H, W)``, ``panoramas`` ``(B, 3m, H, W)`` -> range ``(B, H, W)`` in meters."""
+        cfg = self.config
+        x = torch.cat([depth / cfg.max_depth, confidence], dim=1)
+        g = panoramas
+        skips = []
+        for s in range(len(cfg.channels)):
+            x = self.depth_encoder[s](x)
+            g = self.image_encoder[s](g)
+            x = self.fuse[s](torch.cat([x, g], dim=1))
+            skips.append(x)
+        for s in range(len(cfg.channels) - 2, -1, -1):
+            x = F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
+            x = self.decoder[s](torch.cat([x, skips[s]], dim=1))
+        return torch.sigmoid(self.head(self._pad_head(x)))[:, 0] * cfg.max_depth
+
+    def _pad_head(self, x: torch.Tensor) -> torch.Tensor:
+        ax = self.config.periodic_axis
+        if ax == "u":
+            return F.pad(torch.cat([x[..., -1:], x, x[..., :1]], dim=-1), (0, 0, 1, 1))
+        if ax == "v":
+            return F.pad(torch.cat([x[..., -1:, :], x, x[..., :1, :]], dim=-2), (1, 1, 0, 0))
+        return F.pad(x, (1, 1, 1, 1))
+
+    def check_inputs(self, depth: torch.Tensor, confidence: torch.Tensor, panoramas: torch.Tensor) -> None:
+        """Raise ValueError naming the mismatch when the inputs do not fit this network."""
+        cfg = self.config
+        if depth.ndim != 4 or depth.shape[1] != cfg.n_pairs or confidence.shape != depth.shape:
+            raise ValueError(f"depth and confidence must be (B, {cfg.n_pairs}, H, W), got {tuple(depth.shape)} and "
+                             f"{tuple(confidence.shape)}")
+        if panoramas.shape != (depth.shape[0], cfg.image_in, *depth.shape[2:]):
+            raise ValueError(f"panoramas must be (B, {cfg.image_in}, H, W) = {cfg.n_cameras} cameras x "
+                             f"{cfg.image_channels}, got {tuple(panoramas.shape)}")
+        h, w = depth.shape[2:]
+        if h % self.multiple or w % self.multiple:
+            raise ValueError(f"H and W must be multiples of {self.multiple}, got {h}x{w}")
+
+    def example_inputs(self, height: int, width: int, batch: int = 1) -> tuple[torch.Tensor, ...]:
+        """Plausible random inputs (for shape checks and ONNX export) on the network's device."""
+        p = next(self.parameters())
+        gen = torch.Generator().manual_seed(0)
+        cfg = self.config
+        d = torch.rand(batch, cfg.n_pairs, height, width, generator=gen) * cfg.max_depth
+        c = torch.rand(batch, cfg.n_pairs, height, width, generator=gen)
+        img = torch.rand(batch, cfg.image_in, height, width, generator=gen)
+        return tuple(t.to(device=p.device, dtype=p.dtype) for t in (d, c, img))
+
+
+def config_path(weights: str | Path) -> Path:
+    """The JSON config next to a weights file: ``fusion.safetensors`` -> ``fusion.json``."""
+    return Path(weights).with_suffix(".json")
+
+
+def save_fusion_net(net: FusionNet, path: str | Path) -> Path:
+    """Write ``path`` (safetensors, CPU tensors) and its JSON config (:func:`config_path`), both atomically."""
+    path = Path(path)
+    state = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
+    with atomic_path(path, suffix=".safetensors") as tmp:
+        save_file(state, str(tmp), metadata={"format": FORMAT})
+    cfg = {"format": FORMAT, **asdict(net.config)}
+    cfg["channels"] = list(cfg["channels"])
+    write_text_atomic(config_path(path), json.dumps(cfg, indent=2) + "\n")
+    return path
+
+
+def load_fusion_net(path: str | Path, device: str | torch.device = "cpu") -> FusionNet:
+    """Read a network written by :func:`save_fusion_net`; InputError naming the file on any problem."""
+    path = Path(path)
+    cpath = config_path(path)
+    if not path.is_file():
+        raise InputError("fusion weights not found", str(path))
+    try:
+        cfg = json.loads(cpath.read_text())
+    except FileNotFoundError:
+        raise InputError("fusion config not found (expected next to the weights)", str(cpath)) from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"cannot read fusion config ({e.__class__.__name__})", str(cpath)) from None
+    if not isinstance(cfg, dict) or cfg.get("format") != FORMAT:
+        raise InputError(f"not a fusion config (format should be {FORMAT!r})", str(cpath))
+    try:
+        net = FusionNet(cfg["n_pairs"], cfg["n_cameras"], cfg["max_depth"], tuple(cfg["channels"]),
+                        cfg.get("image_channels", 3), cfg.get("periodic_axis", "u"))
+    except (KeyError, TypeError, ValueError) as e:
+        raise InputError(f"bad fusion config ({e})".splitlines()[0], str(cpath)) from None
+    try:
+        state = load_file(str(path), device=str(device))
+    except Exception as e:  # safetensors raises its own error types for corrupt files
+        raise InputError(f"not a readable safetensors file ({e.__class__.__name__})", str(path)) from None
+    try:
+        missing, unexpected = net.load_state_dict(state, strict=False)
+    except RuntimeError:  # a tensor of the wrong shape
+        raise InputError("weights do not fit the config (tensor shapes differ)", str(path)) from None
+    if missing or unexpected:
+        raise InputError(f"weights do not fit the config ({len(missing)} missing, {len(unexpected)} unexpected "
+                         f"tensors)", str(path))
+    return net.to(device)

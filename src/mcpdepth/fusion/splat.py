@@ -1,0 +1,303 @@
+"""Alignment: a pair's disparity -> range -> 3D points -> the reference grid, by a z-buffered forward splat.
+
+Frames (``docs/architecture.md``): a pair's disparity lives in its pair frame, whose origin is the left
+camera L and whose axes go to the rig by ``pair.rotation`` (``X_rig = pair.rotation @ X_pair + c_L``);
+a camera's points go to the rig by ``X_rig = camera.rotation @ X_cam + camera.position``. The reference
+grid is a projection (ERP by default) whose frame is the reference camera's frame turned by
+``rotation_to_grid`` (``X_grid = rotation_to_grid @ X_ref``), origin at the reference camera's center;
+:func:`pair_grid_rotation` gives the rotation for the Cassini grid of a pair (the paper's first pair).
+
+Splat footprint. A source pixel is splatted to every grid pixel whose center lies in its footprint: an
+axis-aligned box around its projection whose half-size is half the grid-pixel step to its neighbours
+(a finite-difference Jacobian, per axis ``0.5 (|du/dcol| + |du/drow|)``). Differences across a depth edge
+are dropped (the neighbour's range differs by more than ``edge_tolerance``, relative), so footprints never
+bridge an occlusion; a footprint is at most ``max_footprint`` grid pixels wide. This fills the sampling
+gaps where the grid is finer than the pair (ERP rows near the poles, near surfaces seen from afar) at the
+cost of a few duplicate candidates; measured coverage is in ``benchmarks/fusion.py``. The z-buffer keeps
+the nearest candidate of every grid pixel (``scatter_reduce`` 'amin' on range); its confidence travels
+with it. Pixels nothing lands on stay 0 in both outputs.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+import torch
+
+from ..cameras import camera_projection
+from ..geometry.base import Projection
+from ..geometry.cassini import Cassini
+from ..geometry.cylindrical import Cylindrical
+from ..geometry.erp import ERP
+from ..geometry.remap import build_map, remap
+from ..geometry.stereo import cassini_disparity_to_range, cylindrical_disparity_to_range
+from ..rig import Camera, StereoPair
+
+
+def pair_range(disparity: torch.Tensor, pair: StereoPair, projection: Projection) -> torch.Tensor:
+    """Range (m) from the pair's left camera of a disparity map ``(B, H, W)`` (or ``(H, W)``) in pixels.
+
+    ``projection`` is the pair image (:class:`Cylindrical` or :class:`Cassini`, as from
+    :func:`mcpdepth.pairs.pair_projection`); invalid disparities (<= 0, non-finite) give range 0.
+    """
+    if isinstance(projection, Cylindrical):
+        return cylindrical_disparity_to_range(disparity, projection, pair.baseline)
+    if isinstance(projection, Cassini):
+        return cassini_disparity_to_range(disparity, projection, pair.baseline)
+    raise TypeError(f"pair projection must be Cylindrical or Cassini, got {type(projection).__name__}")
+
+
+@lru_cache(maxsize=16)
+def _pixel_rays(projection: Projection) -> np.ndarray:
+    rays, valid = projection.rays(np.float64)
+    rays = np.where(valid[..., None], rays, np.nan)
+    rays.flags.writeable = False
+    return rays
+
+
+def pixel_rays(projection: Projection, like: torch.Tensor) -> torch.Tensor:
+    """Unit rays ``(H, W, 3)`` of every pixel center (NaN where the pixel has none), on ``like``'s device/dtype."""
+    dtype = like.dtype if like.is_floating_point() else torch.float32
+    return torch.as_tensor(_pixel_rays(projection), dtype=dtype, device=like.device)
+
+
+def pair_points(rng: torch.Tensor, projection: Projection) -> torch.Tensor:
+    """3D points ``(B, H, W, 3)`` in the pair frame (m) of a range map ``(B, H, W)`` on ``projection``'s pixels."""
+    return pixel_rays(projection, rng) * rng[..., None]
+
+
+def pair_grid_rotation(pair: StereoPair, reference: Camera) -> np.ndarray:
+    """``rotation_to_grid`` for a grid in ``pair``'s frame (e.g. the Cassini grid of the first pair).
+
+    It turns the reference camera's frame into the pair frame; the grid's origin stays at the reference
+    camera's center, which is the pair frame's origin when ``reference`` is the pair's left camera.
+    """
+    return pair.camera_to_pair(reference)
+
+
+def pair_to_grid_transform(pair: StereoPair, reference: Camera,
+                           rotation_to_grid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, t)`` with ``X_grid = R @ X_pair + t`` (float64), composing pair -> rig -> reference -> grid."""
+    r_ref = np.asarray(reference.rotation, np.float64)
+    rg = np.eye(3) if rotation_to_grid is None else np.asarray(rotation_to_grid, np.float64)
+    rot = rg @ r_ref.T @ np.asarray(pair.rotation, np.float64)
+    t = rg @ r_ref.T @ (np.asarray(pair.left.position, np.float64) - np.asarray(reference.position, np.float64))
+    return rot, t
+
+
+def _wrap(d: torch.Tensor, period: int) -> torch.Tensor:
+    """Signed difference on a periodic axis of ``period`` pixels, into [-period/2, period/2)."""
+    return torch.remainder(d + period / 2, period) - period / 2
+
+
+@lru_cache(maxsize=16)
+def _grid_geometry(grid: Projection) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel rays ``(H, W, 3)`` of ``grid`` and how many of its coarsest pixels one pixel spans, along u and v.
+
+    The ratios (<= 1, e.g. ``cos(lat)`` along an ERP row) let a footprint limit be an angle, not a pixel count.
+    """
+    u, v = grid.pixel_grid(np.float64)
+    rays, _ = grid.pixel_to_ray(u, v)
+
+    def angle(a, b):
+        (ra, oka), (rb, okb) = grid.pixel_to_ray(*a), grid.pixel_to_ray(*b)
+        ang = 2 * np.arcsin(np.clip(np.linalg.norm(ra - rb, axis=-1) / 2, 0, 1))
+        return np.where(oka & okb, ang, np.nan)
+
+    au, av = angle((u - 0.5, v), (u + 0.5, v)), angle((u, v - 0.5), (u, v + 0.5))
+    out = [rays]
+    for a in (au, av):
+        top = np.nanmax(a) if np.isfinite(a).any() else 1.0
+        out.append(np.where(np.isfinite(a) & (a > 0), a / top, 1.0))
+    for a in out:
+        a.flags.writeable = False
+    return tuple(out)
+
+
+def _same_surface(rng: torch.Tensor, valid: torch.Tensor, dim: int, periodic: bool,
+                  edge_tolerance: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Masks: the next (+1) and previous (-1) pixel along ``dim`` exist and lie on the same surface."""
+    out = []
+    for shift in (-1, 1):  # roll by -1 brings pixel j+1 to j
+        r_n, ok_n = torch.roll(rng, shift, dims=dim), torch.roll(valid, shift, dims=dim)
+        if not periodic:  # the roll brought in the far edge: no neighbour there
+            ok_n.select(dim, -1 if shift == -1 else 0).fill_(False)
+        out.append(ok_n & valid & ((r_n - rng).abs() <= edge_tolerance * rng))
+    return out[0], out[1]
+
+
+def _step(x: torch.Tensor, nxt: torch.Tensor, prv: torch.Tensor, dim: int, period: int | None) -> torch.Tensor:
+    """Largest |step| of ``x`` to a same-surface neighbour along ``dim`` (0 where there is none)."""
+    steps = []
+    for shift, ok in ((-1, nxt), (1, prv)):
+        d = torch.roll(x, shift, dims=dim) - x
+        d = _wrap(d, period) if period is not None else d
+        steps.append(torch.where(ok, d.abs(), torch.zeros_like(d)))
+    return torch.maximum(steps[0], steps[1])
+
+
+def _tangent(points: torch.Tensor, nxt: torch.Tensor, prv: torch.Tensor, dim: int) -> torch.Tensor:
+    """Surface tangent ``(B, H, W, 3)`` along source axis ``dim`` from same-surface neighbours (0 if none)."""
+    p_n, p_p = torch.roll(points, -1, dims=dim), torch.roll(points, 1, dims=dim)
+    both = (nxt & prv)[..., None]
+    t = torch.where(both, p_n - p_p, torch.where(nxt[..., None], p_n - points, points - p_p))
+    return torch.where((nxt | prv)[..., None], t, torch.zeros_like(t))
+
+
+def splat_points(points: torch.Tensor, confidence: torch.Tensor, grid: Projection, source_periodic_axis=None,
+                 max_footprint: int = 8, edge_tolerance: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
+    """Forward-splat points ``(B, H, W, 3)`` (grid frame, m; NaN or 0-range = none) into ``grid`` with a z-buffer.
+
+    ``points`` keep their source image layout (rows, columns) so that each point's footprint is measured
+    from its neighbours; ``source_periodic_axis`` ("u"/"v"/None) says which source axis wraps around.
+    ``max_footprint`` (>= 1) bounds a footprint's side, in the grid's coarsest pixels (an angle, so ERP rows
+    near the poles, whose pixels are narrower, still fill); 1 splats each point to its nearest grid pixel
+    only. ``edge_tolerance`` is the relative range jump between neighbours that counts as a depth edge.
+
+    Every grid pixel a point lands on gets the range along *that pixel's* ray to the point's local surface
+    plane (normal from the neighbours' cross product), so footprints do not smear range; with no usable
+    plane it gets the point's own range.
+
+    Returns range ``(B, Hg, Wg)`` from the grid origin (0 where nothing landed) and the confidence
+    ``(B, Hg, Wg)`` of the winning (nearest) point (0 there too).
+    """
+    if points.ndim != 4 or points.shape[-1] != 3:
+        raise ValueError(f"points must be (B, H, W, 3), got {tuple(points.shape)}")
+    if confidence.shape != points.shape[:-1]:
+        raise ValueError(f"confidence {tuple(confidence.shape)} does not match points {tuple(points.shape[:-1])}")
+    if max_footprint < 1:
+        raise ValueError(f"max_footprint must be >= 1, got {max_footprint}")
+    b, hg, wg = points.shape[0], grid.height, grid.width
+    dev, dt = points.device, points.dtype
+    rng = torch.linalg.vector_norm(points, dim=-1)
+    valid = torch.isfinite(rng) & (rng > 0)
+    safe = torch.where(valid, rng, torch.ones_like(rng))
+    pts = torch.where(valid[..., None], points, torch.zeros_like(points))
+    rays = torch.where(valid[..., None], pts / safe[..., None], torch.tensor([0.0, 0.0, 1.0], dtype=dt, device=dev))
+    u, v, ok = grid.ray_to_pixel(rays)
+    valid &= ok
+    rng = torch.where(valid, rng, torch.zeros_like(rng))
+
+    pu = wg if grid.periodic_axis == "u" else None
+    pv = hg if grid.periodic_axis == "v" else None
+    per = {2: source_periodic_axis == "u", 1: source_periodic_axis == "v"}  # source columns, rows
+    nb = {d: _same_surface(rng, valid, d, per[d], edge_tolerance) for d in (2, 1)}
+    # footprint half-size in grid pixels: half the finite-difference Jacobian's row sums
+    hu = 0.5 * (_step(u, *nb[2], 2, pu) + _step(u, *nb[1], 1, pu))
+    hv = 0.5 * (_step(v, *nb[2], 2, pv) + _step(v, *nb[1], 1, pv))
+    normal = torch.linalg.cross(_tangent(pts, *nb[2], 2), _tangent(pts, *nb[1], 1), dim=-1)
+
+    sel = valid.reshape(-1)
+    batch = torch.arange(b, device=dev).repeat_interleave(points.shape[1] * points.shape[2])[sel]
+    u, v, hu, hv = (x.reshape(-1)[sel] for x in (u, v, hu, hv))
+    p_src, n_src = pts.reshape(-1, 3)[sel], normal.reshape(-1, 3)[sel]
+    r_src, c_src = rng.reshape(-1)[sel], confidence.reshape(-1)[sel].to(dt)
+    g_rays, g_su, g_sv = (torch.as_tensor(a, dtype=dt, device=dev) for a in _grid_geometry(grid))
+    iu = torch.remainder(torch.round(u), wg).long() if pu else torch.round(u).long().clamp(0, wg - 1)
+    iv = torch.remainder(torch.round(v), hg).long() if pv else torch.round(v).long().clamp(0, hg - 1)
+    half = (max_footprint - 1) / 2 + 0.5
+    hu = torch.minimum(hu, half / g_su[iv, iu])
+    hv = torch.minimum(hv, half / g_sv[iv, iu])
+
+    # grid pixel centers k with |k - u| <= hu; a footprint that holds no center takes the nearest pixel
+    u0, u1 = torch.ceil(u - hu), torch.floor(u + hu)
+    v0, v1 = torch.ceil(v - hv), torch.floor(v + hv)
+    empty_u, empty_v = u1 < u0, v1 < v0
+    u0 = torch.where(empty_u, torch.round(u), u0).long()
+    v0 = torch.where(empty_v, torch.round(v), v0).long()
+    nu = torch.where(empty_u, torch.ones_like(u0), u1.long() - u0 + 1)
+    nv = torch.where(empty_v, torch.ones_like(v0), v1.long() - v0 + 1)
+    if pu:  # a footprint never wraps onto itself
+        nu = nu.clamp(max=wg)
+    if pv:
+        nv = nv.clamp(max=hg)
+    counts = nu * nv
+    src = torch.repeat_interleave(torch.arange(counts.numel(), device=dev), counts)
+    k = torch.arange(src.numel(), device=dev) - (torch.cumsum(counts, 0) - counts)[src]
+    tu = u0[src] + k % nu[src]
+    tv = v0[src] + torch.div(k, nu[src], rounding_mode="floor")
+    tu = torch.remainder(tu, wg) if pu else tu
+    tv = torch.remainder(tv, hg) if pv else tv
+    inside = (tu >= 0) & (tu < wg) & (tv >= 0) & (tv < hg)
+    src, tu, tv = src[inside], tu[inside], tv[inside]
+
+    # range along the target pixel's ray to the source point's tangent plane, where that is well posed
+    ray_t = g_rays[tv, tu]
+    n_s = n_src[src]
+    num = (n_s * p_src[src]).sum(-1)
+    den = (n_s * ray_t).sum(-1)
+    r0 = r_src[src]
+    r_plane = num / torch.where(den.abs() > 0, den, torch.ones_like(den))
+    n_len = torch.linalg.vector_norm(n_s, dim=-1)
+    posed = (den.abs() > 0.1 * n_len) & (r_plane > 0.5 * r0) & (r_plane < 2.0 * r0) & torch.isfinite(ray_t[:, 0])
+    cand = torch.where(posed, r_plane, r0)
+
+    flat = (batch[src] * hg + tv) * wg + tu
+    n = b * hg * wg
+    zbuf = torch.full((n,), math.inf, dtype=dt, device=dev)
+    zbuf.scatter_reduce_(0, flat, cand, reduce="amin")
+    win = cand == zbuf[flat]
+    conf = torch.zeros(n, dtype=dt, device=dev)
+    conf.scatter_reduce_(0, flat[win], c_src[src[win]], reduce="amax")
+    hit = torch.isfinite(zbuf)
+    return torch.where(hit, zbuf, torch.zeros_like(zbuf)).reshape(b, hg, wg), conf.reshape(b, hg, wg)
+
+
+def splat_pair(disparity: torch.Tensor, confidence: torch.Tensor, pair: StereoPair, projection: Projection,
+               reference: Camera, grid: Projection, rotation_to_grid: np.ndarray | None = None,
+               max_footprint: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+    """A pair's disparity ``(B, H, W)`` (or ``(H, W)``) and confidence, aligned with the reference ``grid``.
+
+    Args:
+        disparity: pixels, on the pair image ``projection`` (cylindrical or Cassini), in the pair's frame.
+        confidence: same shape, in [0, 1].
+        pair, reference: the rig's pair and the camera whose view the result is in.
+        grid: the output projection, e.g. ``ERP(H, 2H)`` (default frame: the reference camera's) or
+            ``Cassini(H, H/2)`` with ``rotation_to_grid = pair_grid_rotation(first_pair, reference)``.
+        rotation_to_grid: 3x3, reference camera frame -> grid frame (None: identity).
+        max_footprint: largest footprint side in grid pixels (see the module notes); 1 = nearest pixel only.
+
+    Returns:
+        range ``(B, Hg, Wg)`` in meters from the reference camera's center (0 = nothing visible) and the
+        confidence of the nearest surface splatted there (0 where range is 0). Same device and dtype as
+        ``disparity`` (float32 for integer input).
+    """
+    squeeze = disparity.ndim == 2
+    if squeeze:
+        disparity, confidence = disparity[None], confidence[None]
+    if disparity.shape != confidence.shape:
+        raise ValueError(f"disparity {tuple(disparity.shape)} and confidence {tuple(confidence.shape)} differ")
+    if tuple(disparity.shape[-2:]) != projection.shape:
+        raise ValueError(f"disparity is {tuple(disparity.shape[-2:])} but the pair image is {projection.shape}")
+    disparity = disparity if disparity.is_floating_point() else disparity.float()
+    rng = pair_range(disparity, pair, projection)
+    pts = pair_points(rng, projection)
+    rot, t = pair_to_grid_transform(pair, reference, rotation_to_grid)
+    rot_t = torch.as_tensor(rot, dtype=pts.dtype, device=pts.device)
+    t_t = torch.as_tensor(t, dtype=pts.dtype, device=pts.device)
+    pts = torch.einsum("ij,bhwj->bhwi", rot_t, pts) + t_t
+    pts = torch.where((rng > 0)[..., None], pts, torch.full_like(pts, math.nan))
+    out_r, out_c = splat_points(pts, confidence.to(pts.dtype), grid, projection.periodic_axis, max_footprint)
+    return (out_r[0], out_c[0]) if squeeze else (out_r, out_c)
+
+
+def panoramas_in_grid(image: torch.Tensor, camera: Camera, reference: Camera, grid: Projection,
+                      rotation_to_grid: np.ndarray | None = None) -> torch.Tensor:
+    """A camera's image ``(..., H, W)`` (channels first) resampled into the reference grid by rotation only.
+
+    The fusion network's panorama input: every camera's colors in the reference grid's orientation.
+    The camera's offset from the reference center is not corrected (that needs depth), as MODE feeds each
+    view's own panorama. Bilinear; pixels with no source ray are 0.
+    """
+    src = camera_projection(camera, image.shape[-2], image.shape[-1])
+    rg = np.eye(3) if rotation_to_grid is None else np.asarray(rotation_to_grid, np.float64)
+    # grid-frame rays -> reference frame -> rig -> this camera's frame
+    to_src = np.asarray(camera.rotation, np.float64).T @ np.asarray(reference.rotation, np.float64) @ rg.T
+    return remap(image, build_map(src, grid, rotation=to_src), mode="bilinear")
+
+
+def default_grid(height: int) -> ERP:
+    """The reference camera's ERP grid of ``height`` rows (the default output of the pipeline)."""
+    return ERP(height, 2 * height)

@@ -1,0 +1,41 @@
+"""The stage-1 contract: a matcher turns a rectified pair into disparity and confidence.
+
+Every backend (the classical :class:`~mcpdepth.matching.sgbm.SGBMMatcher`, the stereo network, the
+ONNX export) implements :class:`Matcher`, so the pipeline does not care which one runs.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol, runtime_checkable
+
+import torch
+
+
+@runtime_checkable
+class Matcher(Protocol):
+    """Stage 1 of the method on cylindrical pair images.
+
+    ``match(left, right, max_disparity)`` takes ``(B, 3, H, W)`` float images in [0, 1] (H is the
+    360° ring, columns increase toward the right camera) and returns ``(disparity, confidence)``,
+    each ``(B, H, W)`` float32 on the inputs' device: disparity in pixels (>= 0; a point at column u
+    in L is at u - d in R; 0 = no match) and confidence in [0, 1] (0 where there is no match).
+    ``max_disparity`` is the largest disparity the caller cares about; a backend may search further.
+    """
+
+    name: str
+
+    def match(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float) -> tuple[torch.Tensor, torch.Tensor]:
+        ...
+
+
+def disparity_search_range(baseline: float, radius: float, min_depth: float = 0.3, multiple: int = 16) -> int:
+    """Disparities (pixels, a multiple of ``multiple``) that reach ``min_depth`` meters: ``ceil(R B / min_depth)``.
+
+    ``R B / rho`` is the cylindrical disparity of a point at distance ``rho`` from the baseline line, so
+    this range sees every point at least ``min_depth`` from the baseline.
+    """
+    if not (baseline > 0 and radius > 0 and min_depth > 0):
+        raise ValueError(f"baseline, radius and min_depth must be positive, got {baseline}, {radius}, {min_depth}")
+    d = radius * baseline / min_depth
+    return max(multiple, int(math.ceil(d / multiple)) * multiple)

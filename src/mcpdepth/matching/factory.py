@@ -1,0 +1,59 @@
+"""Choose a stage-1 backend by name: ``sgbm`` (no weights), ``net`` (the stereo network), ``onnx`` (its export).
+
+The network backends live in other packages (:mod:`mcpdepth.stereo`, :mod:`mcpdepth.export`); they are
+imported only when asked for, so the classical path works without them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from ..errors import InputError
+from .base import Matcher
+from .sgbm import SGBMMatcher
+
+#: where the package ships weights (``pyproject.toml`` package data)
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
+
+
+def shipped_weights(kind: str = "stereo") -> Path | None:
+    """The first shipped ``*.safetensors`` whose name contains ``kind`` (sorted), or None."""
+    if not WEIGHTS_DIR.is_dir():
+        return None
+    found = sorted(p for p in WEIGHTS_DIR.glob("*.safetensors") if kind in p.name)
+    return found[0] if found else None
+
+
+def create_matcher(name: str, weights: str | Path | None = None, device: str = "cpu",
+                   precision: str = "fp32") -> Matcher:
+    """A :class:`Matcher` for ``name`` in ``sgbm | net | onnx``; raises InputError when its weights are missing."""
+    if name == "sgbm":
+        return SGBMMatcher()
+    if name in ("net", "onnx"):
+        from .network import NetworkMatcher, OnnxMatcher
+
+        path = Path(weights) if weights is not None else (shipped_weights("stereo") if name == "net" else None)
+        if path is None:
+            raise InputError(f"--matcher {name} needs --weights (no shipped weights found in {WEIGHTS_DIR})")
+        if not path.is_file():
+            raise InputError("weights file not found", str(path))
+        if name == "net":
+            return NetworkMatcher.from_file(path, torch.device(device), precision)
+        return OnnxMatcher(path)
+    raise InputError(f"unknown matcher {name!r} (sgbm, net, onnx)")
+
+
+def load_fusion_model(weights: str | Path | None, device: str = "cpu") -> torch.nn.Module:
+    """The learned fusion network from ``weights`` (or the shipped ones), in eval mode on ``device``."""
+    path = Path(weights) if weights is not None else shipped_weights("fusion")
+    if path is None:
+        raise InputError(f"--fusion net needs --fusion-weights (no shipped fusion weights in {WEIGHTS_DIR})")
+    if not path.is_file():
+        raise InputError("fusion weights file not found", str(path))
+    try:
+        from ..fusion import load_fusion
+    except ImportError:
+        raise InputError("the fusion network is not available in this installation") from None
+    return load_fusion(path).to(device).eval()

@@ -1,0 +1,220 @@
+"""Training-free stage 1: OpenCV's semi-global block matching on cylindrical pair images.
+
+The paper's point is that cylindrical pairs keep the perspective disparity (``d = R B / rho``), so a
+perspective matcher works on them unchanged. Three things make it work on a 360° pair:
+
+- the ring axis (rows) is padded circularly before matching, so SGBM's vertical and diagonal cost
+  paths run across the seam and the first and last rows match as well as the middle ones;
+- the disparity SGBM returns (1/16 px, but biased toward integers, "pixel locking") is refined by a
+  few Lucas-Kanade steps along the epipolar rows on the bilinearly warped right image;
+- a smooth confidence in [0, 1] is the product of a left-right consistency term (matching R -> L by
+  flipping both images), a texture term (horizontal gradient energy: SGBM guesses on flat regions)
+  and a photometric term (the residual after refinement).
+
+Everything is vectorized per image (OpenCV and numpy); there is no loop over pixels or disparities.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import cv2
+import numpy as np
+import torch
+
+from .base import disparity_search_range
+
+__all__ = ["SGBMConfig", "SGBMMatcher", "sgbm_disparity", "lr_discrepancy", "refine_subpixel",
+           "texture_strength", "disparity_search_range"]
+
+_MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "hh": cv2.STEREO_SGBM_MODE_HH,
+          "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY, "hh4": cv2.STEREO_SGBM_MODE_HH4}
+
+
+@dataclass(frozen=True)
+class SGBMConfig:
+    """Parameters of :class:`SGBMMatcher` (gray levels are 0..255; lengths in pixels)."""
+
+    block_size: int = 5
+    #: SGBM smoothness penalties, multiplied by ``block_size**2``
+    p1: int = 8
+    p2: int = 48
+    uniqueness_ratio: int = 5
+    speckle_window: int = 100
+    #: maximum disparity change inside a speckle component (pixels)
+    speckle_range: int = 2
+    pre_filter_cap: int = 31
+    mode: Literal["sgbm", "hh", "3way", "hh4"] = "3way"
+    #: rows added on each side of the ring (circularly) before matching
+    ring_pad: int = 48
+    #: Lucas-Kanade refinement: iterations and (odd) window size; 0 iterations keeps SGBM's 1/16 px
+    refine_iterations: int = 3
+    refine_window: int = 7
+    #: Gaussian blur (sigma, px) of the images the refinement and the confidence look at
+    refine_blur: float = 0.8
+    #: left-right check: discrepancies beyond ``lr_max`` px are rejected; ``lr_scale`` sets the falloff
+    lr_max: float = 1.5
+    lr_scale: float = 0.75
+    #: texture term 1 - exp(-(g / texture_scale)^2), g the RMS horizontal gradient (gray levels / px)
+    texture_scale: float = 3.0
+    #: photometric term exp(-(e / photo_scale)^2), e the mean absolute residual (gray levels)
+    photo_scale: float = 12.0
+
+    def with_(self, **changes) -> "SGBMConfig":
+        return replace(self, **changes)
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """``(H, W, 3)`` RGB or ``(H, W)`` uint8 (or float in [0, 1]) -> ``(H, W)`` uint8 gray."""
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        img = np.clip(np.rint(img.astype(np.float32) * 255.0), 0, 255).astype(np.uint8)
+    if img.ndim == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+    return np.ascontiguousarray(img)
+
+
+def _wrap_rows(image: np.ndarray, pad: int) -> np.ndarray:
+    """Pad the ring axis circularly (``pad`` rows each side; the ring is the full 360°)."""
+    if pad <= 0:
+        return image
+    reps = -(-pad // image.shape[0])  # a ring shorter than the pad repeats
+    ring = np.concatenate([image] * (2 * reps + 1), axis=0)
+    start = reps * image.shape[0] - pad
+    return np.ascontiguousarray(ring[start:start + image.shape[0] + 2 * pad])
+
+
+def _box(x: np.ndarray, window: int) -> np.ndarray:
+    return cv2.boxFilter(x, cv2.CV_32F, (window, window), borderType=cv2.BORDER_REFLECT)
+
+
+def _sample_rows(image: np.ndarray, u: np.ndarray, interpolation: int) -> np.ndarray:
+    """``image`` sampled at column ``u`` (float32 ``(H, W)``) of each pixel's own row; NaN off the image."""
+    h, w = image.shape
+    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
+    out = cv2.remap(image, u.astype(np.float32), np.ascontiguousarray(rows), interpolation,
+                    borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    inside = (u >= 0) & (u <= w - 1)
+    return np.where(inside, out, np.nan).astype(np.float32)
+
+
+def sgbm_disparity(left: np.ndarray, right: np.ndarray, num_disparities: int, config: SGBMConfig) -> np.ndarray:
+    """Raw SGBM disparity of ``left`` (gray uint8 ``(H, W)``) against ``right``: float32 px, NaN = no match.
+
+    ``num_disparities`` is rounded up to a multiple of 16. Rows are matched as given (pad the ring first).
+    Left pixels whose match would lie left of the right image still get a (meaningless) disparity.
+    """
+    num = max(16, int(-(-int(num_disparities) // 16) * 16))
+    bs = config.block_size
+    cn = 1 if left.ndim == 2 else left.shape[2]
+    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, blockSize=bs,
+                                 P1=config.p1 * cn * bs * bs, P2=config.p2 * cn * bs * bs,
+                                 disp12MaxDiff=-1, preFilterCap=config.pre_filter_cap,
+                                 uniquenessRatio=config.uniqueness_ratio,
+                                 speckleWindowSize=config.speckle_window, speckleRange=config.speckle_range,
+                                 mode=_MODES[config.mode])
+    # SGBM leaves the first ``num`` columns unmatched (their full range is not searchable): pad them in
+    # front, so that every real column gets a disparity (the LR check rejects matches into the pad)
+    pad = ((0, 0), (num, 0)) + ((0, 0),) * (left.ndim - 2)
+    raw = sgbm.compute(np.pad(left, pad, mode="edge"), np.pad(right, pad, mode="edge"))[:, num:]
+    d = raw.astype(np.float32) / 16.0
+    return np.where(raw >= 0, d, np.nan).astype(np.float32)
+
+
+def lr_discrepancy(disp_left: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
+    """``|d_L(u) - d_R(u - d_L(u))|`` (px) per left pixel; NaN where either side has no match.
+
+    ``disp_right`` is the right image's disparity (its point at u is at u + d in L); it is sampled at
+    the nearest pixel so that disparities are never blended across a depth edge.
+    """
+    u = np.arange(disp_left.shape[1], dtype=np.float32)[None, :] - np.nan_to_num(disp_left, nan=-1e4)
+    d_r = _sample_rows(disp_right, np.rint(u), cv2.INTER_NEAREST)
+    return np.abs(disp_left - d_r)
+
+
+def texture_strength(gray: np.ndarray, window: int) -> np.ndarray:
+    """RMS horizontal (epipolar) gradient over a ``window`` box, gray levels per pixel, ``(H, W)`` float32."""
+    gx = cv2.Sobel(gray.astype(np.float32), cv2.CV_32F, 1, 0, ksize=1) * 0.5  # central difference
+    return np.sqrt(_box(gx * gx, window))
+
+
+def refine_subpixel(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, window: int = 7,
+                    iterations: int = 3, max_step: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Refine ``disparity`` (px, NaN = none) by Gauss-Newton steps on ``L(u) = R(u - d)`` along the rows.
+
+    ``left``/``right`` are float32 gray ``(H, W)``. Each step warps R bilinearly at ``u - d`` and moves
+    ``d`` by ``-sum(g r) / sum(g^2)`` over a ``window`` box (g the warped horizontal gradient of R,
+    r = L - R_warped), clipped to ``max_step`` px in total. Returns the refined disparity and the mean
+    absolute residual (gray levels) after the last step; both NaN where there was no disparity.
+    """
+    gx = cv2.Sobel(right, cv2.CV_32F, 1, 0, ksize=1) * 0.5  # central difference
+    cols = np.arange(left.shape[1], dtype=np.float32)[None, :]
+    d0 = disparity
+    d = disparity.copy()
+    for _ in range(iterations):
+        x = cols - np.nan_to_num(d, nan=-1e4)
+        r = left - _sample_rows(right, x, cv2.INTER_CUBIC)
+        g = _sample_rows(gx, x, cv2.INTER_CUBIC)
+        ok = np.isfinite(r) & np.isfinite(g)
+        r, g = np.where(ok, r, 0), np.where(ok, g, 0)
+        step = -_box(g * r, window) / (_box(g * g, window) + 1e-3)
+        d = np.clip(d + step, d0 - max_step, d0 + max_step)
+    x = cols - np.nan_to_num(d, nan=-1e4)
+    res = np.abs(left - _sample_rows(right, x, cv2.INTER_CUBIC))
+    res = _box(np.nan_to_num(res, nan=255.0), window)
+    return d.astype(np.float32), np.where(np.isfinite(d), res, np.nan).astype(np.float32)
+
+
+class SGBMMatcher:
+    """The classical :class:`~mcpdepth.matching.base.Matcher`: SGBM with a circular ring and LR confidence.
+
+    It needs no weights and runs on the CPU whatever the inputs' device (results return to it).
+    """
+
+    name = "sgbm"
+
+    def __init__(self, config: SGBMConfig | None = None):
+        self.config = config or SGBMConfig()
+
+    def match(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, 3, H, W)`` float images in [0, 1] -> disparity, confidence ``(B, H, W)`` float32."""
+        if left.shape != right.shape or left.ndim != 4:
+            raise ValueError(f"left and right must both be (B, C, H, W), got {tuple(left.shape)} and {tuple(right.shape)}")
+        to_np = lambda t: t.detach().float().permute(0, 2, 3, 1).cpu().numpy()
+        outs = [self.match_numpy(a, b, max_disparity) for a, b in zip(to_np(left), to_np(right))]
+        disp = torch.from_numpy(np.stack([o[0] for o in outs])).to(left.device)
+        conf = torch.from_numpy(np.stack([o[1] for o in outs])).to(left.device)
+        return disp, conf
+
+    def match_numpy(self, left: np.ndarray, right: np.ndarray, max_disparity: float) -> tuple[np.ndarray, np.ndarray]:
+        """One pair: ``(H, W, 3)`` or ``(H, W)`` images (uint8, or float in [0, 1]) -> float32 ``(H, W)`` maps.
+
+        Disparity in pixels (0 = no match), confidence in [0, 1] (0 = no match).
+        """
+        c = self.config
+        h = left.shape[0]
+        pad = min(c.ring_pad, h)
+        gl, gr = _wrap_rows(to_gray(left), pad), _wrap_rows(to_gray(right), pad)
+        num = max(16, int(-(-float(max_disparity) // 16) * 16))
+        d_l = sgbm_disparity(gl, gr, num, c)
+        d_r = sgbm_disparity(gr[:, ::-1], gl[:, ::-1], num, c)[:, ::-1]
+        e_lr = lr_discrepancy(d_l, np.ascontiguousarray(d_r))
+        keep = np.isfinite(e_lr) & (e_lr <= c.lr_max)
+        d_l = np.where(keep, d_l, np.nan)
+
+        fl, fr = gl.astype(np.float32), gr.astype(np.float32)
+        if c.refine_blur > 0:
+            fl = cv2.GaussianBlur(fl, (0, 0), c.refine_blur)
+            fr = cv2.GaussianBlur(fr, (0, 0), c.refine_blur)
+        if c.refine_iterations > 0:
+            d_l, res = refine_subpixel(fl, fr, d_l, c.refine_window, c.refine_iterations)
+        else:
+            _, res = refine_subpixel(fl, fr, d_l, c.refine_window, 0)
+        tex = texture_strength(fl, c.refine_window)
+        conf = (np.exp(-np.square(e_lr / c.lr_scale)) * (1.0 - np.exp(-np.square(tex / c.texture_scale)))
+                * np.exp(-np.square(res / c.photo_scale)))
+        ok = np.isfinite(d_l) & (d_l > 0) & np.isfinite(conf)
+        disp = np.where(ok, d_l, 0.0)[pad:pad + h].astype(np.float32)
+        conf = np.clip(np.where(ok, conf, 0.0), 0.0, 1.0)[pad:pad + h].astype(np.float32)
+        return disp, conf

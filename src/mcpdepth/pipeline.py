@@ -1,0 +1,280 @@
+"""Rig + images -> metric range in the reference camera's ERP grid (the method end to end).
+
+For every pair of the rig (:meth:`~mcpdepth.rig.Rig.pairs`): rectify both images into cylindrical
+panoramas around the baseline (:mod:`mcpdepth.pairs`), match them (stage 1, any
+:class:`~mcpdepth.matching.base.Matcher`), turn disparity into range and splat it into the reference
+camera's ERP grid (:func:`mcpdepth.fusion.splat.splat_pair`), then fuse the per-pair maps (stage 2).
+
+Matching margin. A left pixel near the cylinder's left edge is seen by R further left, off R's image,
+and a matcher cannot match it. The pair is therefore matched on a wider cylinder (same radius, ``margin``
+extra columns on each side, ``margin`` = the disparity search range, capped) and the disparity cropped
+back to the pair image, whose every column then has its match inside the wide right image.
+
+Images are numpy ``(H, W, 3)`` uint8 RGB as read by :func:`mcpdepth.io.images.read_image`; the
+:class:`Prediction` holds numpy arrays (float32 range in meters, 0 = unknown; confidence in [0, 1]).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from .cameras import MODELS, camera_projection
+from .errors import InputError
+from .geometry.cylindrical import Cylindrical
+from .geometry.erp import ERP
+from .io.images import read_image
+from .matching.base import Matcher, disparity_search_range
+from .pairs import pair_projection, rectify_pair
+from .rig import Camera, Rig, StereoPair
+
+__all__ = ["PipelineConfig", "PairResult", "Prediction", "load_rig_images", "predict", "match_pair",
+           "range_to_points", "output_size", "write_outputs", "depth_to_png"]
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of :func:`predict`.
+
+    height: output ERP rows (width 2x); default the reference camera's ERP height, else ``pair_height / 2``.
+    pair_height: rows of every pair panorama (360°); default twice the output height (the cameras' ERP width).
+    min_depth: nearest distance from a baseline (m) the disparity search must reach.
+    max_margin: cap on the matching margin (columns on each side), as a fraction of the pair width.
+    fusion: ``"classical"`` (confidence-weighted, no weights) or ``"net"`` (needs a fusion model).
+    max_footprint: splat footprint cap (grid pixels), see :mod:`mcpdepth.fusion.splat`.
+    """
+
+    height: int | None = None
+    pair_height: int | None = None
+    min_depth: float = 0.3
+    max_margin: float = 0.5
+    fusion: Literal["classical", "net"] = "classical"
+    max_footprint: int = 8
+
+
+@dataclass
+class PairResult:
+    """Stage 1 and alignment of one pair: pair images, cylindrical disparity/confidence, splatted range."""
+
+    pair: StereoPair
+    projection: Cylindrical
+    left: np.ndarray
+    right: np.ndarray
+    disparity: np.ndarray
+    confidence: np.ndarray
+    range: np.ndarray
+    range_confidence: np.ndarray
+
+
+@dataclass
+class Prediction:
+    """The fused result in the reference camera's ERP ``grid`` (``(H, W)`` float32 maps, ``image`` RGB)."""
+
+    depth: np.ndarray
+    confidence: np.ndarray
+    grid: ERP
+    reference: Camera
+    image: np.ndarray
+    pairs: list[PairResult] = field(default_factory=list)
+
+
+def load_rig_images(rig: Rig, paths: Sequence[str | Path] | None = None) -> dict[str, np.ndarray]:
+    """Read one image per camera (``paths`` in rig camera order, else the rig's ``image`` fields).
+
+    Checks the count, readability, and that each image fits its camera model (ERP images 2:1 and all
+    ERP images of one size). Raises :class:`InputError` naming the file or the rig.
+    """
+    where = str(rig.path) if rig.path else None
+    if paths:
+        if len(paths) != len(rig.cameras):
+            raise InputError(f"expected {len(rig.cameras)} images (one per camera, in rig order: "
+                             f"{', '.join(rig.names)}), got {len(paths)}", where)
+        files = [Path(p) for p in paths]
+    else:
+        files = []
+        for cam in rig.cameras:
+            p = rig.image_path(cam)
+            if p is None:
+                raise InputError(f"camera {cam.name!r} has no image: pass the images on the command line "
+                                 "or set 'image' in the rig file", where)
+            files.append(p)
+    images = {}
+    erp_size = None
+    for cam, f in zip(rig.cameras, files):
+        img = read_image(f)
+        if img.dtype != np.uint8:
+            img = (img >> 8).astype(np.uint8) if img.dtype == np.uint16 else np.clip(img, 0, 255).astype(np.uint8)
+        h, w = img.shape[:2]
+        if MODELS[cam.model].panoramic:
+            if w != 2 * h:
+                raise InputError(f"an ERP image must be 2:1 (width = 2 x height), got {w}x{h}", str(f))
+            if erp_size is not None and (h, w) != erp_size[0]:
+                raise InputError(f"image is {w}x{h} but {erp_size[1]} is {erp_size[0][1]}x{erp_size[0][0]}: "
+                                 "ERP images of one rig must have one size", str(f))
+            erp_size = erp_size or ((h, w), f)
+        camera_projection(replace_image(cam, str(f)), h, w)  # the model's own size checks, naming the file
+        images[cam.name] = img
+    return images
+
+
+def replace_image(camera: Camera, image: str) -> Camera:
+    """The same camera with its ``image`` field set (so model errors name the file actually read)."""
+    return Camera(name=camera.name, model=camera.model, position=camera.position, rotation=camera.rotation,
+                  image=image, params=camera.params)
+
+
+def output_size(rig: Rig, images: Mapping[str, np.ndarray], config: PipelineConfig) -> tuple[int, int]:
+    """``(output ERP height, pair height)`` from the config, the reference camera, or the images."""
+    ref = rig.reference_camera
+    height, pair_h = config.height, config.pair_height
+    if height is None and pair_h is None:
+        if MODELS[ref.model].panoramic:
+            height = images[ref.name].shape[0]
+        else:
+            erp = [images[c.name].shape[0] for c in rig.cameras if MODELS[c.model].panoramic]
+            # no ERP to copy: one pair row per source pixel along the longer image side
+            height = erp[0] if erp else max(max(images[c.name].shape[:2]) for c in rig.cameras) // 2
+    if height is None:
+        height = pair_h // 2
+    if pair_h is None:
+        pair_h = 2 * height
+    if height < 8 or pair_h < 16:
+        raise InputError(f"output height {height} / pair height {pair_h} too small (>= 8 / 16)")
+    return int(height), int(pair_h)
+
+
+def _to_tensor(image: np.ndarray, device) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1)[None].float() / 255.0
+
+
+def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: StereoPair, pair_height: int,
+               min_depth: float = 0.3, max_margin: float = 0.5, device: str | torch.device = "cpu",
+               ) -> tuple[Cylindrical, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Rectify one pair (on a cylinder widened by the matching margin), match, crop back.
+
+    Returns the pair projection (``pair_height`` x ``pair_height / 2``), the rectified left and right
+    images on it (uint8 RGB) and the disparity (px) and confidence maps ``(H, W)`` float32.
+    """
+    proj = pair_projection(pair_height)
+    search = disparity_search_range(pair.baseline, proj.radius, min_depth)
+    margin = min(search, int(math.ceil(max_margin * proj.width / 16)) * 16)
+    wide = Cylindrical(height=proj.height, width=proj.width + 2 * margin, radius=proj.radius)
+    lw, rw = rectify_pair(left, right, pair, wide)
+    disp, conf = matcher.match(_to_tensor(lw, device), _to_tensor(rw, device), float(search))
+    crop = slice(margin, margin + proj.width)
+    disp = disp[0, :, crop].float().cpu().numpy()
+    conf = conf[0, :, crop].float().cpu().numpy()
+    return proj, np.ascontiguousarray(lw[:, crop]), np.ascontiguousarray(rw[:, crop]), disp, conf
+
+
+def _reference_image(images: Mapping[str, np.ndarray], rig: Rig, grid: ERP) -> np.ndarray:
+    from .fusion.splat import panoramas_in_grid
+
+    ref = rig.reference_camera
+    img = images[ref.name]
+    if MODELS[ref.model].panoramic and img.shape[:2] == grid.shape:
+        return img
+    t = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).float()
+    out = panoramas_in_grid(t, ref, ref, grid)
+    return out.permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+
+
+def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config: PipelineConfig | None = None,
+            device: str | torch.device = "cpu", fusion_model: torch.nn.Module | None = None,
+            progress: bool = False) -> Prediction:
+    """Fused range and confidence in the reference camera's ERP grid, from ``images[camera name]``.
+
+    ``fusion_model`` is used when ``config.fusion == "net"`` (a :class:`mcpdepth.fusion.FusionNet`).
+    ``progress`` shows a tqdm bar over the pairs (on stderr).
+    """
+    from tqdm import tqdm
+
+    from .fusion.classical import fuse_classical
+    from .fusion.splat import splat_pair
+
+    config = config or PipelineConfig()
+    missing = [c.name for c in rig.cameras if c.name not in images]
+    if missing:
+        raise InputError(f"no image for camera(s) {', '.join(missing)}", str(rig.path) if rig.path else None)
+    height, pair_h = output_size(rig, images, config)
+    grid = ERP(height, 2 * height)
+    ref = rig.reference_camera
+    results = []
+    for pair in tqdm(rig.pairs(), desc="pairs", unit="pair", disable=not progress, leave=False):
+        proj, lp, rp, disp, conf = match_pair(matcher, images[pair.left.name], images[pair.right.name], pair,
+                                              pair_h, config.min_depth, config.max_margin, device)
+        d_t = torch.from_numpy(disp).to(device)
+        c_t = torch.from_numpy(conf).to(device)
+        rng, rc = splat_pair(d_t, c_t, pair, proj, ref, grid, max_footprint=config.max_footprint)
+        results.append(PairResult(pair, proj, lp, rp, disp, conf, rng.float().cpu().numpy(), rc.float().cpu().numpy()))
+    ranges = torch.from_numpy(np.stack([r.range for r in results]))[None].to(device)
+    confs = torch.from_numpy(np.stack([r.range_confidence for r in results]))[None].to(device)
+    ref_img = _reference_image(images, rig, grid)
+    if config.fusion == "net":
+        if fusion_model is None:
+            raise InputError("fusion 'net' needs fusion weights (none given or shipped); use --fusion classical")
+        depth, conf = _fuse_net(fusion_model, ranges, confs, images, rig, grid, device)
+    else:
+        depth, conf = fuse_classical(ranges, confs)
+    depth = depth[0].float().cpu().numpy()
+    conf = conf[0].float().cpu().numpy()
+    depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
+    conf = np.clip(np.where(depth > 0, np.nan_to_num(conf), 0.0), 0, 1).astype(np.float32)
+    return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results)
+
+
+def _fuse_net(model: torch.nn.Module, ranges: torch.Tensor, confs: torch.Tensor, images: Mapping[str, np.ndarray],
+              rig: Rig, grid: ERP, device) -> tuple[torch.Tensor, torch.Tensor]:
+    from .fusion.splat import panoramas_in_grid
+
+    ref = rig.reference_camera
+    pans = [panoramas_in_grid(torch.from_numpy(np.ascontiguousarray(images[c.name])).permute(2, 0, 1).float()
+                              .to(device) / 255.0, c, ref, grid) for c in rig.cameras]
+    with torch.no_grad():
+        return model(ranges, confs, torch.cat(pans, 0)[None])
+
+
+def range_to_points(depth: np.ndarray, grid: ERP, image: np.ndarray | None = None, stride: int = 1
+                    ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Points ``(N, 3)`` (m, the grid's camera frame) of the known pixels of a range map, with their colors."""
+    u, v = grid.pixel_grid()
+    rays, _ = grid.pixel_to_ray(u[::stride, ::stride], v[::stride, ::stride])
+    d = depth[::stride, ::stride]
+    ok = np.isfinite(d) & (d > 0)
+    pts = (rays[ok] * d[ok, None]).astype(np.float32)
+    cols = image[::stride, ::stride][ok] if image is not None else None
+    return pts, cols
+
+
+def depth_to_png(depth: np.ndarray) -> np.ndarray:
+    """Range (m, 0 = unknown) as uint16 millimeters, saturating at 65535 (``shared/spec/conventions.md``)."""
+    mm = np.rint(np.where(np.isfinite(depth) & (depth > 0), depth, 0.0) * 1000.0)
+    return np.clip(mm, 0, 65535).astype(np.uint16)
+
+
+def write_outputs(prediction: Prediction, out_dir: str | Path, max_depth: float | None = None) -> dict[str, Path]:
+    """Write the spec's outputs into ``out_dir``, each file atomically; returns ``{name: path}``.
+
+    ``depth.npy`` (float32 range, 0 = unknown), ``depth.png`` (uint16 mm), ``confidence.npy``,
+    ``points.ply`` (colored, reference camera frame), ``depth_color.png``, ``confidence_color.png``.
+    """
+    from .io.atomic import check_writable_dir
+    from .io.images import write_image, write_npy
+    from .io.ply import write_ply
+    from .visualize import colorize_confidence, colorize_depth
+
+    out = check_writable_dir(out_dir)
+    pts, cols = range_to_points(prediction.depth, prediction.grid, prediction.image)
+    return {
+        "depth.npy": write_npy(out / "depth.npy", prediction.depth.astype(np.float32)),
+        "depth.png": write_image(out / "depth.png", depth_to_png(prediction.depth)),
+        "confidence.npy": write_npy(out / "confidence.npy", prediction.confidence.astype(np.float32)),
+        "points.ply": write_ply(out / "points.ply", pts, cols),
+        "depth_color.png": write_image(out / "depth_color.png", colorize_depth(prediction.depth, max_depth)),
+        "confidence_color.png": write_image(out / "confidence_color.png", colorize_confidence(prediction.confidence)),
+    }

@@ -1,0 +1,83 @@
+"""PSMNet's stacked-hourglass 3D regularization (``dres0..dres4``, ``classif1..3``)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from .ring import conv3d, conv_bn3d, conv_transpose3d_up2
+
+
+class Hourglass(nn.Module):
+    """One PSMNet hourglass on a ``(B, C, D, H, W)`` volume: down 2x twice, up 2x twice.
+
+    ``forward(x, presqu, postsqu)`` returns ``(out, pre, post)`` like PSMNet: ``pre`` (1/2 of the
+    input size) and ``post`` (1/2) are the skip tensors the next hourglass takes. D, H and W of the
+    input must be divisible by 4.
+    """
+
+    def __init__(self, channels: int, circular: bool = False):
+        super().__init__()
+        c2 = 2 * channels
+        self.conv1 = nn.Sequential(conv_bn3d(channels, c2, 3, 2, 1, circular), nn.ReLU(inplace=True))
+        self.conv2 = conv_bn3d(c2, c2, 3, 1, 1, circular)
+        self.conv3 = nn.Sequential(conv_bn3d(c2, c2, 3, 2, 1, circular), nn.ReLU(inplace=True))
+        self.conv4 = nn.Sequential(conv_bn3d(c2, c2, 3, 1, 1, circular), nn.ReLU(inplace=True))
+        self.conv5 = nn.Sequential(conv_transpose3d_up2(c2, c2, circular), nn.BatchNorm3d(c2))
+        self.conv6 = nn.Sequential(conv_transpose3d_up2(c2, channels, circular), nn.BatchNorm3d(channels))
+
+    def forward(self, x: torch.Tensor, presqu: torch.Tensor | None,
+                postsqu: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        pre = self.conv2(self.conv1(x))
+        pre = F.relu(pre if postsqu is None else pre + postsqu)
+        out = self.conv4(self.conv3(pre))
+        post = F.relu(self.conv5(out) + (pre if presqu is None else presqu))
+        return self.conv6(post), pre, post
+
+
+def classifier(channels: int, circular: bool = False) -> nn.Sequential:
+    """PSMNet's ``classif``: conv-BN-ReLU then a 1-channel conv (the matching score per disparity)."""
+    return nn.Sequential(conv_bn3d(channels, channels, 3, 1, 1, circular), nn.ReLU(inplace=True),
+                         conv3d(channels, 1, 3, 1, 1, circular=circular))
+
+
+class StackedHourglass(nn.Module):
+    """The 3D part of PSMNet: cost volume ``(B, 2F, D, H, W)`` -> one score volume per hourglass.
+
+    Parameter names are PSMNet's (``dres0``, ``dres1``, ``dres2..``, ``classif1..``), so the public
+    SceneFlow checkpoint's 3D part loads by name. With ``num_hourglasses != 3`` the names continue
+    the same pattern (``dres{k+2}``, ``classif{k+1}``).
+
+    Returns:
+        list of ``(B, D, H, W)`` scores (logits over disparity levels), the last one the finest; each
+        later output adds the previous one, as in PSMNet.
+    """
+
+    def __init__(self, in_channels: int, channels: int = 32, num_hourglasses: int = 3, circular: bool = False):
+        super().__init__()
+        self.num_hourglasses = num_hourglasses
+        self.dres0 = nn.Sequential(conv_bn3d(in_channels, channels, 3, 1, 1, circular), nn.ReLU(inplace=True),
+                                   conv_bn3d(channels, channels, 3, 1, 1, circular), nn.ReLU(inplace=True))
+        self.dres1 = nn.Sequential(conv_bn3d(channels, channels, 3, 1, 1, circular), nn.ReLU(inplace=True),
+                                   conv_bn3d(channels, channels, 3, 1, 1, circular))
+        for k in range(num_hourglasses):
+            self.add_module(f"dres{k + 2}", Hourglass(channels, circular))
+            self.add_module(f"classif{k + 1}", classifier(channels, circular))
+
+    def forward(self, cost: torch.Tensor) -> list[torch.Tensor]:
+        cost0 = self.dres0(cost)
+        del cost  # the concatenation volume is the largest tensor: let it go early in inference
+        cost0 = self.dres1(cost0) + cost0
+        out, pre1, post = cost0, None, None
+        scores: list[torch.Tensor] = []
+        for k in range(self.num_hourglasses):
+            hourglass: Hourglass = getattr(self, f"dres{k + 2}")
+            # PSMNet feeds the first hourglass's `pre` as `presqu` of every later one
+            out, pre, post = hourglass(out, pre1, post)
+            pre1 = pre if k == 0 else pre1
+            out = out + cost0
+            score = getattr(self, f"classif{k + 1}")(out)
+            # each classifier refines the previous score (PSMNet: cost2 = classif2(out2) + cost1)
+            scores.append(score if not scores else score + scores[-1])
+        return [s.squeeze(1) for s in scores]

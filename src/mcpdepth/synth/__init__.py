@@ -1,0 +1,1 @@
+"""Synthetic 360° rigs: procedural scenes, a vectorized ray caster, ground truth and dataset writers."""

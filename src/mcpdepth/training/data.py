@@ -1,0 +1,35 @@
+"""From a config's ``data`` section to a dataset of pair samples (:mod:`mcpdepth.datasets.base`)."""
+
+from __future__ import annotations
+
+from torch.utils.data import Dataset
+
+from ..errors import InputError
+from .config import DataConfig
+
+#: data.kind values and what they read
+KINDS = {"deep360": "Deep360 (Cassini pairs)", "3d60": "3D60 (ERP views)", "sd360": "360SD-Net MP3D/SF3D",
+         "native": "mcpdepth's own synthetic layout"}
+
+
+def make_pair_dataset(data: DataConfig, split: str) -> Dataset:
+    """The stage-1 dataset of ``data.kind`` for ``split`` (a split folder name, or a split file for 3D60)."""
+    if not data.root:
+        raise InputError("data.root is not set (the dataset folder)")
+    if data.kind == "deep360":
+        from ..datasets.deep360 import Deep360Pairs
+
+        return Deep360Pairs(data.root, split, data.projection, limit=data.limit)
+    if data.kind == "3d60":
+        from ..datasets.threed60 import ThreeD60Pairs
+
+        return ThreeD60Pairs(data.root, split or None, data.projection, limit=data.limit)
+    if data.kind == "sd360":
+        from ..datasets.sd360 import SD360Pairs
+
+        return SD360Pairs(data.root, split, data.projection, limit=data.limit)
+    if data.kind == "native":
+        from ..datasets.native import NativePairs
+
+        return NativePairs(data.root, split, data.projection, limit=data.limit)
+    raise InputError(f"unknown data.kind {data.kind!r} (known: {', '.join(KINDS)})")

@@ -1,0 +1,288 @@
+"""Stage 2: the fusion network, trained on stage-1 predictions cached on disk.
+
+The cache step (:func:`build_cache`) runs a stereo model (``model.stereo_weights``) or SGBM over every
+frame of a split, turns each pair's disparity into range, aligns it with the reference view
+(:func:`mcpdepth.fusion.splat_pair`: lift, move, z-buffered forward splat) and writes one ``.npz`` per
+frame: ``range`` and ``confidence`` ``(P, Hg, Wg)`` float32, ``panoramas`` ``(M, 3, Hg, Wg)`` uint8 (each
+camera's colors in the grid's orientation) and ``gt`` ``(Hg, Wg)`` float32 range (0 = unknown). Files
+are written atomically and existing ones are skipped, so an interrupted cache step resumes; under DDP
+each process caches its shard of the frames.
+
+The reference grid (:class:`FusionLayout`): Deep360 fuses in pair 12's Cassini image, where its depth
+maps live (as MODE and the paper do); ERP-view datasets (3D60, native) fuse in the reference camera's
+ERP. Validation resamples both prediction and truth to the reference camera's ERP (nearest) and uses
+:func:`mcpdepth.metrics.depth_metrics` on ``gt <= max_depth``, as the paper evaluates depth.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ..errors import InputError
+from ..geometry.base import Projection
+from ..geometry.cassini import Cassini
+from ..geometry.erp import ERP
+from ..geometry.remap import build_map, remap
+from ..io.images import read_npy, write_npz
+from ..metrics import depth_metrics, mean_metrics
+from ..rig import Camera, StereoPair
+from .config import TrainConfig
+from .data import make_pair_dataset
+from .ddp import DistContext, barrier, shard_indices
+
+
+@dataclass(frozen=True)
+class FusionLayout:
+    """Where a dataset's frames are fused: the pairs, the cameras, the reference and its grid."""
+
+    pairs: tuple[StereoPair, ...]
+    cameras: tuple[Camera, ...]
+    reference: Camera
+    grid: Projection
+    #: reference camera frame -> grid frame (None: identity)
+    rotation_to_grid: np.ndarray | None
+
+    @property
+    def periodic_axis(self) -> str:
+        return self.grid.periodic_axis
+
+    def erp(self) -> ERP:
+        """The reference camera's ERP of the grid's resolution (the paper evaluates depth there)."""
+        h = self.grid.height if isinstance(self.grid, ERP) else self.grid.height // 2
+        return ERP(h, 2 * h)
+
+    def to_erp(self, x: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+        """A grid map ``(..., Hg, Wg)`` (torch) or ``(Hg, Wg)`` (numpy) resampled nearest into :meth:`erp`."""
+        if isinstance(self.grid, ERP):
+            return x
+        return remap(x, build_map(self.grid, self.erp(), rotation=self.rotation_to_grid), mode="nearest")
+
+
+def layout_for(kind: str, sample: dict) -> FusionLayout:
+    """The layout of dataset ``kind`` (deep360 | 3d60 | native), sized from one of its pair samples."""
+    if kind == "deep360":
+        from ..datasets.frames import deep360_pairs
+        from ..fusion import pair_grid_rotation
+
+        pairs = tuple(deep360_pairs())
+        ref = pairs[0].left
+        h, w = sample["disp_cassini"].shape
+        cams = tuple({c.name: c for p in pairs for c in (p.left, p.right)}.values())
+        return FusionLayout(pairs, cams, ref, Cassini(h, w), pair_grid_rotation(pairs[0], ref))
+    if kind == "3d60":
+        from ..datasets.frames import threed60_pairs
+
+        pairs = tuple(threed60_pairs())
+    elif kind == "native":
+        from ..datasets.native import native_pairs
+
+        pairs = tuple(native_pairs(sample["rig"]))
+    else:
+        raise InputError(f"data.kind={kind!r} has no multi-pair fusion (use deep360, 3d60 or native)")
+    cams = tuple({c.name: c for p in pairs for c in (p.left, p.right)}.values())
+    ref = next(c for c in cams if c.name == pairs[0].left.name)
+    h = sample["disp_cassini"].shape[0] // 2
+    return FusionLayout(pairs, cams, ref, ERP(h, 2 * h), None)
+
+
+def _safe_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name)
+
+
+def _panorama_deep360(images: dict[str, np.ndarray], layout: FusionLayout) -> np.ndarray:
+    """Each camera's colors in the Cassini grid: from a pair image it appears in, turned into the grid frame."""
+    out = []
+    rg = layout.rotation_to_grid if layout.rotation_to_grid is not None else np.eye(3)
+    for cam in layout.cameras:
+        pair, side = next((p, s) for p in layout.pairs for s, c in (("left", p.left), ("right", p.right))
+                          if c.name == cam.name)
+        img = images[f"{pair.name}:{side}"]
+        src = Cassini(img.shape[0], img.shape[1])
+        # grid rays -> reference camera -> rig -> the pair frame of the image (its origin offset is ignored)
+        rot = np.asarray(pair.rotation).T @ np.asarray(layout.reference.rotation) @ rg.T
+        out.append(remap(img, build_map(src, layout.grid, rotation=rot)))
+    return np.stack(out).transpose(0, 3, 1, 2)
+
+
+class Matcher:
+    """Stage-1 predictions for the cache: a trained stereo network or SGBM; ``(disp, conf)`` ``(H, W)`` each."""
+
+    def __init__(self, cfg: TrainConfig, device: torch.device):
+        self.device, self.max_disp = device, cfg.model.max_disp
+        if cfg.model.matcher == "sgbm":
+            from ..matching import SGBMMatcher
+
+            self.sgbm, self.net = SGBMMatcher(), None
+        else:
+            if not cfg.model.stereo_weights:
+                raise InputError("model.stereo_weights is not set (the stage-1 weights, or model.matcher=sgbm)")
+            from ..stereo import load_model
+
+            self.sgbm, self.net = None, load_model(cfg.model.stereo_weights, device).eval()
+
+    @torch.no_grad()
+    def __call__(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        l, r = left[None].to(self.device), right[None].to(self.device)
+        disp, conf = self.net(l, r) if self.net is not None else self.sgbm.match(l, r, self.max_disp)
+        return disp[0].float(), conf[0].float()
+
+
+def _to_uint8(image: torch.Tensor) -> np.ndarray:
+    return (image.clamp(0, 1) * 255 + 0.5).to(torch.uint8).permute(1, 2, 0).cpu().numpy()
+
+
+def build_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_dir: str | Path) -> Path:
+    """Write the fusion inputs of every frame of ``split`` under ``cache_dir/split`` (skipping finished ones)."""
+    from ..fusion import panoramas_in_grid, splat_pair
+
+    pairs_ds = make_pair_dataset(_unlimited(cfg.data), split)
+    out = Path(cache_dir) / _safe_name(split or "all")
+    first = pairs_ds[0]
+    layout = layout_for(cfg.data.kind, first)
+    n_pairs = len(layout.pairs)
+    n_frames = len(pairs_ds) // n_pairs
+    if cfg.data.limit:
+        n_frames = min(n_frames, cfg.data.limit)
+    todo = [f for f in shard_indices(n_frames, ctx)
+            if not (out / f"{_frame_name(pairs_ds, f, n_pairs)}.npz").is_file()]
+    matcher = Matcher(cfg, ctx.device) if todo else None
+    from ..pairs import pair_projection
+
+    for f in todo:
+        ranges, confs, images = [], [], {}
+        for k, pair in enumerate(layout.pairs):
+            s = pairs_ds[f * n_pairs + k]
+            proj = pair_projection(s["disp"].shape[0], cfg.data.projection, width=s["disp"].shape[1])
+            disp, conf = matcher(s["left"], s["right"])
+            rng, c = splat_pair(disp.cpu(), conf.cpu(), pair, proj, layout.reference, layout.grid,
+                                layout.rotation_to_grid)
+            ranges.append(rng.numpy())
+            confs.append(c.numpy())
+            if cfg.data.kind == "deep360":
+                images[f"{pair.name}:left"] = _cassini_image(pairs_ds, f * n_pairs + k, "rgb1")
+                images[f"{pair.name}:right"] = _cassini_image(pairs_ds, f * n_pairs + k, "rgb2")
+        frame = pairs_ds.items[f * n_pairs][0]
+        if cfg.data.kind == "deep360":
+            pano = _panorama_deep360(images, layout)
+            gt = np.asarray(read_npy(frame.depth), np.float32) if frame.depth is not None else None
+        else:
+            pano = np.stack([_to_uint8(panoramas_in_grid(_erp_image(frame, cam), cam, layout.reference, layout.grid,
+                                                         layout.rotation_to_grid)).transpose(2, 0, 1)
+                             for cam in layout.cameras])
+            gt = pairs_ds.read_range(frame.ranges[layout.reference.name], layout.reference.name) \
+                if layout.reference.name in frame.ranges else None
+        if gt is None:
+            raise InputError("fusion needs the reference camera's ground-truth depth", str(frame.name))
+        write_npz(out / f"{_frame_name(pairs_ds, f, n_pairs)}.npz", range=np.stack(ranges).astype(np.float32),
+                  confidence=np.stack(confs).astype(np.float32), panoramas=pano.astype(np.uint8),
+                  gt=np.where(np.isfinite(gt) & (gt > 0), gt, 0).astype(np.float32))
+    barrier(ctx)
+    return out
+
+
+def _unlimited(data):
+    from dataclasses import replace
+
+    return replace(data, limit=0)
+
+
+def _frame_name(pairs_ds, f: int, n_pairs: int) -> str:
+    return _safe_name(pairs_ds.items[f * n_pairs][0].name)
+
+
+def _cassini_image(pairs_ds, index: int, side: str) -> np.ndarray:
+    from ..datasets.base import read_rgb
+
+    frame, code = pairs_ds.items[index]
+    return read_rgb(frame.pairs[code][0 if side == "rgb1" else 1])
+
+
+def _erp_image(frame, cam: Camera) -> torch.Tensor:
+    from ..datasets.base import image_tensor, read_rgb
+
+    return image_tensor(read_rgb(frame.images[cam.name]))
+
+
+class FusionCache(Dataset):
+    """The cached fusion inputs of one split: items ``{range, confidence, panoramas, gt, name}`` as tensors."""
+
+    def __init__(self, folder: str | Path):
+        self.files = sorted(Path(folder).glob("*.npz"))
+        if not self.files:
+            raise InputError("no cached fusion inputs", str(folder))
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, index: int) -> dict:
+        path = self.files[index]
+        with np.load(path, allow_pickle=False) as z:
+            return {"range": torch.from_numpy(z["range"]), "confidence": torch.from_numpy(z["confidence"]),
+                    "panoramas": torch.from_numpy(z["panoramas"]).flatten(0, 1).float() / 255.0,
+                    "gt": torch.from_numpy(z["gt"]), "name": path.stem}
+
+
+class FusionTask:
+    """The :class:`~mcpdepth.training.loop.Task` of stage 2 (SILog loss, per sample, averaged over the batch)."""
+
+    def __init__(self, cfg: TrainConfig, ctx: DistContext):
+        self.cfg, self.ctx = cfg, ctx
+        self.cache = Path(cfg.model.cache_dir or Path(cfg.run.out) / "cache")
+        self._layout: FusionLayout | None = None
+
+    def layout(self) -> FusionLayout:
+        if self._layout is None:
+            self._layout = layout_for(self.cfg.data.kind, make_pair_dataset(_unlimited(self.cfg.data),
+                                                                            self.cfg.data.train_split)[0])
+        return self._layout
+
+    def build_model(self) -> torch.nn.Module:
+        from ..fusion import FusionNet
+
+        lay = self.layout()
+        return FusionNet(len(lay.pairs), len(lay.cameras), self.cfg.model.max_depth, periodic_axis=lay.periodic_axis)
+
+    def train_dataset(self) -> Dataset:
+        return FusionCache(build_cache(self.cfg, self.cfg.data.train_split, self.ctx, self.cache))
+
+    def val_dataset(self) -> Dataset | None:
+        if not self.cfg.data.val_split:
+            return None
+        return FusionCache(build_cache(self.cfg, self.cfg.data.val_split, self.ctx, self.cache))
+
+    def augment(self, sample: dict, generator: torch.Generator) -> dict:
+        return sample
+
+    def loss_terms(self, model: torch.nn.Module, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        from ..fusion import silog_loss
+
+        pred = model(batch["range"], batch["confidence"], batch["panoramas"]).float()
+        gt = batch["gt"]
+        mask = gt <= self.cfg.model.max_depth
+        total = sum(silog_loss(pred[i], gt[i], mask[i]) for i in range(pred.shape[0]))
+        return total, torch.tensor(float(pred.shape[0]), device=pred.device)
+
+    @torch.no_grad()
+    def validate(self, model: torch.nn.Module, dataset: Dataset, device: torch.device) -> dict[str, float]:
+        was = model.training
+        model.eval()
+        lay = self.layout()
+        rows = []
+        for i in range(len(dataset)):
+            s = dataset[i]
+            pred = model(s["range"][None].to(device), s["confidence"][None].to(device), s["panoramas"][None].to(device))
+            p, t = lay.to_erp(pred[0].float().cpu()), lay.to_erp(s["gt"])
+            rows.append(depth_metrics(p, t, max_depth=self.cfg.model.max_depth))
+        model.train(was)
+        return {k: v for k, v in mean_metrics(rows).items() if k != "n"}
+
+    def export(self, model: torch.nn.Module, out: Path) -> Path | None:
+        from ..fusion import save_fusion_net
+
+        return save_fusion_net(model, Path(out) / "fusion.safetensors")

@@ -1,0 +1,146 @@
+"""Stage 1: the stereo network on cylindrical pairs (the paper's training recipe).
+
+Loss: ``sum_k w_k smooth_l1(d_k, gt)`` over the three hourglass outputs (``w = 0.5, 0.7, 1.0``) on the
+pixels with valid disparity ``0 < gt < max_disp``; the loop normalizes by the valid-pixel count of
+the global batch. Validation follows the paper: the predicted cylindrical disparity is taken into the
+Cassini domain of the same pair frame and compared with the Cassini ground truth on the central
+columns the cylinder covers (FoV ``2 atan(W / 2R)``, ≈115° for W = H/2), with
+:func:`mcpdepth.metrics.disparity_metrics` averaged over the images.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch.utils.data import Dataset
+
+from ..datasets.base import cassini_of, target_projection
+from ..errors import InputError
+from ..geometry.cylindrical import Cylindrical
+from ..geometry.stereo import cylindrical_to_cassini_disparity
+from ..metrics import disparity_metrics, mean_metrics
+from .config import TrainConfig
+from .data import make_pair_dataset
+
+
+def central_columns(cas_width: int, cyl: Cylindrical) -> torch.Tensor:
+    """``(W_cas,)`` bool: the Cassini columns whose direction the cylinder ``cyl`` covers."""
+    cas = cassini_of(cyl.height, cas_width)
+    phi = cas.column_to_phi(torch.arange(cas_width, dtype=torch.float64))
+    return phi.abs() <= math.atan(cyl.width / 2 / cyl.radius)
+
+
+def to_cassini(disp: torch.Tensor, projection: str, cas_width: int) -> torch.Tensor:
+    """Pair disparity ``(B, H, W)`` -> the Cassini domain ``(B, H, W_cas)`` (identity for Cassini pairs)."""
+    if projection == "cassini":
+        return disp
+    cyl = target_projection("cylindrical", disp.shape[-2], disp.shape[-1])
+    return cylindrical_to_cassini_disparity(disp, cyl, cassini_of(disp.shape[-2], cas_width))
+
+
+def stereo_loss_terms(outputs: list[torch.Tensor] | tuple[torch.Tensor, ...], gt: torch.Tensor, max_disp: float,
+                      weights: list[float]) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(sum_k w_k sum smooth_l1(outputs[k], gt), n_valid)`` on ``0 < gt < max_disp``; outputs ``(B, H, W)`` each."""
+    if len(outputs) != len(weights):
+        raise ValueError(f"{len(outputs)} outputs but {len(weights)} loss weights")
+    mask = torch.isfinite(gt) & (gt > 0) & (gt < max_disp)
+    target = torch.where(mask, gt, torch.zeros_like(gt))
+    total = sum(w * F.smooth_l1_loss(o.float()[mask], target[mask], reduction="sum") for w, o in zip(weights, outputs))
+    return total, mask.sum()
+
+
+class StereoTask:
+    """The :class:`~mcpdepth.training.loop.Task` of stage 1."""
+
+    def __init__(self, cfg: TrainConfig):
+        self.cfg = cfg
+
+    def build_model(self) -> torch.nn.Module:
+        from ..stereo import create_model
+
+        try:
+            model = create_model(self.cfg.model.name, max_disparity=self.cfg.model.max_disp)
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(f"model.name={self.cfg.model.name!r}: {e}") from None
+        if self.cfg.model.pretrained:
+            load_pretrained(model, self.cfg.model.pretrained)
+        return model
+
+    def train_dataset(self) -> Dataset:
+        return make_pair_dataset(self.cfg.data, self.cfg.data.train_split)
+
+    def val_dataset(self) -> Dataset | None:
+        return make_pair_dataset(self.cfg.data, self.cfg.data.val_split) if self.cfg.data.val_split else None
+
+    def augment(self, sample: dict, generator: torch.Generator) -> dict:
+        """A random roll along the ring (a rotation of the pair frame about its baseline), when enabled."""
+        if not self.cfg.data.ring_shift:
+            return sample
+        k = int(torch.randint(0, sample["disp"].shape[0], (1,), generator=generator))
+        out = dict(sample)
+        for key in ("left", "right"):
+            out[key] = torch.roll(sample[key], k, dims=-2)
+        for key in ("disp", "disp_cassini"):
+            out[key] = torch.roll(sample[key], k, dims=0)
+        return out
+
+    def loss_terms(self, model: torch.nn.Module, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        outputs = model(batch["left"], batch["right"])
+        if isinstance(outputs, torch.Tensor):
+            outputs = [outputs]
+        weights = self.cfg.optim.loss_weights[-len(outputs):]
+        return stereo_loss_terms(outputs, batch["disp"], self.cfg.model.max_disp, weights)
+
+    @torch.no_grad()
+    def validate(self, model: torch.nn.Module, dataset: Dataset, device: torch.device) -> dict[str, float]:
+        return validate_stereo(model, dataset, device, self.cfg.data.projection, self.cfg.model.max_disp)
+
+    def export(self, model: torch.nn.Module, out: Path) -> Path | None:
+        from ..stereo import save_model
+
+        path = Path(out) / "stereo.safetensors"
+        save_model(model, path)
+        return path
+
+
+@torch.no_grad()
+def validate_stereo(model: torch.nn.Module, dataset: Dataset, device: torch.device, projection: str,
+                    max_disp: float, limit: int = 0) -> dict[str, float]:
+    """The paper's disparity metrics (Cassini domain, central columns), averaged over the items of ``dataset``."""
+    was_training = model.training
+    model.eval()
+    rows = []
+    n = len(dataset) if not limit else min(limit, len(dataset))
+    for i in range(n):
+        s = dataset[i]
+        out = model(s["left"][None].to(device), s["right"][None].to(device))
+        disp = out[0] if isinstance(out, (tuple, list)) else out
+        gt = s["disp_cassini"].to(device)
+        pred = to_cassini(disp.float(), projection, gt.shape[-1])[0]
+        mask = None
+        if projection == "cylindrical":
+            cyl = target_projection("cylindrical", disp.shape[-2], disp.shape[-1])
+            mask = central_columns(gt.shape[-1], cyl).to(device)[None, :].expand_as(gt)
+        rows.append(disparity_metrics(pred, gt, max_disparity=max_disp, mask=mask))
+    model.train(was_training)
+    return {k: v for k, v in mean_metrics(rows).items() if k != "n"}
+
+
+def load_pretrained(model: torch.nn.Module, path: str | Path) -> None:
+    """Initialize from a PSMNet checkpoint (``.tar``/``.pth``, read with ``weights_only=True``) or our safetensors."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("pretrained weights not found", str(path))
+    if path.suffix == ".safetensors":
+        from .checkpoint import load_model_state
+
+        missing, unexpected = model.load_state_dict(load_model_state(path), strict=False)
+        if not set(model.state_dict()) - set(missing):
+            raise InputError("no tensor of the file matches the model", str(path))
+        return
+    from ..stereo import load_reference_checkpoint
+
+    load_reference_checkpoint(model, path)

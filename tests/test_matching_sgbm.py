@@ -1,0 +1,157 @@
+"""SGBM matcher: analytic shifts, sub-pixel refinement, ring seam, confidence behaviour, torch interface."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from mcpdepth.matching import Matcher, SGBMConfig, SGBMMatcher, disparity_search_range
+from mcpdepth.matching.sgbm import lr_discrepancy, refine_subpixel, texture_strength
+
+H, W, MARGIN = 192, 160, 40
+
+
+def _texture(seed: int, h: int, w: int, sigma: float = 1.5) -> np.ndarray:
+    """Smooth noise, periodic along the rows (the ring), gray levels 10..245."""
+    noise = np.random.default_rng(seed).uniform(0, 255, (h, w)).astype(np.float32)
+    t = cv2.GaussianBlur(np.concatenate([noise] * 3), (0, 0), sigma)[h:2 * h]
+    return cv2.normalize(t, None, 10, 245, cv2.NORM_MINMAX)
+
+
+def _pair(disparity: np.ndarray, seed: int = 0, sigma: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+    """Right = texture, left(u) = right(u - d(u)), float32 gray; the texture extends MARGIN px to the left."""
+    h, w = disparity.shape
+    tex = _texture(seed, h, w + MARGIN, sigma)
+    right = tex[:, MARGIN:].copy()
+    cols = np.arange(w, dtype=np.float32)[None]
+    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)).copy()
+    left = cv2.remap(tex, (cols + MARGIN - disparity).astype(np.float32), rows, cv2.INTER_CUBIC)
+    return left, right
+
+
+def _u8(x: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(x), 0, 255).astype(np.uint8)
+
+
+def _smooth_disparity() -> np.ndarray:
+    rows = np.arange(H)[:, None]
+    cols = np.arange(W)[None]
+    return (9.3 + 1.5 * np.sin(rows * 2 * math.pi / H) + 0.01 * cols + 0 * rows).astype(np.float32)
+
+
+def test_search_range_is_rounded_up_to_16():
+    r = 1024 / (2 * math.pi)
+    assert disparity_search_range(0.26, r, 0.3) == 144  # 163.0 * 0.26 / 0.3 = 141.2
+    assert disparity_search_range(1.0, r, 0.3) == 544
+    assert disparity_search_range(0.001, r, 0.3) == 16
+    with pytest.raises(ValueError):
+        disparity_search_range(0.0, r)
+
+
+def test_protocol():
+    assert isinstance(SGBMMatcher(), Matcher)
+
+
+def test_recovers_smooth_disparity_with_subpixel_accuracy():
+    d_true = _smooth_disparity()
+    left, right = _pair(d_true)
+    refined, _ = SGBMMatcher().match_numpy(_u8(left), _u8(right), 32)
+    raw, _ = SGBMMatcher(SGBMConfig(refine_iterations=0)).match_numpy(_u8(left), _u8(right), 32)
+    ok = (refined > 0) & (np.arange(W)[None] >= MARGIN)
+    assert ok.mean() > 0.6
+    err = refined[ok] - d_true[ok]
+    err_raw = raw[ok] - d_true[ok]
+    assert np.abs(err).mean() < 0.09
+    # SGBM's 1/16 px disparities are pulled toward integers; the refinement removes most of that bias
+    assert np.abs(err).mean() < 0.75 * np.abs(err_raw).mean()
+    assert abs(err.mean()) < 0.02
+
+
+def test_refine_subpixel_from_rounded_start():
+    d_true = np.full((64, 96), 6.37, np.float32)
+    left, right = _pair(d_true, seed=3, sigma=2.0)
+    start = np.full_like(d_true, 6.0)
+    refined, residual = refine_subpixel(left, right, start, window=7, iterations=4)
+    inner = refined[8:-8, 16:-8]
+    assert np.abs(inner - 6.37).mean() < 0.03
+    assert np.nanmean(residual[8:-8, 16:-8]) < 2.0
+    none = refine_subpixel(left, right, np.full_like(d_true, np.nan), 7, 2)[0]
+    assert np.isnan(none).all()
+
+
+def test_lr_discrepancy_analytic():
+    dl = np.full((4, 20), 5.0, np.float32)
+    assert np.allclose(lr_discrepancy(dl, np.full((4, 20), 5.0, np.float32))[:, 5:], 0)
+    assert np.allclose(lr_discrepancy(dl, np.full((4, 20), 7.0, np.float32))[:, 5:], 2)
+    e = lr_discrepancy(dl, dl)
+    assert np.isnan(e[:, :5]).all()  # u - d falls off the right image
+    dl[0, 10] = np.nan
+    assert np.isnan(lr_discrepancy(dl, dl)[0, 10])
+
+
+def test_ring_seam_matches_like_the_middle():
+    """The ring is circular: rolling both images by half a turn rolls the result.
+
+    Without the circular pad the rows at the seam (and those rolled there) come out differently.
+    """
+    d_true = _smooth_disparity()
+    left, right = _pair(d_true, seed=5)
+
+    def rolled_difference(config):
+        m = SGBMMatcher(config)
+        d0, _ = m.match_numpy(_u8(left), _u8(right), 32)
+        d1, _ = m.match_numpy(_u8(np.roll(left, H // 2, 0)), _u8(np.roll(right, H // 2, 0)), 32)
+        d1 = np.roll(d1, -H // 2, 0)
+        both = (d0 > 0) & (d1 > 0)
+        rows = np.r_[0:3, H // 2 - 3:H // 2 + 3, H - 3:H]
+        return d0, np.abs(d0 - d1)[rows][both[rows]].mean()
+
+    d0, diff = rolled_difference(SGBMConfig())
+    _, diff_unpadded = rolled_difference(SGBMConfig(ring_pad=0))
+    assert diff < 0.005
+    assert diff_unpadded > 5 * diff + 0.01
+    ok = d0 > 0
+    seam_err = np.abs(d0 - d_true)[np.r_[0:3, H - 3:H]][ok[np.r_[0:3, H - 3:H]]].mean()
+    assert seam_err < 1.5 * np.abs(d0 - d_true)[ok].mean()
+
+
+def test_confidence_low_on_flat_and_occluded_high_on_texture():
+    d_true = np.full((H, W), 8.0, np.float32)
+    left, right = _pair(d_true, seed=7)
+    left[:, 100:140] = 128.0  # flat band, identical in both images -> ambiguous
+    right[:, 92:132] = 128.0
+    d, c = SGBMMatcher().match_numpy(_u8(left), _u8(right), 32)
+    assert c.dtype == np.float32 and c.min() >= 0 and c.max() <= 1
+    assert np.all(c[d == 0] == 0)
+    textured = c[:, MARGIN:90]
+    flat = c[:, 110:130]
+    assert np.median(textured) > 0.7
+    assert np.median(flat) < 0.2
+    # left columns whose match lies off the right image have no estimate at all
+    assert (d[:, :6] == 0).all()
+
+
+def test_torch_interface_shapes_and_device():
+    d_true = _smooth_disparity()
+    left, right = _pair(d_true)
+    to_t = lambda g: torch.from_numpy(np.repeat(_u8(g)[None, None], 3, 1).astype(np.float32) / 255.0)
+    lt, rt = torch.cat([to_t(left)] * 2), torch.cat([to_t(right)] * 2)
+    disp, conf = SGBMMatcher().match(lt, rt, max_disparity=20.0)
+    assert disp.shape == conf.shape == (2, H, W)
+    assert disp.dtype == conf.dtype == torch.float32 and disp.device == lt.device
+    assert torch.equal(disp[0], disp[1])
+    ok = disp[0].numpy() > 0
+    assert np.abs(disp[0].numpy() - d_true)[ok].mean() < 0.1
+    with pytest.raises(ValueError):
+        SGBMMatcher().match(lt, rt[:, :, :-1], 20.0)
+
+
+def test_texture_strength_is_zero_on_flat_and_grows_with_contrast():
+    flat = np.full((20, 20), 100, np.float32)
+    ramp = np.tile(np.arange(20, dtype=np.float32) * 3, (20, 1))
+    assert np.allclose(texture_strength(flat, 5), 0)
+    assert np.allclose(texture_strength(ramp, 5)[5:-5, 5:-5], 3.0, atol=1e-4)  # 3 gray levels per px
