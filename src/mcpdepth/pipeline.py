@@ -47,6 +47,8 @@ class PipelineConfig:
     max_margin: cap on the matching margin (columns on each side), as a fraction of the pair width.
     fusion: ``"classical"`` (confidence-weighted, no weights) or ``"net"`` (needs a fusion model).
     max_footprint: splat footprint cap (grid pixels), see :mod:`mcpdepth.fusion.splat`.
+    min_confidence: matches below this confidence are dropped before splatting; the z-buffer keeps the
+        nearest surface, so an unreliable near match would otherwise hide a reliable far one.
     """
 
     height: int | None = None
@@ -55,6 +57,7 @@ class PipelineConfig:
     max_margin: float = 0.5
     fusion: Literal["classical", "net"] = "classical"
     max_footprint: int = 8
+    min_confidence: float = 0.05
 
 
 @dataclass
@@ -208,6 +211,8 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     for pair in tqdm(rig.pairs(), desc="pairs", unit="pair", disable=not progress, leave=False):
         proj, lp, rp, disp, conf = match_pair(matcher, images[pair.left.name], images[pair.right.name], pair,
                                               pair_h, config.min_depth, config.max_margin, device)
+        disp = np.where(conf >= config.min_confidence, disp, 0.0).astype(np.float32)
+        conf = np.where(disp > 0, conf, 0.0).astype(np.float32)
         d_t = torch.from_numpy(disp).to(device)
         c_t = torch.from_numpy(conf).to(device)
         rng, rc = splat_pair(d_t, c_t, pair, proj, ref, grid, max_footprint=config.max_footprint)
@@ -215,12 +220,12 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     ranges = torch.from_numpy(np.stack([r.range for r in results]))[None].to(device)
     confs = torch.from_numpy(np.stack([r.range_confidence for r in results]))[None].to(device)
     ref_img = _reference_image(images, rig, grid)
+    depth, conf = fuse_classical(ranges, confs)
     if config.fusion == "net":
         if fusion_model is None:
             raise InputError("fusion 'net' needs fusion weights (none given or shipped); use --fusion classical")
-        depth, conf = _fuse_net(fusion_model, ranges, confs, images, rig, grid, device)
-    else:
-        depth, conf = fuse_classical(ranges, confs)
+        # the network gives range only; the classical agreement stays the confidence, where any pair saw
+        depth = torch.where(conf > 0, _fuse_net(fusion_model, ranges, confs, images, rig, grid, device), 0.0)
     depth = depth[0].float().cpu().numpy()
     conf = conf[0].float().cpu().numpy()
     depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
@@ -229,7 +234,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
 
 
 def _fuse_net(model: torch.nn.Module, ranges: torch.Tensor, confs: torch.Tensor, images: Mapping[str, np.ndarray],
-              rig: Rig, grid: ERP, device) -> tuple[torch.Tensor, torch.Tensor]:
+              rig: Rig, grid: ERP, device) -> torch.Tensor:
     from .fusion.splat import panoramas_in_grid
 
     ref = rig.reference_camera

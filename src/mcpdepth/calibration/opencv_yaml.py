@@ -37,7 +37,7 @@ class _Reader:
             raise InputError("calibration file not found", str(path))
         try:
             self.fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        except cv2.error as e:
+        except (cv2.error, SystemError) as e:  # OpenCV's Python binding reports some parse errors as SystemError
             msg = str(e).strip().splitlines()[-1] if str(e).strip() else "parse error"
             raise InputError(f"not an OpenCV calibration file ({msg[:120]})", str(path)) from None
         if not self.fs.isOpened():

@@ -29,10 +29,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def add_backend_arguments(p: argparse.ArgumentParser, default_matcher: str = "sgbm") -> None:
+def add_backend_arguments(p: argparse.ArgumentParser, matchers=("sgbm", "net", "onnx"), default_matcher: str = "sgbm") -> None:
     """The options shared by predict and demo that choose and place the stage-1 and stage-2 backends."""
-    p.add_argument("--matcher", choices=["sgbm", "net", "onnx"], default=default_matcher,
-                   help=f"stage 1: classical SGBM (no weights), the stereo network, or its ONNX export (default {default_matcher})")
+    p.add_argument("--matcher", choices=list(matchers), default=default_matcher,
+                   help="stage 1: classical SGBM (no weights), the stereo network, or its ONNX export"
+                        f"{' (auto: shipped weights if any, else SGBM)' if 'auto' in matchers else ''}; default {default_matcher}")
     p.add_argument("--weights", type=Path, default=None, help="network weights (.safetensors) or .onnx file")
     p.add_argument("--fusion", choices=["classical", "net"], default="classical", help="stage 2 (default classical)")
     p.add_argument("--fusion-weights", type=Path, default=None, help="fusion network weights (.safetensors)")

@@ -47,13 +47,8 @@ def read_range(path: str | Path, camera: str = "") -> np.ndarray:
 
 
 class NativePairs(ErpRigPairs):
-    """Stage-1 items of the native layout (see :class:`~.base.ErpRigPairs`); ``self.rig`` is the rig."""
+    """Stage-1 items of the native layout (see :class:`~.base.ErpRigPairs`); ``self.rig`` is the first frame's rig."""
 
     def __init__(self, root: str | Path, split: str = "", projection: str = "cylindrical", limit: int = 0):
         frames, self.rig = scan_frames(root, split)
         super().__init__(frames, native_pairs(self.rig), read_range, projection, limit)
-
-    def __getitem__(self, index: int) -> dict:
-        sample = super().__getitem__(index)
-        sample["rig"] = self.rig
-        return sample

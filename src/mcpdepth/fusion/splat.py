@@ -116,34 +116,38 @@ def _grid_geometry(grid: Projection) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return tuple(out)
 
 
-def _same_surface(rng: torch.Tensor, valid: torch.Tensor, dim: int, periodic: bool,
-                  edge_tolerance: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Masks: the next (+1) and previous (-1) pixel along ``dim`` exist and lie on the same surface."""
-    out = []
-    for shift in (-1, 1):  # roll by -1 brings pixel j+1 to j
-        r_n, ok_n = torch.roll(rng, shift, dims=dim), torch.roll(valid, shift, dims=dim)
-        if not periodic:  # the roll brought in the far edge: no neighbour there
-            ok_n.select(dim, -1 if shift == -1 else 0).fill_(False)
-        out.append(ok_n & valid & ((r_n - rng).abs() <= edge_tolerance * rng))
-    return out[0], out[1]
+def _local_geometry(u: torch.Tensor, v: torch.Tensor, pts: torch.Tensor, rng: torch.Tensor, valid: torch.Tensor,
+                    periodic: dict[int, bool], period: tuple[int | None, int | None], edge_tolerance: float):
+    """Per source pixel: grid-pixel steps to its same-surface neighbours and the surface tangents.
 
-
-def _step(x: torch.Tensor, nxt: torch.Tensor, prv: torch.Tensor, dim: int, period: int | None) -> torch.Tensor:
-    """Largest |step| of ``x`` to a same-surface neighbour along ``dim`` (0 where there is none)."""
-    steps = []
-    for shift, ok in ((-1, nxt), (1, prv)):
-        d = torch.roll(x, shift, dims=dim) - x
-        d = _wrap(d, period) if period is not None else d
-        steps.append(torch.where(ok, d.abs(), torch.zeros_like(d)))
-    return torch.maximum(steps[0], steps[1])
-
-
-def _tangent(points: torch.Tensor, nxt: torch.Tensor, prv: torch.Tensor, dim: int) -> torch.Tensor:
-    """Surface tangent ``(B, H, W, 3)`` along source axis ``dim`` from same-surface neighbours (0 if none)."""
-    p_n, p_p = torch.roll(points, -1, dims=dim), torch.roll(points, 1, dims=dim)
-    both = (nxt & prv)[..., None]
-    t = torch.where(both, p_n - p_p, torch.where(nxt[..., None], p_n - points, points - p_p))
-    return torch.where((nxt | prv)[..., None], t, torch.zeros_like(t))
+    For source columns (dim 3) and rows (dim 2) of planar ``(B, C, H, W)`` stacks, a neighbour counts when
+    it exists (the far edge of a non-periodic axis has none) and its range is within ``edge_tolerance``
+    (relative): differences across a depth edge are dropped. Returns ``steps`` ``{dim: (B, 2, H, W)}``
+    (largest |du|, |dv| to such a neighbour, 0 if none) and ``tangents`` ``{dim: (B, 3, H, W)}`` (central
+    difference of the 3D points, one-sided at edges, 0 if none).
+    """
+    f = torch.cat([u[:, None], v[:, None], pts, rng[:, None]], 1)  # (B, 6, H, W)
+    ok = valid[:, None]
+    steps, tangents = {}, {}
+    for dim in (3, 2):
+        nxt, prv = torch.roll(f, -1, dims=dim), torch.roll(f, 1, dims=dim)  # pixels j+1 and j-1 at j
+        ok_n, ok_p = torch.roll(ok, -1, dims=dim), torch.roll(ok, 1, dims=dim)
+        if not periodic[dim]:  # the roll brought in the far edge: no neighbour there
+            ok_n.select(dim, -1).fill_(False)
+            ok_p.select(dim, 0).fill_(False)
+        tol = edge_tolerance * f[:, 5:]
+        same_n = ok & ok_n & ((nxt[:, 5:] - f[:, 5:]).abs() <= tol)
+        same_p = ok & ok_p & ((f[:, 5:] - prv[:, 5:]).abs() <= tol)
+        d_n, d_p = nxt[:, :2] - f[:, :2], f[:, :2] - prv[:, :2]
+        for i, per in enumerate(period):
+            if per is not None:
+                d_n[:, i] = _wrap(d_n[:, i], per)
+                d_p[:, i] = _wrap(d_p[:, i], per)
+        zero = torch.zeros((), dtype=f.dtype, device=f.device)
+        steps[dim] = torch.maximum(torch.where(same_n, d_n.abs(), zero), torch.where(same_p, d_p.abs(), zero))
+        t_n, t_p = nxt[:, 2:5] - f[:, 2:5], f[:, 2:5] - prv[:, 2:5]
+        tangents[dim] = torch.where(same_n & same_p, t_n + t_p, torch.where(same_n, t_n, torch.where(same_p, t_p, zero)))
+    return steps, tangents
 
 
 def splat_points(points: torch.Tensor, confidence: torch.Tensor, grid: Projection, source_periodic_axis=None,
@@ -171,76 +175,79 @@ def splat_points(points: torch.Tensor, confidence: torch.Tensor, grid: Projectio
         raise ValueError(f"max_footprint must be >= 1, got {max_footprint}")
     b, hg, wg = points.shape[0], grid.height, grid.width
     dev, dt = points.device, points.dtype
-    rng = torch.linalg.vector_norm(points, dim=-1)
+    # planar (B, 3, H, W) layout: per-component ops on contiguous planes are much faster than on (..., 3)
+    pts = points.permute(0, 3, 1, 2).contiguous()
+    rng = torch.sqrt((pts * pts).sum(1))
     valid = torch.isfinite(rng) & (rng > 0)
-    safe = torch.where(valid, rng, torch.ones_like(rng))
-    pts = torch.where(valid[..., None], points, torch.zeros_like(points))
-    rays = torch.where(valid[..., None], pts / safe[..., None], torch.tensor([0.0, 0.0, 1.0], dtype=dt, device=dev))
-    u, v, ok = grid.ray_to_pixel(rays)
+    pts = torch.where(valid[:, None], pts, torch.zeros_like(pts))
+    rays = pts / torch.where(valid, rng, torch.ones_like(rng))[:, None]
+    rays[:, 2].masked_fill_(~valid, 1.0)  # any unit ray: the pixel is dropped below
+    u, v, ok = grid.ray_to_pixel(rays.permute(0, 2, 3, 1))
     valid &= ok
     rng = torch.where(valid, rng, torch.zeros_like(rng))
 
     pu = wg if grid.periodic_axis == "u" else None
     pv = hg if grid.periodic_axis == "v" else None
-    per = {2: source_periodic_axis == "u", 1: source_periodic_axis == "v"}  # source columns, rows
-    nb = {d: _same_surface(rng, valid, d, per[d], edge_tolerance) for d in (2, 1)}
+    periodic = {3: source_periodic_axis == "u", 2: source_periodic_axis == "v"}  # source columns, rows
+    steps, tangents = _local_geometry(u, v, pts, rng, valid, periodic, (pu, pv), edge_tolerance)
     # footprint half-size in grid pixels: half the finite-difference Jacobian's row sums
-    hu = 0.5 * (_step(u, *nb[2], 2, pu) + _step(u, *nb[1], 1, pu))
-    hv = 0.5 * (_step(v, *nb[2], 2, pv) + _step(v, *nb[1], 1, pv))
-    normal = torch.linalg.cross(_tangent(pts, *nb[2], 2), _tangent(pts, *nb[1], 1), dim=-1)
+    half_uv = 0.5 * (steps[3] + steps[2])
+    hu, hv = half_uv[:, 0], half_uv[:, 1]
+    (ax, ay, az), (bx, by, bz) = tangents[3].unbind(1), tangents[2].unbind(1)
+    normal = torch.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], 1)  # (B, 3, H, W)
+    n_hat = normal / torch.sqrt((normal * normal).sum(1, keepdim=True)).clamp_min(torch.finfo(dt).tiny)
 
-    sel = valid.reshape(-1)
-    batch = torch.arange(b, device=dev).repeat_interleave(points.shape[1] * points.shape[2])[sel]
-    u, v, hu, hv = (x.reshape(-1)[sel] for x in (u, v, hu, hv))
-    p_src, n_src = pts.reshape(-1, 3)[sel], normal.reshape(-1, 3)[sel]
-    r_src, c_src = rng.reshape(-1)[sel], confidence.reshape(-1)[sel].to(dt)
+    # per source pixel: footprint box, and the tangent plane as (unit normal, normal . point)
     g_rays, g_su, g_sv = (torch.as_tensor(a, dtype=dt, device=dev) for a in _grid_geometry(grid))
     iu = torch.remainder(torch.round(u), wg).long() if pu else torch.round(u).long().clamp(0, wg - 1)
     iv = torch.remainder(torch.round(v), hg).long() if pv else torch.round(v).long().clamp(0, hg - 1)
     half = (max_footprint - 1) / 2 + 0.5
     hu = torch.minimum(hu, half / g_su[iv, iu])
     hv = torch.minimum(hv, half / g_sv[iv, iu])
-
     # grid pixel centers k with |k - u| <= hu; a footprint that holds no center takes the nearest pixel
     u0, u1 = torch.ceil(u - hu), torch.floor(u + hu)
     v0, v1 = torch.ceil(v - hv), torch.floor(v + hv)
     empty_u, empty_v = u1 < u0, v1 < v0
-    u0 = torch.where(empty_u, torch.round(u), u0).long()
-    v0 = torch.where(empty_v, torch.round(v), v0).long()
-    nu = torch.where(empty_u, torch.ones_like(u0), u1.long() - u0 + 1)
-    nv = torch.where(empty_v, torch.ones_like(v0), v1.long() - v0 + 1)
+    u0 = torch.where(empty_u, torch.round(u), u0)
+    v0 = torch.where(empty_v, torch.round(v), v0)
+    nu = torch.where(empty_u, torch.ones_like(u0), u1 - u0 + 1)
+    nv = torch.where(empty_v, torch.ones_like(v0), v1 - v0 + 1)
     if pu:  # a footprint never wraps onto itself
         nu = nu.clamp(max=wg)
     if pv:
         nv = nv.clamp(max=hg)
-    counts = nu * nv
+    plane = torch.cat([n_hat, (n_hat * pts).sum(1, keepdim=True), rng[:, None], confidence[:, None].to(dt),
+                       u0[:, None], v0[:, None]], 1).permute(0, 2, 3, 1).reshape(-1, 8)
+    nu_l = nu.long().reshape(-1)
+    counts = torch.where(valid.reshape(-1), nu_l * nv.long().reshape(-1), torch.zeros_like(nu_l))
+
+    # candidates: one per (source pixel, grid pixel of its footprint)
     src = torch.repeat_interleave(torch.arange(counts.numel(), device=dev), counts)
     k = torch.arange(src.numel(), device=dev) - (torch.cumsum(counts, 0) - counts)[src]
-    tu = u0[src] + k % nu[src]
-    tv = v0[src] + torch.div(k, nu[src], rounding_mode="floor")
+    p = plane.index_select(0, src)
+    n_c = nu_l.index_select(0, src)
+    tu = p[:, 6].long() + k % n_c
+    tv = p[:, 7].long() + torch.div(k, n_c, rounding_mode="floor")
     tu = torch.remainder(tu, wg) if pu else tu
     tv = torch.remainder(tv, hg) if pv else tv
     inside = (tu >= 0) & (tu < wg) & (tv >= 0) & (tv < hg)
-    src, tu, tv = src[inside], tu[inside], tv[inside]
-
-    # range along the target pixel's ray to the source point's tangent plane, where that is well posed
-    ray_t = g_rays[tv, tu]
-    n_s = n_src[src]
-    num = (n_s * p_src[src]).sum(-1)
-    den = (n_s * ray_t).sum(-1)
-    r0 = r_src[src]
-    r_plane = num / torch.where(den.abs() > 0, den, torch.ones_like(den))
-    n_len = torch.linalg.vector_norm(n_s, dim=-1)
-    posed = (den.abs() > 0.1 * n_len) & (r_plane > 0.5 * r0) & (r_plane < 2.0 * r0) & torch.isfinite(ray_t[:, 0])
+    pix = torch.where(inside, tv * wg + tu, torch.zeros_like(tu))
+    # range along the grid pixel's ray to the source point's tangent plane, where that is well posed
+    den = torch.linalg.vecdot(p[:, :3], g_rays.reshape(-1, 3).index_select(0, pix))
+    r0 = p[:, 4]
+    r_plane = p[:, 3] / torch.where(den.abs() > 0, den, torch.ones_like(den))
+    posed = (den.abs() > 0.1) & (r_plane > 0.5 * r0) & (r_plane < 2.0 * r0)
     cand = torch.where(posed, r_plane, r0)
 
-    flat = (batch[src] * hg + tv) * wg + tu
     n = b * hg * wg
-    zbuf = torch.full((n,), math.inf, dtype=dt, device=dev)
+    batch = torch.div(src, points.shape[1] * points.shape[2], rounding_mode="floor")
+    flat = torch.where(inside, batch * (hg * wg) + pix, torch.full_like(pix, n))  # slot n collects the outside
+    zbuf = torch.full((n + 1,), math.inf, dtype=dt, device=dev)
     zbuf.scatter_reduce_(0, flat, cand, reduce="amin")
     win = cand == zbuf[flat]
-    conf = torch.zeros(n, dtype=dt, device=dev)
-    conf.scatter_reduce_(0, flat[win], c_src[src[win]], reduce="amax")
+    conf = torch.zeros(n + 1, dtype=dt, device=dev)
+    conf.scatter_reduce_(0, flat, torch.where(win, p[:, 5], torch.zeros_like(cand)), reduce="amax")
+    zbuf, conf = zbuf[:n], conf[:n]
     hit = torch.isfinite(zbuf)
     return torch.where(hit, zbuf, torch.zeros_like(zbuf)).reshape(b, hg, wg), conf.reshape(b, hg, wg)
 

@@ -138,8 +138,8 @@ class Cubemap(Projection):
         on_image = (cu >= 0) & (cu < cols) & (cv >= 0) & (cv < rows)
         valid = on_image & (face >= 0)
         face = xp.where(face >= 0, face, xp.zeros_like(face))
-        ta = 2 * (cu - cj) - 1  # tangent coordinates in (-1, 1) on the face
-        tb = 2 * (cv - ci) - 1
+        ta = 2 * (cu - as_like(cj, cu)) - 1  # tangent coordinates in (-1, 1) on the face
+        tb = 2 * (cv - as_like(ci, cv)) - 1
         axes = _constant(FACE_AXES, u)[face]  # (..., 3, 3)
         rays = axes[..., 0, :] + ta[..., None] * axes[..., 1, :] + tb[..., None] * axes[..., 2, :]
         return normalize(rays), valid

@@ -52,8 +52,6 @@ def load_fusion_model(weights: str | Path | None, device: str = "cpu") -> torch.
         raise InputError(f"--fusion net needs --fusion-weights (no shipped fusion weights in {WEIGHTS_DIR})")
     if not path.is_file():
         raise InputError("fusion weights file not found", str(path))
-    try:
-        from ..fusion import load_fusion
-    except ImportError:
-        raise InputError("the fusion network is not available in this installation") from None
-    return load_fusion(path).to(device).eval()
+    from ..fusion import load_fusion_net
+
+    return load_fusion_net(path, device).eval()

@@ -49,7 +49,7 @@ class SGBMConfig:
     #: rows added on each side of the ring (circularly) before matching
     ring_pad: int = 48
     #: Lucas-Kanade refinement: iterations and (odd) window size; 0 iterations keeps SGBM's 1/16 px
-    refine_iterations: int = 3
+    refine_iterations: int = 0
     refine_window: int = 7
     #: Gaussian blur (sigma, px) of the images the refinement and the confidence look at
     refine_blur: float = 0.8
@@ -162,7 +162,9 @@ def refine_subpixel(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, 
         d = np.clip(d + step, d0 - max_step, d0 + max_step)
     x = cols - np.nan_to_num(d, nan=-1e4)
     res = np.abs(left - _sample_rows(right, x, cv2.INTER_CUBIC))
-    res = _box(np.nan_to_num(res, nan=255.0), window)
+    seen = np.isfinite(res)
+    # mean over the window's pixels that have a match (holes must not inflate their neighbours' residual)
+    res = _box(np.where(seen, res, 0), window) / np.maximum(_box(seen.astype(np.float32), window), 1e-6)
     return d.astype(np.float32), np.where(np.isfinite(d), res, np.nan).astype(np.float32)
 
 

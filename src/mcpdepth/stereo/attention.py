@@ -65,19 +65,23 @@ class CircularAttention(nn.Module):
         self.rel_encoding = nn.Parameter(torch.randn(2 * self.dh, 2 * span - 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        b, c, length, w = x.shape
+        c, length, w = (int(s) for s in x.shape[1:])
         kqv = self.kqv_bn(self.kqv_conv(x))
-        # (B, C2, L, W) -> (B W, heads, 2 dh, L): one attention problem per column
-        kqv = kqv.permute(0, 3, 1, 2).reshape(b * w, self.heads, 2 * self.dh, length)
         index = torch.as_tensor(relative_offset_index(length, self.span, self.wrap).reshape(-1), device=x.device)
         enc = self.rel_encoding.index_select(1, index).view(2 * self.dh, length, length).to(kqv.dtype)
-        step = b * w if self.training or self.chunk <= 0 else b * min(self.chunk, w)
-        out = torch.cat([self._attend(part, enc) for part in kqv.split(step, dim=0)], dim=0)
-        return out.view(b, w, c, length).permute(0, 2, 3, 1)
+        # columns are independent problems; in eval they run in chunks to bound the (heads, L, L) logits
+        step = w if self.training or self.chunk <= 0 else min(self.chunk, w)
+        outs = []
+        for part in kqv.split(step, dim=3):
+            wc = int(part.shape[3])
+            # (B, 2C, L, wc) -> (B wc, heads, 2 dh, L)
+            seq = part.permute(0, 3, 1, 2).reshape(-1, self.heads, 2 * self.dh, length)
+            outs.append(self._attend(seq, enc).view(-1, wc, c, length).permute(0, 2, 3, 1))
+        return outs[0] if len(outs) == 1 else torch.cat(outs, dim=3)
 
     def _attend(self, kqv: torch.Tensor, enc: torch.Tensor) -> torch.Tensor:
         """``(N, heads, 2 dh, L)`` keys/queries/values -> ``(N, heads * dh, L)`` attended values."""
-        n, h, _, length = kqv.shape
+        h, length = self.heads, int(kqv.shape[-1])
         half = self.dh // 2
         k, q, v = torch.split(kqv, [half, half, self.dh], dim=2)
         q_enc, k_enc, v_enc = torch.split(enc, [half, half, self.dh], dim=0)
@@ -85,11 +89,11 @@ class CircularAttention(nn.Module):
         qr = torch.einsum("nhco,cop->nhop", q, q_enc)                        # q_o . r^q_(p-o)
         kr = torch.einsum("nhcp,cpo->nhop", k, k_enc)                        # k_p . r^k_(o-p)
         logits = self.logits_bn(torch.cat([qk, qr, kr], dim=1))
-        logits = logits.view(n, 3, h, length, length).sum(dim=1)
+        logits = logits.view(-1, 3, h, length, length).sum(dim=1)
         weights = F.softmax(logits, dim=-1)
         attn = torch.matmul(weights, v.transpose(2, 3)).transpose(2, 3)      # (N, h, dh, L)
         attn = attn + torch.einsum("nhop,cop->nhco", weights, v_enc)
-        return attn.reshape(n, h * self.dh, length)
+        return attn.reshape(-1, h * self.dh, length)
 
 
 class AttentionBlock(nn.Module):

@@ -23,14 +23,14 @@ def concat_cost_volume(left: torch.Tensor, right: torch.Tensor, levels: int,
     """
     if left.shape != right.shape:
         raise ValueError(f"left and right features differ in shape: {tuple(left.shape)} vs {tuple(right.shape)}")
-    b, c, h, w = left.shape
+    c, h, w = (int(s) for s in left.shape[1:])
     # indices and mask depend on sizes only: host constants, no loop in the graph
     d = np.arange(levels)[:, None]
     u = np.arange(w)[None, :]
     index = torch.as_tensor(np.maximum(u - d, 0).reshape(-1), device=left.device)
     mask = torch.as_tensor((u >= d).reshape(1, levels, 1, w, 1), device=left.device, dtype=left.dtype)
     # built channels-last, (B, D, H, W, 2C), so the concatenation writes each voxel's channels contiguously
-    lf = left.permute(0, 2, 3, 1).unsqueeze(1).expand(b, levels, h, w, c)
-    rf = right.permute(0, 2, 3, 1).index_select(2, index).view(b, h, levels, w, c).transpose(1, 2)
+    lf = left.permute(0, 2, 3, 1).unsqueeze(1).expand(-1, levels, -1, -1, -1)
+    rf = right.permute(0, 2, 3, 1).index_select(2, index).view(-1, h, levels, w, c).transpose(1, 2)
     volume = torch.cat([lf, rf], dim=-1) * mask
     return volume.permute(0, 4, 1, 2, 3).contiguous(memory_format=memory_format)

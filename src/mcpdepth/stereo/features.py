@@ -45,7 +45,7 @@ class PyramidBranch(nn.Sequential):
         self.circular = circular
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h, w = x.shape[-2:]
+        h, w = int(x.shape[-2]), int(x.shape[-1])
         kh, kw = min(self.kernel, h), min(self.kernel, w)
         if self.circular:
             pooled = F.avg_pool2d(x, (1, kw), stride=(1, kw))

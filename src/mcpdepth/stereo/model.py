@@ -69,7 +69,7 @@ class MCPStereo(nn.Module):
         if left.dim() != 4 or left.shape[1] != 3 or left.shape != right.shape:
             raise ValueError(f"expected left and right of one shape (B, 3, H, W), got {tuple(left.shape)} "
                              f"and {tuple(right.shape)}")
-        h, w = left.shape[-2:]
+        h, w = int(left.shape[-2]), int(left.shape[-1])
         m = self.size_multiple
         if h % m or w % m or h == 0 or w == 0:
             raise ValueError(f"image size {h}x{w} (HxW) is not allowed: H and W must be positive multiples of {m}"
@@ -97,7 +97,7 @@ class MCPStereo(nn.Module):
 
     def forward(self, left: torch.Tensor, right: torch.Tensor):
         cfg = self.config
-        h, w = left.shape[-2:]
+        h, w = int(left.shape[-2]), int(left.shape[-1])
         scores = self.scores(left, right)
         circular = cfg.circular_padding
         if self.training:

@@ -31,7 +31,7 @@ def confidence_from_probabilities(prob: torch.Tensor, disparity: torch.Tensor, d
     Returns:
         confidence in [0, 1], shape of ``disparity``.
     """
-    n = prob.shape[dim]
+    n = int(prob.shape[dim])
     center = torch.round(disparity).clamp(1, n - 2).long().unsqueeze(dim)
     offsets = torch.arange(-1, 2, device=prob.device).view([3 if i == (dim % prob.dim()) else 1
                                                            for i in range(prob.dim())])

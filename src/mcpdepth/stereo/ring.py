@@ -24,7 +24,7 @@ def ring_pad(x: torch.Tensor, before: int, after: int) -> torch.Tensor:
     """
     if before == 0 and after == 0:
         return x
-    n = x.shape[RING_DIM]
+    n = int(x.shape[RING_DIM])
     if before > n or after > n:
         raise ValueError(f"ring of {n} rows is too short to wrap-pad by ({before}, {after})")
     parts = [x.narrow(RING_DIM, n - before, before)] if before else []
@@ -79,7 +79,7 @@ class RingConvTranspose3d(nn.ConvTranspose3d):
             raise ValueError("RingConvTranspose3d supports kernel 3, stride 2, padding 1, output_padding 1 along H")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        n = x.shape[RING_DIM]
+        n = int(x.shape[RING_DIM])
         y = super().forward(ring_pad(x, 0, 1))
         return y.narrow(RING_DIM, 0, 2 * n)
 
@@ -127,7 +127,7 @@ def upsample_linear(x: torch.Tensor, size: int, dim: int, align_corners: bool, c
     (``align_corners`` is ignored, a ring has no corners). Returning a window of the output lets
     callers process a large up-sampled tensor in tiles with identical results.
     """
-    n = x.shape[dim]
+    n = int(x.shape[dim])
     stop = size if stop is None else stop
     # indices depend on sizes only: computed on the host in float64 (constants in an exported graph)
     o = np.arange(start, stop, dtype=np.float64)

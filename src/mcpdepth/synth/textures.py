@@ -163,7 +163,8 @@ def albedo(materials: tuple[Material, ...], table: np.ndarray, uv: np.ndarray, m
         idx = np.flatnonzero(material == m)
         mat = materials[m]
         base = _pattern(mat, table, uv[idx], footprint[idx])
-        detail = fbm(table, uv[idx] * 1.9 + 5.0, max(mat.wavelength / 6.0, 0.02), footprint[idx], mat.seed + 7)
+        detail = fbm(table, uv[idx] * 1.9 + 5.0, min(max(mat.wavelength / 6.0, 0.02), 0.25), footprint[idx],
+                     mat.seed + 7)
         out[idx] = base * (0.6 + 0.8 * detail)[:, None]
     return np.clip(out, 0.0, 1.0)
 

@@ -9,7 +9,7 @@ from .config import DataConfig
 
 #: data.kind values and what they read
 KINDS = {"deep360": "Deep360 (Cassini pairs)", "3d60": "3D60 (ERP views)", "sd360": "360SD-Net MP3D/SF3D",
-         "native": "mcpdepth's own synthetic layout"}
+         "native": "mcpdepth's own synthetic layout", "prepared": "pairs written by mcpdepth prepare"}
 
 
 def make_pair_dataset(data: DataConfig, split: str) -> Dataset:
@@ -32,4 +32,8 @@ def make_pair_dataset(data: DataConfig, split: str) -> Dataset:
         from ..datasets.native import NativePairs
 
         return NativePairs(data.root, split, data.projection, limit=data.limit)
+    if data.kind == "prepared":
+        from ..datasets.prepare import PreparedPairs
+
+        return PreparedPairs(data.root, split, limit=data.limit)
     raise InputError(f"unknown data.kind {data.kind!r} (known: {', '.join(KINDS)})")

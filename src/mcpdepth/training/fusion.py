@@ -64,31 +64,30 @@ class FusionLayout:
         return remap(x, build_map(self.grid, self.erp(), rotation=self.rotation_to_grid), mode="nearest")
 
 
-def layout_for(kind: str, sample: dict) -> FusionLayout:
-    """The layout of dataset ``kind`` (deep360 | 3d60 | native), sized from one of its pair samples."""
+def layout_for(kind: str, dataset: Dataset) -> FusionLayout:
+    """The layout of a pair dataset of ``kind``: Deep360's Cassini grid, or the reference camera's ERP.
+
+    ERP-view datasets (3D60, native) fuse their own pairs (``dataset.pairs``) with the first pair's left
+    camera as the reference; the grid has half as many rows as the pair images (the ERP's own size).
+    """
+    sample = dataset[0]
     if kind == "deep360":
         from ..datasets.frames import deep360_pairs
         from ..fusion import pair_grid_rotation
 
         pairs = tuple(deep360_pairs())
-        ref = pairs[0].left
         h, w = sample["disp_cassini"].shape
-        cams = tuple({c.name: c for p in pairs for c in (p.left, p.right)}.values())
-        return FusionLayout(pairs, cams, ref, Cassini(h, w), pair_grid_rotation(pairs[0], ref))
-    if kind == "3d60":
-        from ..datasets.frames import threed60_pairs
-
-        pairs = tuple(threed60_pairs())
-    elif kind == "native":
-        from ..datasets.native import native_pairs
-
-        pairs = tuple(native_pairs(sample["rig"]))
-    else:
-        raise InputError(f"data.kind={kind!r} has no multi-pair fusion (use deep360, 3d60 or native)")
-    cams = tuple({c.name: c for p in pairs for c in (p.left, p.right)}.values())
-    ref = next(c for c in cams if c.name == pairs[0].left.name)
+        rotation = pair_grid_rotation(pairs[0], pairs[0].left)
+        return FusionLayout(pairs, _cameras(pairs), pairs[0].left, Cassini(h, w), rotation)
+    pairs = tuple(getattr(dataset, "pairs", ()))
+    if len(pairs) < 2:
+        raise InputError(f"data.kind={kind!r} has fewer than 2 pairs: nothing to fuse")
     h = sample["disp_cassini"].shape[0] // 2
-    return FusionLayout(pairs, cams, ref, ERP(h, 2 * h), None)
+    return FusionLayout(pairs, _cameras(pairs), pairs[0].left, ERP(h, 2 * h), None)
+
+
+def _cameras(pairs: tuple[StereoPair, ...]) -> tuple[Camera, ...]:
+    return tuple({c.name: c for p in pairs for c in (p.left, p.right)}.values())
 
 
 def _safe_name(name: str) -> str:
@@ -134,7 +133,8 @@ class Matcher:
 
 
 def _to_uint8(image: torch.Tensor) -> np.ndarray:
-    return (image.clamp(0, 1) * 255 + 0.5).to(torch.uint8).permute(1, 2, 0).cpu().numpy()
+    """``(3, H, W)`` float in [0, 1] -> uint8, channels first."""
+    return (image.clamp(0, 1) * 255 + 0.5).to(torch.uint8).cpu().numpy()
 
 
 def build_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_dir: str | Path) -> Path:
@@ -143,8 +143,7 @@ def build_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_dir: str |
 
     pairs_ds = make_pair_dataset(_unlimited(cfg.data), split)
     out = Path(cache_dir) / _safe_name(split or "all")
-    first = pairs_ds[0]
-    layout = layout_for(cfg.data.kind, first)
+    layout = layout_for(cfg.data.kind, pairs_ds)
     n_pairs = len(layout.pairs)
     n_frames = len(pairs_ds) // n_pairs
     if cfg.data.limit:
@@ -173,8 +172,7 @@ def build_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_dir: str |
             gt = np.asarray(read_npy(frame.depth), np.float32) if frame.depth is not None else None
         else:
             pano = np.stack([_to_uint8(panoramas_in_grid(_erp_image(frame, cam), cam, layout.reference, layout.grid,
-                                                         layout.rotation_to_grid)).transpose(2, 0, 1)
-                             for cam in layout.cameras])
+                                                         layout.rotation_to_grid)) for cam in layout.cameras])
             gt = pairs_ds.read_range(frame.ranges[layout.reference.name], layout.reference.name) \
                 if layout.reference.name in frame.ranges else None
         if gt is None:
@@ -239,7 +237,7 @@ class FusionTask:
     def layout(self) -> FusionLayout:
         if self._layout is None:
             self._layout = layout_for(self.cfg.data.kind, make_pair_dataset(_unlimited(self.cfg.data),
-                                                                            self.cfg.data.train_split)[0])
+                                                                            self.cfg.data.train_split))
         return self._layout
 
     def build_model(self) -> torch.nn.Module:

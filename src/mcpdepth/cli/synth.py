@@ -1,0 +1,125 @@
+"""``mcpdepth synth``: render synthetic 360° rig data (scenes, images, range, disparity) in a dataset layout.
+
+Scene i of a run uses a seed derived from ``--seed`` and i, so the output is the same for any
+``--workers``. Layouts (see :mod:`mcpdepth.synth.writers`): ``native`` (any rig; ERP images + range per
+camera and a rig.json per scene), ``deep360`` (a 4-camera rig; 6 Cassini pairs of 2H x H per frame),
+``3d60`` (a 3-camera rig; ERP color, EXR depth and normals per view). ``--height`` is the cameras'
+ERP height (default 256; 512 for deep360, giving its 1024 x 512 pairs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..io.atomic import check_writable_dir
+
+LAYOUTS = ("native", "deep360", "3d60")
+KINDS = ("indoor", "outdoor", "mixed")
+DEFAULT_SPLIT = {"native": "train", "deep360": "training", "3d60": "train"}
+DEFAULT_HEIGHT = {"native": 256, "deep360": 512, "3d60": 256}
+RIG_CAMERAS = {"deep360": 4, "3d60": 3}
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("synth", help="render synthetic rig data (native, Deep360 or 3D60 layout)",
+                              description=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--rig", default="square", metavar="square|triangle|vertical|RIG.json",
+                   help="a built-in rig or a rig file (default: square)")
+    p.add_argument("--scenes", type=int, default=1, metavar="N", help="number of scenes (frames) to render")
+    p.add_argument("--height", type=int, metavar="H", help="ERP height of the cameras (width 2H)")
+    p.add_argument("--layout", choices=LAYOUTS, default="native", help="output layout (default: native)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--kind", choices=KINDS, default="mixed", help="scene kind (default: mixed)")
+    p.add_argument("--seed", type=int, default=0, help="base seed (default: 0)")
+    p.add_argument("--workers", type=int, default=1, metavar="K", help="worker processes (default: 1)")
+    p.add_argument("--supersample", type=int, default=1, metavar="S", help="S x S color rays per pixel (default: 1)")
+    p.add_argument("--baseline", type=float, help="scale a built-in rig to this first baseline (m)")
+    p.add_argument("--rotate", action="store_true", help="give each camera of a built-in rig a random orientation")
+    p.add_argument("--split", help="split name (default: train; training for deep360)")
+    p.add_argument("--episode", default="ep1_500frames", help="Deep360 episode folder (default: ep1_500frames)")
+    p.set_defaults(func=run)
+    return p
+
+
+def scene_seed(seed: int, index: int) -> int:
+    """The seed of scene ``index`` of a run with base ``seed`` (independent of the worker count)."""
+    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(index)]).generate_state(1)[0])
+
+
+def _load_rig(args):
+    from ..rig import load_rig
+    from ..synth.rigs import ALIASES, BUILTIN_RIGS, builtin_rig
+
+    if args.rig in BUILTIN_RIGS or args.rig in ALIASES:
+        return builtin_rig(args.rig, baseline=args.baseline, rotate=args.rotate, seed=args.seed)
+    if not Path(args.rig).suffix == ".json" and not Path(args.rig).exists():
+        raise InputError(f"unknown rig (built-in: {', '.join([*BUILTIN_RIGS, *ALIASES])}, or a RIG.json)", args.rig)
+    if args.baseline is not None or args.rotate:
+        raise InputError("--baseline and --rotate apply to built-in rigs only", args.rig)
+    return load_rig(args.rig)
+
+
+def _render_one(task: tuple) -> str:
+    """Render and write scene ``index``; returns its split-file line (native, 3d60) or frame name (deep360)."""
+    import cv2
+
+    from ..rig import rig_from_json
+    from ..synth import make_scene, write_3d60, write_deep360, write_native
+
+    cv2.setNumThreads(1)
+    index, seed, rig_json, opts = task
+    rig = rig_from_json(rig_json)
+    scene = make_scene(seed, opts["kind"], rig)
+    out, height, ss, split = Path(opts["out"]), opts["height"], opts["supersample"], opts["split"]
+    if opts["layout"] == "native":
+        return write_native(out, f"scene{index:05d}", scene, rig, height, split, ss).as_posix()
+    if opts["layout"] == "deep360":
+        write_deep360(out, index, scene, rig, height, opts["episode"], split, ss)
+        return f"{index:06d}"
+    return write_3d60(out, index, f"synth{opts['seed']}", scene, rig, height, supersample=ss)
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    if args.scenes < 1:
+        raise InputError(f"--scenes must be >= 1, got {args.scenes}")
+    if args.workers < 1 or args.supersample < 1:
+        raise InputError("--workers and --supersample must be >= 1")
+    height = args.height if args.height is not None else DEFAULT_HEIGHT[args.layout]
+    if height < 4:
+        raise InputError(f"--height must be >= 4, got {height}")
+    rig = _load_rig(args)
+    need = RIG_CAMERAS.get(args.layout)
+    if need and len(rig.cameras) != need:
+        raise InputError(f"the {args.layout} layout needs a {need}-camera rig, {args.rig} has {len(rig.cameras)}",
+                         str(rig.path) if rig.path else None)
+    out = check_writable_dir(args.out)
+    split = args.split or DEFAULT_SPLIT[args.layout]
+    opts = {"kind": args.kind, "out": str(out), "height": height, "supersample": args.supersample, "split": split,
+            "layout": args.layout, "episode": args.episode, "seed": args.seed}
+    tasks = [(i, scene_seed(args.seed, i), rig.to_json(), opts) for i in range(args.scenes)]
+    bar = tqdm(total=len(tasks), desc=f"synth {args.layout}", unit="scene")
+    if args.workers == 1:
+        lines = []
+        for t in tasks:
+            lines.append(_render_one(t))
+            bar.update()
+    else:
+        with multiprocessing.get_context("spawn").Pool(min(args.workers, len(tasks))) as pool:
+            lines = []
+            for line in pool.imap(_render_one, tasks):  # imap keeps the task order
+                lines.append(line)
+                bar.update()
+    bar.close()
+    if args.layout != "deep360":
+        from ..synth import write_split
+
+        write_split(out, split, lines)
+    print(f"wrote {len(lines)} scene(s) to {out} ({args.layout} layout, split {split})")
+    return 0

@@ -1,0 +1,97 @@
+"""The shared training loop: losses, resume after a stop mid-epoch, logs, curves, exports; stage 2 smoke."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mcpdepth.training.config import load_config
+from mcpdepth.training.ddp import DistContext, epoch_batches
+from mcpdepth.training.loop import fit
+from mcpdepth.training.stereo import StereoTask, central_columns, stereo_loss_terms
+from test_datasets_deep360 import cassini_range, write_deep360
+
+BASE = ["data.workers=0", "model.name=mcp-lite", "model.max_disp=16", "optim.epochs=2", "optim.batch_size=2",
+        "run.progress=false", "run.log_every=1", "run.device=cpu", "data.limit=4"]
+
+
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory):
+    return write_deep360(tmp_path_factory.mktemp("deep360"), splits=(("training", 1), ("validation", 1)))
+
+
+def test_stereo_loss_is_masked_weighted_smooth_l1():
+    gt = torch.tensor([[[0.0, 2.0, 5.0, 20.0]]])  # 0 and >= max_disp (16) are not valid
+    outs = [gt + 0.5, gt + 2.0, gt]
+    total, count = stereo_loss_terms(outs, gt, 16, [0.5, 0.7, 1.0])
+    assert int(count) == 2
+    # smooth-L1: 0.5 e² for |e| < 1, |e| - 0.5 beyond
+    assert float(total) == pytest.approx(0.5 * 2 * 0.125 + 0.7 * 2 * 1.5 + 0)
+
+
+def test_batches_shard_the_global_batch():
+    one = epoch_batches(10, 4, epoch=3, seed=1)
+    two = [epoch_batches(10, 4, epoch=3, seed=1, rank=r, world_size=2) for r in range(2)]
+    assert len(one) == 2 and all(len(b) == 4 for b in one)
+    assert [a + b for a, b in zip(*two)] == one
+    assert epoch_batches(10, 4, epoch=4, seed=1) != one
+
+
+def test_central_columns_cover_the_cylinder_fov():
+    from mcpdepth.geometry import Cylindrical
+
+    cols = central_columns(512, Cylindrical.for_pair(1024))
+    fov = cols.sum().item() / 512 * 180
+    assert abs(fov - np.degrees(2 * np.arctan(np.pi / 2))) < 180 / 512 * 2
+
+
+def run(tree, out, *extra, resume=False):
+    cfg = load_config("stereo", None, BASE + [f"data.root={tree}", f"run.out={out}", *extra])
+    return fit(cfg, StereoTask(cfg), DistContext(), resume=resume)
+
+
+def test_stop_and_resume_ends_where_an_uninterrupted_run_does(tree, tmp_path):
+    full = run(tree, tmp_path / "full")
+    stopped = run(tree, tmp_path / "part", "run.max_steps=3")  # stops mid-epoch 2 (2 steps per epoch)
+    assert (stopped.position.epoch, stopped.position.step_in_epoch, stopped.position.global_step) == (1, 1, 3)
+    resumed = run(tree, tmp_path / "part", resume=True)
+    assert resumed.position == full.position and full.position.global_step == 4
+    from mcpdepth.stereo import load_model
+
+    a, b = load_model(full.weights), load_model(resumed.weights)
+    for (k, x), y in zip(a.state_dict().items(), b.state_dict().values()):
+        torch.testing.assert_close(x, y, rtol=0, atol=0, msg=k)
+    # the resumed log reads like the uninterrupted one (wall-clock columns aside)
+    rows = lambda p: [r for r in csv.DictReader(open(p / "log.csv"))]  # noqa: E731
+    assert [(r["kind"], r["step"], r["name"]) for r in rows(tmp_path / "full")] == \
+           [(r["kind"], r["step"], r["name"]) for r in rows(tmp_path / "part")]
+    val = [r for r in rows(tmp_path / "full") if r["kind"] == "val"]
+    assert {r["name"] for r in val} >= {"mae", "rmse", "px1", "px3", "px5", "d1"} and len(val) >= 2 * 6
+    for p in (tmp_path / "full").glob("checkpoints/step_*"):
+        assert json.loads((p / "config.json").read_text())["optim"]["batch_size"] == 2
+    png = (tmp_path / "full" / "curves.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+
+
+def test_fusion_stage_with_sgbm_cache(tree, tmp_path):
+    from mcpdepth.training.fusion import FusionTask
+
+    cfg = load_config("fusion", None, [f"data.root={tree}", f"run.out={tmp_path}", "data.workers=0", "data.limit=1",
+                                        "model.matcher=sgbm", "model.max_disp=16", "optim.epochs=1",
+                                        "optim.batch_size=1", "run.progress=false", "run.device=cpu"])
+    result = fit(cfg, FusionTask(cfg, DistContext()), DistContext())
+    cached = sorted((tmp_path / "cache" / "training").glob("*.npz"))
+    assert len(cached) == 1
+    with np.load(cached[0]) as z:
+        assert z["range"].shape == (6, 64, 32) and z["panoramas"].shape == (4, 3, 64, 32)
+        # the truth is Deep360's depth map as written; ranges are finite (0 where SGBM found nothing)
+        np.testing.assert_allclose(z["gt"], cassini_range(0).astype(np.float32))
+        assert np.isfinite(z["range"]).all() and (z["range"] >= 0).all()
+        assert ((z["confidence"] >= 0) & (z["confidence"] <= 1)).all()
+    rec = result.history[-1]
+    assert {"mae", "absrel", "silog", "delta1"} <= set(rec) and np.isfinite(rec["mae"])
+    from mcpdepth.fusion import load_fusion_net
+
+    assert load_fusion_net(result.weights).config.n_pairs == 6
