@@ -101,8 +101,8 @@ def main() -> None:
         result[f"{key}_pair_coverage"] = round(cov_pair, 4)
         result[f"{key}_fused_coverage_px"] = round(float(m.mean()), 5)
         result[f"{key}_fused_coverage_sphere"] = round(float((solid * m).sum() / solid.sum()), 5)
-        result[f"{key}_median_relerr"] = round(float(np.median(rel)), 6)
-        result[f"{key}_p95_relerr"] = round(float(np.percentile(rel, 95)), 6)
+        result[f"{key}_median_relerr"] = float(f"{np.median(rel):.3g}")
+        result[f"{key}_p95_relerr"] = float(f"{np.percentile(rel, 95):.3g}")
         print(f"max_footprint={footprint}: splat of {len(pairs)} pairs {statistics.median(times):.3f} s "
               f"(min {min(times):.3f}), classical fusion {t_fuse:.3f} s; mean pair coverage {cov_pair:.3f}; "
               f"fused coverage {m.mean():.5f} of pixels, {(solid * m).sum() / solid.sum():.5f} of the sphere; "

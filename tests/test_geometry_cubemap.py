@@ -144,8 +144,8 @@ def test_e2c_values_match_py360convert(layout, py_format):
     img = smooth_erp(h)
     theirs = py360.e2c(img, face_w=s, mode="bilinear", cube_format="horizon")
     mine = remap(img, build_map(ERP(h, 2 * h), Py360Horizon(s, 6 * s)))
-    # both quantize bilinear weights to 1/32 pixel (OpenCV); they differ only at the poles, which
-    # py360convert pads with the row rolled by half a turn where we replicate the edge row
+    # py360convert converts its maps to OpenCV fixed point (1/32 pixel) where we keep float32 maps, and
+    # pads the poles with the row rolled by half a turn where we replicate the edge row: small differences
     diff = np.abs(theirs - mine)
     away_from_poles = np.ones((s, 6 * s), bool)
     for k in (4, 5):  # U and D face centers look at the poles

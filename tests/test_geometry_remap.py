@@ -112,8 +112,8 @@ def test_numpy_and_torch_paths_agree_bilinear(name):
     img = smooth_image(src)
     a = remap(img, smap, fill=-1.0)
     b = from_torch(remap(to_torch(img), smap, fill=-1.0))
-    # OpenCV quantizes bilinear weights to 1/32 pixel; on this image that is < 1e-3
-    assert np.abs(a - b).max() < 1e-3
+    # with float32 maps OpenCV interpolates with float weights: the paths agree to float32 rounding
+    assert np.abs(a - b).max() < 1e-4
     assert ((a == -1) == (~smap.valid[..., None])).all() and ((b == -1) == (~smap.valid[..., None])).all()
 
 

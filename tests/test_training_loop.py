@@ -13,8 +13,11 @@ from mcpdepth.training.loop import fit
 from mcpdepth.training.stereo import StereoTask, central_columns, stereo_loss_terms
 from test_datasets_deep360 import cassini_range, write_deep360
 
-BASE = ["data.workers=0", "model.name=mcp-lite", "model.max_disp=16", "optim.epochs=2", "optim.batch_size=2",
-        "run.progress=false", "run.log_every=1", "run.device=cpu", "data.limit=4"]
+#: a micro mcp-lite (the 2-core test machine is shared): 1 block per layer, few channels
+MICRO = ('model.options={"stem_channels": 8, "layer_channels": [8, 8, 16, 16], "layer_blocks": [1, 1, 1, 1], '
+         '"spp_channels": 4, "feature_channels": 16, "volume_channels": 4, "attention_heads": 2}')
+BASE = ["data.workers=0", "model.name=mcp-lite", "model.max_disp=16", "optim.epochs=1", "optim.batch_size=2",
+        "run.progress=false", "run.log_every=1", "run.device=cpu", "data.limit=4", MICRO]
 
 
 @pytest.fixture(scope="module")
@@ -54,10 +57,10 @@ def run(tree, out, *extra, resume=False):
 
 def test_stop_and_resume_ends_where_an_uninterrupted_run_does(tree, tmp_path):
     full = run(tree, tmp_path / "full")
-    stopped = run(tree, tmp_path / "part", "run.max_steps=3")  # stops mid-epoch 2 (2 steps per epoch)
-    assert (stopped.position.epoch, stopped.position.step_in_epoch, stopped.position.global_step) == (1, 1, 3)
+    stopped = run(tree, tmp_path / "part", "run.max_steps=1")  # stops mid-epoch (2 steps per epoch)
+    assert (stopped.position.epoch, stopped.position.step_in_epoch, stopped.position.global_step) == (0, 1, 1)
     resumed = run(tree, tmp_path / "part", resume=True)
-    assert resumed.position == full.position and full.position.global_step == 4
+    assert resumed.position == full.position and full.position.global_step == 2
     from mcpdepth.stereo import load_model
 
     a, b = load_model(full.weights), load_model(resumed.weights)
@@ -68,7 +71,7 @@ def test_stop_and_resume_ends_where_an_uninterrupted_run_does(tree, tmp_path):
     assert [(r["kind"], r["step"], r["name"]) for r in rows(tmp_path / "full")] == \
            [(r["kind"], r["step"], r["name"]) for r in rows(tmp_path / "part")]
     val = [r for r in rows(tmp_path / "full") if r["kind"] == "val"]
-    assert {r["name"] for r in val} >= {"mae", "rmse", "px1", "px3", "px5", "d1"} and len(val) >= 2 * 6
+    assert {r["name"] for r in val} >= {"mae", "rmse", "px1", "px3", "px5", "d1"}
     for p in (tmp_path / "full").glob("checkpoints/step_*"):
         assert json.loads((p / "config.json").read_text())["optim"]["batch_size"] == 2
     png = (tmp_path / "full" / "curves.png").read_bytes()

@@ -94,9 +94,9 @@ def _wrap(d: torch.Tensor, period: int) -> torch.Tensor:
 
 @lru_cache(maxsize=16)
 def _grid_geometry(grid: Projection) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixel rays ``(H, W, 3)`` of ``grid`` and how many of its coarsest pixels one pixel spans, along u and v.
+    """Planar pixel rays ``(3, H*W)`` of ``grid`` and how many of its coarsest pixels one pixel spans along u, v.
 
-    The ratios (<= 1, e.g. ``cos(lat)`` along an ERP row) let a footprint limit be an angle, not a pixel count.
+    The ratios ``(H*W,)`` (<= 1, e.g. ``cos(lat)`` along an ERP row) let a footprint limit be an angle.
     """
     u, v = grid.pixel_grid(np.float64)
     rays, _ = grid.pixel_to_ray(u, v)
@@ -106,14 +106,18 @@ def _grid_geometry(grid: Projection) -> tuple[np.ndarray, np.ndarray, np.ndarray
         ang = 2 * np.arcsin(np.clip(np.linalg.norm(ra - rb, axis=-1) / 2, 0, 1))
         return np.where(oka & okb, ang, np.nan)
 
-    au, av = angle((u - 0.5, v), (u + 0.5, v)), angle((u, v - 0.5), (u, v + 0.5))
-    out = [rays]
-    for a in (au, av):
+    out = [np.ascontiguousarray(np.nan_to_num(rays.reshape(-1, 3).T, nan=0.0))]
+    for a in (angle((u - 0.5, v), (u + 0.5, v)), angle((u, v - 0.5), (u, v + 0.5))):
         top = np.nanmax(a) if np.isfinite(a).any() else 1.0
-        out.append(np.where(np.isfinite(a) & (a > 0), a / top, 1.0))
+        out.append(np.where(np.isfinite(a) & (a > 0), a / top, 1.0).reshape(-1))
     for a in out:
         a.flags.writeable = False
     return tuple(out)
+
+
+@lru_cache(maxsize=16)
+def _grid_tensors(grid: Projection, device: str, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
+    return tuple(torch.tensor(a, dtype=dtype, device=device) for a in _grid_geometry(grid))
 
 
 def _local_geometry(u: torch.Tensor, v: torch.Tensor, pts: torch.Tensor, rng: torch.Tensor, valid: torch.Tensor,
@@ -128,25 +132,21 @@ def _local_geometry(u: torch.Tensor, v: torch.Tensor, pts: torch.Tensor, rng: to
     """
     f = torch.cat([u[:, None], v[:, None], pts, rng[:, None]], 1)  # (B, 6, H, W)
     ok = valid[:, None]
+    zero = torch.zeros((), dtype=f.dtype, device=f.device)
     steps, tangents = {}, {}
     for dim in (3, 2):
-        nxt, prv = torch.roll(f, -1, dims=dim), torch.roll(f, 1, dims=dim)  # pixels j+1 and j-1 at j
-        ok_n, ok_p = torch.roll(ok, -1, dims=dim), torch.roll(ok, 1, dims=dim)
+        fwd = torch.roll(f, -1, dims=dim) - f  # at j: f[j+1] - f[j]; the backward difference is its roll by +1
+        same_n = ok & torch.roll(ok, -1, dims=dim) & (fwd[:, 5:].abs() <= edge_tolerance * f[:, 5:])
         if not periodic[dim]:  # the roll brought in the far edge: no neighbour there
-            ok_n.select(dim, -1).fill_(False)
-            ok_p.select(dim, 0).fill_(False)
-        tol = edge_tolerance * f[:, 5:]
-        same_n = ok & ok_n & ((nxt[:, 5:] - f[:, 5:]).abs() <= tol)
-        same_p = ok & ok_p & ((f[:, 5:] - prv[:, 5:]).abs() <= tol)
-        d_n, d_p = nxt[:, :2] - f[:, :2], f[:, :2] - prv[:, :2]
+            same_n.select(dim, -1).fill_(False)
         for i, per in enumerate(period):
             if per is not None:
-                d_n[:, i] = _wrap(d_n[:, i], per)
-                d_p[:, i] = _wrap(d_p[:, i], per)
-        zero = torch.zeros((), dtype=f.dtype, device=f.device)
-        steps[dim] = torch.maximum(torch.where(same_n, d_n.abs(), zero), torch.where(same_p, d_p.abs(), zero))
-        t_n, t_p = nxt[:, 2:5] - f[:, 2:5], f[:, 2:5] - prv[:, 2:5]
-        tangents[dim] = torch.where(same_n & same_p, t_n + t_p, torch.where(same_n, t_n, torch.where(same_p, t_p, zero)))
+                fwd[:, i] = _wrap(fwd[:, i], per)
+        bwd, same_p = torch.roll(fwd[:, :5], 1, dims=dim), torch.roll(same_n, 1, dims=dim)
+        d_n, d_p = fwd[:, :2].abs(), bwd[:, :2].abs()
+        steps[dim] = torch.maximum(torch.where(same_n, d_n, zero), torch.where(same_p, d_p, zero))
+        t_n, t_p = fwd[:, 2:5], bwd[:, 2:5]
+        tangents[dim] = torch.where(same_n, t_n, zero) + torch.where(same_p, t_p, zero)
     return steps, tangents
 
 
@@ -169,14 +169,19 @@ def splat_points(points: torch.Tensor, confidence: torch.Tensor, grid: Projectio
     """
     if points.ndim != 4 or points.shape[-1] != 3:
         raise ValueError(f"points must be (B, H, W, 3), got {tuple(points.shape)}")
-    if confidence.shape != points.shape[:-1]:
-        raise ValueError(f"confidence {tuple(confidence.shape)} does not match points {tuple(points.shape[:-1])}")
+    return _splat_planar(points.permute(0, 3, 1, 2).contiguous(), confidence, grid, source_periodic_axis,
+                         max_footprint, edge_tolerance)
+
+
+def _splat_planar(pts: torch.Tensor, confidence: torch.Tensor, grid: Projection, source_periodic_axis,
+                  max_footprint: int, edge_tolerance: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`splat_points` on planar points ``(B, 3, H, W)`` (per-component ops on contiguous planes are fast)."""
+    if confidence.shape != (pts.shape[0], *pts.shape[2:]):
+        raise ValueError(f"confidence {tuple(confidence.shape)} does not match points {tuple(pts.shape)}")
     if max_footprint < 1:
         raise ValueError(f"max_footprint must be >= 1, got {max_footprint}")
-    b, hg, wg = points.shape[0], grid.height, grid.width
-    dev, dt = points.device, points.dtype
-    # planar (B, 3, H, W) layout: per-component ops on contiguous planes are much faster than on (..., 3)
-    pts = points.permute(0, 3, 1, 2).contiguous()
+    b, hg, wg = pts.shape[0], grid.height, grid.width
+    dev, dt = pts.device, pts.dtype
     rng = torch.sqrt((pts * pts).sum(1))
     valid = torch.isfinite(rng) & (rng > 0)
     pts = torch.where(valid[:, None], pts, torch.zeros_like(pts))
@@ -198,12 +203,14 @@ def splat_points(points: torch.Tensor, confidence: torch.Tensor, grid: Projectio
     n_hat = normal / torch.sqrt((normal * normal).sum(1, keepdim=True)).clamp_min(torch.finfo(dt).tiny)
 
     # per source pixel: footprint box, and the tangent plane as (unit normal, normal . point)
-    g_rays, g_su, g_sv = (torch.as_tensor(a, dtype=dt, device=dev) for a in _grid_geometry(grid))
+    g_rays, g_su, g_sv = _grid_tensors(grid, str(dev), dt)
     iu = torch.remainder(torch.round(u), wg).long() if pu else torch.round(u).long().clamp(0, wg - 1)
     iv = torch.remainder(torch.round(v), hg).long() if pv else torch.round(v).long().clamp(0, hg - 1)
+    near = (iv * wg + iu).reshape(-1)
     half = (max_footprint - 1) / 2 + 0.5
-    hu = torch.minimum(hu, half / g_su[iv, iu])
-    hv = torch.minimum(hv, half / g_sv[iv, iu])
+    hu = torch.minimum(hu.reshape(-1), half / g_su.index_select(0, near))
+    hv = torch.minimum(hv.reshape(-1), half / g_sv.index_select(0, near))
+    u, v = u.reshape(-1), v.reshape(-1)
     # grid pixel centers k with |k - u| <= hu; a footprint that holds no center takes the nearest pixel
     u0, u1 = torch.ceil(u - hu), torch.floor(u + hu)
     v0, v1 = torch.ceil(v - hv), torch.floor(v + hv)
@@ -216,37 +223,41 @@ def splat_points(points: torch.Tensor, confidence: torch.Tensor, grid: Projectio
         nu = nu.clamp(max=wg)
     if pv:
         nv = nv.clamp(max=hg)
-    plane = torch.cat([n_hat, (n_hat * pts).sum(1, keepdim=True), rng[:, None], confidence[:, None].to(dt),
-                       u0[:, None], v0[:, None]], 1).permute(0, 2, 3, 1).reshape(-1, 8)
-    nu_l = nu.long().reshape(-1)
-    counts = torch.where(valid.reshape(-1), nu_l * nv.long().reshape(-1), torch.zeros_like(nu_l))
+    counts = torch.where(valid.reshape(-1), (nu * nv).long(), torch.zeros_like(u0, dtype=torch.long))
 
-    # candidates: one per (source pixel, grid pixel of its footprint)
+    # candidates: one per (source pixel, grid pixel of its footprint); gathers of 1-D planes are fast
     src = torch.repeat_interleave(torch.arange(counts.numel(), device=dev), counts)
-    k = torch.arange(src.numel(), device=dev) - (torch.cumsum(counts, 0) - counts)[src]
-    p = plane.index_select(0, src)
-    n_c = nu_l.index_select(0, src)
-    tu = p[:, 6].long() + k % n_c
-    tv = p[:, 7].long() + torch.div(k, n_c, rounding_mode="floor")
+    k = (torch.arange(src.numel(), device=dev) - (torch.cumsum(counts, 0) - counts).index_select(0, src)).to(dt)
+    n_c = nu.index_select(0, src)
+    dv = torch.floor((k + 0.5) / n_c)  # footprints are small: exact in floating point
+    tu = (u0.index_select(0, src) + (k - dv * n_c)).long()
+    tv = (v0.index_select(0, src) + dv).long()
     tu = torch.remainder(tu, wg) if pu else tu
     tv = torch.remainder(tv, hg) if pv else tv
-    inside = (tu >= 0) & (tu < wg) & (tv >= 0) & (tv < hg)
+    inside = torch.ones_like(tu, dtype=torch.bool)
+    if not pu:
+        inside &= (tu >= 0) & (tu < wg)
+    if not pv:
+        inside &= (tv >= 0) & (tv < hg)
     pix = torch.where(inside, tv * wg + tu, torch.zeros_like(tu))
     # range along the grid pixel's ray to the source point's tangent plane, where that is well posed
-    den = torch.linalg.vecdot(p[:, :3], g_rays.reshape(-1, 3).index_select(0, pix))
-    r0 = p[:, 4]
-    r_plane = p[:, 3] / torch.where(den.abs() > 0, den, torch.ones_like(den))
+    n_flat = n_hat.permute(1, 0, 2, 3).reshape(3, -1)
+    den = sum(n_flat[i].index_select(0, src) * g_rays[i].index_select(0, pix) for i in range(3))
+    num = (n_hat * pts).sum(1).reshape(-1).index_select(0, src)
+    r0 = rng.reshape(-1).index_select(0, src)
+    r_plane = num / torch.where(den.abs() > 0, den, torch.ones_like(den))
     posed = (den.abs() > 0.1) & (r_plane > 0.5 * r0) & (r_plane < 2.0 * r0)
     cand = torch.where(posed, r_plane, r0)
 
     n = b * hg * wg
-    batch = torch.div(src, points.shape[1] * points.shape[2], rounding_mode="floor")
+    batch = torch.div(src, pts.shape[2] * pts.shape[3], rounding_mode="floor")
     flat = torch.where(inside, batch * (hg * wg) + pix, torch.full_like(pix, n))  # slot n collects the outside
     zbuf = torch.full((n + 1,), math.inf, dtype=dt, device=dev)
     zbuf.scatter_reduce_(0, flat, cand, reduce="amin")
-    win = cand == zbuf[flat]
+    win = cand == zbuf.index_select(0, flat)
+    c_src = confidence.to(dt).reshape(-1).index_select(0, src)
     conf = torch.zeros(n + 1, dtype=dt, device=dev)
-    conf.scatter_reduce_(0, flat, torch.where(win, p[:, 5], torch.zeros_like(cand)), reduce="amax")
+    conf.scatter_reduce_(0, flat, torch.where(win, c_src, torch.zeros_like(c_src)), reduce="amax")
     zbuf, conf = zbuf[:n], conf[:n]
     hit = torch.isfinite(zbuf)
     return torch.where(hit, zbuf, torch.zeros_like(zbuf)).reshape(b, hg, wg), conf.reshape(b, hg, wg)
@@ -280,13 +291,13 @@ def splat_pair(disparity: torch.Tensor, confidence: torch.Tensor, pair: StereoPa
         raise ValueError(f"disparity is {tuple(disparity.shape[-2:])} but the pair image is {projection.shape}")
     disparity = disparity if disparity.is_floating_point() else disparity.float()
     rng = pair_range(disparity, pair, projection)
-    pts = pair_points(rng, projection)
     rot, t = pair_to_grid_transform(pair, reference, rotation_to_grid)
-    rot_t = torch.as_tensor(rot, dtype=pts.dtype, device=pts.device)
-    t_t = torch.as_tensor(t, dtype=pts.dtype, device=pts.device)
-    pts = torch.einsum("ij,bhwj->bhwi", rot_t, pts) + t_t
-    pts = torch.where((rng > 0)[..., None], pts, torch.full_like(pts, math.nan))
-    out_r, out_c = splat_points(pts, confidence.to(pts.dtype), grid, projection.periodic_axis, max_footprint)
+    # rotate the pixel rays once, then scale by range: planar (B, 3, H, W) points in the grid frame
+    rays = torch.einsum("ij,hwj->ihw", torch.as_tensor(rot, dtype=rng.dtype, device=rng.device), pixel_rays(projection, rng))
+    t_t = torch.as_tensor(t, dtype=rng.dtype, device=rng.device)[None, :, None, None]
+    pts = rays[None] * rng[:, None] + t_t
+    pts = torch.where((rng > 0)[:, None], pts, torch.full_like(pts, math.nan))
+    out_r, out_c = _splat_planar(pts, confidence.to(pts.dtype), grid, projection.periodic_axis, max_footprint, 0.1)
     return (out_r[0], out_c[0]) if squeeze else (out_r, out_c)
 
 

@@ -105,7 +105,7 @@ def cylindrical_to_cassini_disparity(disp: Array, cyl: Cylindrical, cas: Cassini
     inside = (u_cyl >= 0) & (u_cyl <= cyl.width - 1)
     idx = np.clip(u_cyl, 0, cyl.width - 1).astype(np.int64)
     if xp is np:
-        d = disp[..., idx]
+        d = np.take(disp, idx, axis=-1)  # ~10x faster than fancy indexing on the last axis
     else:
         import torch
 
@@ -138,14 +138,14 @@ def cassini_to_cylindrical_disparity(disp: Array, cas: Cassini, cyl: Cylindrical
     idx = np.clip(np.floor(cas.phi_to_column(np.arctan(tan_cyl)) + 0.5), 0, cas.width - 1).astype(np.int64)
     phi_l = cas.column_to_phi(idx.astype(np.float64))
     if xp is np:
-        d = disp[..., idx]
+        d = np.take(disp, idx, axis=-1)  # ~10x faster than fancy indexing on the last axis
     else:
         import torch
 
         d = disp.index_select(-1, torch.as_tensor(idx, device=disp.device))
     phi_l_a = as_like(phi_l, d)
     phi_r = phi_l_a - d * (math.pi / cas.width)
-    ok = xp.isfinite(d) & (d > 0) & (phi_r > -math.pi / 2)
+    ok = (d > 0) & (phi_r > -math.pi / 2)  # False for NaN; d = +inf gives phi_r = -inf
     safe = xp.where(ok, phi_r, xp.zeros_like(phi_r))
     out = cyl.radius * (xp.tan(phi_l_a) - xp.tan(safe))
     return xp.where(ok, out, xp.zeros_like(out))

@@ -49,6 +49,8 @@ class ModelConfig:
     name: str = "mcp"
     #: maximum disparity in pixels of the pair images (272 for Deep360 cylindrical, 192 Cassini, 256 3D60)
     max_disp: int = 272
+    #: stage 1: StereoConfig fields overriding the registry entry, e.g. {"attention": false}
+    options: dict = field(default_factory=dict)
     #: stage 1: PSMNet checkpoint (.tar/.pth) or project safetensors to start from; empty = from scratch
     pretrained: str = ""
     #: stage 2: maximum depth in meters (sigmoid x max_depth); Deep360 1000, 3D60 20
@@ -160,6 +162,8 @@ def _coerce(value: Any, current: Any, name: str, where: str | None) -> Any:
         value = float(value) if ok else value
     elif isinstance(current, list):
         ok = isinstance(value, list)
+    elif isinstance(current, dict):
+        ok = isinstance(value, dict)
     else:
         ok = isinstance(value, str)
     if not ok:

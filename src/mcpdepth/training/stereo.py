@@ -62,7 +62,8 @@ class StereoTask:
         from ..stereo import create_model
 
         try:
-            model = create_model(self.cfg.model.name, max_disparity=self.cfg.model.max_disp)
+            model = create_model(self.cfg.model.name, **{"max_disparity": self.cfg.model.max_disp,
+                                                         **self.cfg.model.options})
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"model.name={self.cfg.model.name!r}: {e}") from None
         if self.cfg.model.pretrained:

@@ -1,0 +1,85 @@
+"""`mcpdepth train` as users run it: SIGKILL mid-epoch then --resume, and 2 gloo processes (torchrun) vs 1.
+
+Both must end with the weights of the uninterrupted single-process run with the same global batch.
+BatchNorm runs on running statistics (``run.batchnorm=frozen``): PyTorch has no SyncBatchNorm on the CPU,
+and per-process batch statistics would legitimately differ from the single-process ones.
+"""
+
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from mcpdepth.training.checkpoint import load_model_state
+from test_datasets_deep360 import write_deep360
+from test_training_loop import MICRO
+
+ARGS = ["data.workers=0", "model.name=mcp-lite", "model.max_disp=16", "optim.epochs=1", "optim.batch_size=2",
+        "data.limit=4", "data.val_split=", "run.progress=false", "run.device=cpu", "run.batchnorm=frozen",
+        "run.checkpoint_every=1", MICRO]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def train(tree, out, *extra, launcher=(sys.executable, "-m", "mcpdepth")):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [*launcher, "train", "stereo", f"data.root={tree}", f"run.out={out}", *ARGS, *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+
+
+def final_weights(out: Path) -> dict:
+    return load_model_state(out / "stereo.safetensors")
+
+
+@pytest.fixture(scope="module")
+def baseline(tmp_path_factory):
+    tree = write_deep360(tmp_path_factory.mktemp("deep360"), splits=(("training", 1),))
+    out = tmp_path_factory.mktemp("baseline")
+    r = train(tree, out)
+    assert r.returncode == 0, r.stderr
+    assert "trained stereo: epoch 1, step 2" in r.stdout
+    return tree, final_weights(out)
+
+
+def assert_same(a: dict, b: dict, atol: float) -> None:
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k].float(), b[k].float(), rtol=0, atol=atol, msg=k)
+
+
+def test_sigkill_mid_epoch_then_resume(baseline, tmp_path):
+    tree, expected = baseline
+    r = train(tree, tmp_path, "run.kill_after_steps=2")
+    assert r.returncode == -9, r.stderr  # SIGKILL after step 2, whose checkpoint never got written
+    assert (tmp_path / "checkpoints" / "latest").read_text().strip() == "step_00000001"
+    assert not (tmp_path / "stereo.safetensors").exists()
+    r = train(tree, tmp_path, "--resume")
+    assert r.returncode == 0, r.stderr
+    assert_same(final_weights(tmp_path), expected, atol=0)
+
+
+def test_two_gloo_processes_match_one(baseline, tmp_path):
+    tree, expected = baseline
+    launcher = (sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr",
+                "127.0.0.1", "--master_port", str(free_port()), "-m", "mcpdepth")
+    r = train(tree, tmp_path, launcher=launcher)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.count("trained stereo") == 1  # only rank 0 reports
+    assert_same(final_weights(tmp_path), expected, atol=1e-5)
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "mcpdepth", "train", "stereo", "optim.lr=oops"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "optim.lr" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "mcpdepth", "train", "stereo", f"run.out={tmp_path}", "--resume",
+                        f"data.root={tmp_path}"], capture_output=True, text=True)
+    assert r.returncode == 2 and "error" in r.stderr
