@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 
@@ -49,6 +50,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: leave as is)")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--footprints", type=int, nargs="+", default=[1, 2, 8], help="max_footprint settings to run")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -76,35 +78,39 @@ def main() -> None:
         c = torch.stack([o[1] for o in out], 1)
         return r, c
 
-    result = {"pairs": len(pairs), "pair_shape": [proj.height, proj.width], "grid_shape": list(grid.shape)}
-    for footprint in (1, 2, 8):
+    result = {"threads": torch.get_num_threads(), "loadavg_1min": round(os.getloadavg()[0], 2), "pairs": len(pairs), "pair_shape": [proj.height, proj.width], "grid_shape": list(grid.shape)}
+    for footprint in args.footprints:
         stage(footprint)  # warm the ray caches
-        times = []
+        times, cpu = [], []
         for _ in range(args.repeat):
             if dev.type == "cuda":
                 torch.cuda.synchronize()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             r, c = stage(footprint)
             if dev.type == "cuda":
                 torch.cuda.synchronize()
             times.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+            cpu.append(time.process_time() - c0)
+        t0, c0 = time.perf_counter(), time.process_time()
         fused, fconf = fuse_classical(r, c)
-        t_fuse = time.perf_counter() - t0
+        t_fuse, c_fuse = time.perf_counter() - t0, time.process_time() - c0
         rn, fn = r.cpu().numpy()[0], fused.cpu().numpy()[0]
         cov_pair = float(np.mean([(x > 0).mean() for x in rn]))
         m = fn > 0
         rel = np.abs(fn[m] - gt[m]) / gt[m]
         key = f"fp{footprint}"
         result[f"{key}_splat6_s"] = round(statistics.median(times), 4)
+        result[f"{key}_splat6_cpu_s"] = round(min(cpu), 4)
         result[f"{key}_fuse_s"] = round(t_fuse, 4)
+        result[f"{key}_fuse_cpu_s"] = round(c_fuse, 4)
         result[f"{key}_pair_coverage"] = round(cov_pair, 4)
         result[f"{key}_fused_coverage_px"] = round(float(m.mean()), 5)
         result[f"{key}_fused_coverage_sphere"] = round(float((solid * m).sum() / solid.sum()), 5)
         result[f"{key}_median_relerr"] = float(f"{np.median(rel):.3g}")
         result[f"{key}_p95_relerr"] = float(f"{np.percentile(rel, 95):.3g}")
-        print(f"max_footprint={footprint}: splat of {len(pairs)} pairs {statistics.median(times):.3f} s "
-              f"(min {min(times):.3f}), classical fusion {t_fuse:.3f} s; mean pair coverage {cov_pair:.3f}; "
+        print(f"max_footprint={footprint}: splat of {len(pairs)} pairs {statistics.median(times):.3f} s wall "
+              f"(min {min(times):.3f}; {min(cpu):.3f} CPU-s), classical fusion {t_fuse:.3f} s ({c_fuse:.3f} CPU-s); "
+              f"mean pair coverage {cov_pair:.3f}; "
               f"fused coverage {m.mean():.5f} of pixels, {(solid * m).sum() / solid.sum():.5f} of the sphere; "
               f"relative error median {np.median(rel):.2e}, p95 {np.percentile(rel, 95):.2e}")
     print(json.dumps(result))

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from mcpdepth.cli import main
-from mcpdepth.geometry import ERP, Cassini, Cubemap, Cylindrical, Perspective, build_map, remap
+from mcpdepth.geometry import ERP, Cassini, Cubemap, Cylindrical, build_map, remap
 from mcpdepth.io.images import read_image
-from mcpdepth.rig import pair_rotation
+from mcpdepth.rig import load_rig, pair_rotation
 
 H = 32  # ERP 32 x 64
 
@@ -77,8 +77,6 @@ def test_rig_pair_frame_and_camera_choice(tmp_path, erp_png):
         {"name": "b", "model": "erp", "position": [0.3, 0.1, 0.2], "rotation": [[c, 0, s], [0, 1, 0], [-s, 0, c]]}]}
     rig_path = tmp_path / "rig.json"
     rig_path.write_text(json.dumps(rig))
-    from mcpdepth.rig import load_rig
-
     pair = load_rig(rig_path).pair("a", "b")
     for camera, flag in ((pair.left, []), (pair.right, ["--camera", "b"])):
         out = tmp_path / f"pair_{camera.name}.png"

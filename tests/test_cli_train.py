@@ -1,7 +1,9 @@
 """`mcpdepth train` as users run it: SIGKILL mid-epoch then --resume, and 2 gloo processes (torchrun) vs 1.
 
 Both must end with the weights of the uninterrupted single-process run with the same global batch.
-BatchNorm runs on running statistics (``run.batchnorm=frozen``): PyTorch has no SyncBatchNorm on the CPU,
+Adam's epsilon is raised to 1e-4: some gradients of the network are exactly 0 in exact arithmetic (a bias
+ahead of a softmax) and float noise otherwise; Adam would normalize that noise into +-lr steps that
+differ between any two summation orders. BatchNorm runs on running statistics (``run.batchnorm=frozen``): PyTorch has no SyncBatchNorm on the CPU,
 and per-process batch statistics would legitimately differ from the single-process ones.
 """
 
@@ -20,7 +22,7 @@ from test_training_loop import MICRO
 
 ARGS = ["data.workers=0", "model.name=mcp-lite", "model.max_disp=16", "optim.epochs=1", "optim.batch_size=2",
         "data.limit=4", "data.val_split=", "run.progress=false", "run.device=cpu", "run.batchnorm=frozen",
-        "run.checkpoint_every=1", MICRO]
+        "run.checkpoint_every=1", "run.log_every=1", "optim.eps=1e-4", MICRO]
 
 
 def free_port() -> int:
@@ -46,17 +48,18 @@ def baseline(tmp_path_factory):
     r = train(tree, out)
     assert r.returncode == 0, r.stderr
     assert "trained stereo: epoch 1, step 2" in r.stdout
-    return tree, final_weights(out)
+    return tree, final_weights(out), out
 
 
 def assert_same(a: dict, b: dict, atol: float) -> None:
     assert a.keys() == b.keys()
     for k in a:
-        torch.testing.assert_close(a[k].float(), b[k].float(), rtol=0, atol=atol, msg=k)
+        err = (a[k].float() - b[k].float()).abs().max().item() if a[k].numel() else 0.0
+        assert err <= atol, f"{k}: max |difference| {err:.3g} > {atol}"
 
 
 def test_sigkill_mid_epoch_then_resume(baseline, tmp_path):
-    tree, expected = baseline
+    tree, expected, _ = baseline
     r = train(tree, tmp_path, "run.kill_after_steps=2")
     assert r.returncode == -9, r.stderr  # SIGKILL after step 2, whose checkpoint never got written
     assert (tmp_path / "checkpoints" / "latest").read_text().strip() == "step_00000001"
@@ -67,13 +70,15 @@ def test_sigkill_mid_epoch_then_resume(baseline, tmp_path):
 
 
 def test_two_gloo_processes_match_one(baseline, tmp_path):
-    tree, expected = baseline
+    tree, expected, baseline_out = baseline
     launcher = (sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr",
                 "127.0.0.1", "--master_port", str(free_port()), "-m", "mcpdepth")
     r = train(tree, tmp_path, launcher=launcher)
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.count("trained stereo") == 1  # only rank 0 reports
     assert_same(final_weights(tmp_path), expected, atol=1e-5)
+    losses = lambda p: [float(r.split(",")[-1]) for r in (p / "log.csv").read_text().splitlines() if ",loss," in r]  # noqa: E731
+    assert losses(tmp_path) == pytest.approx(losses(baseline_out), rel=1e-5) and len(losses(tmp_path)) == 2
 
 
 def test_bad_input_is_one_line_exit_2(tmp_path):

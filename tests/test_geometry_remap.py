@@ -183,10 +183,15 @@ def test_integer_and_multichannel_images():
     src, dst, rot = CASES["erp_to_cylinder_rotated"]
     smap = build_map(src, dst, rot)
     gen = np.random.default_rng(4)
-    img8 = gen.integers(0, 256, size=(*src.shape, 3), dtype=np.uint8)
+    img8 = np.round(smooth_image(src) * 255).astype(np.uint8)
     a = remap(img8, smap)
     b = from_torch(remap(to_torch(img8), smap))  # integer tensors are rounded like OpenCV, not truncated
-    assert a.dtype == b.dtype == np.uint8 and np.abs(a.astype(int) - b.astype(int)).max() <= 2
+    assert a.dtype == b.dtype == np.uint8 and np.abs(a.astype(int) - b.astype(int)).max() <= 1
+    # uint8 takes OpenCV's fixed-point maps (1/32-pixel weights): within a level of the exact float path
+    exact = np.round(remap(img8.astype(np.float32), smap))
+    assert np.abs(a - exact).max() <= 1
+    noise = gen.integers(0, 256, size=src.shape, dtype=np.uint8)  # worst case: 255 levels per pixel
+    assert np.abs(remap(noise, smap).astype(float) - remap(noise.astype(np.float32), smap)).max() <= 255 / 32 + 1
     six = gen.uniform(size=(*src.shape, 6)).astype(np.float32)  # > 4 channels go one by one through OpenCV
     out6 = remap(six, smap, "nearest")
     assert out6.shape == (*dst.shape, 6)

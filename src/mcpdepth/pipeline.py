@@ -165,7 +165,11 @@ def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: Ster
     """
     proj = pair_projection(pair_height)
     search = disparity_search_range(pair.baseline, proj.radius, min_depth)
-    margin = min(search, int(math.ceil(max_margin * proj.width / 16)) * 16)
+    fixed = getattr(matcher, "input_size", None)  # e.g. an ONNX graph: its width sets the margin
+    if fixed is not None:
+        margin = max(0, (int(fixed[1]) - proj.width) // 2)
+    else:
+        margin = min(search, int(math.ceil(max_margin * proj.width / 16)) * 16)
     wide = Cylindrical(height=proj.height, width=proj.width + 2 * margin, radius=proj.radius)
     lw, rw = rectify_pair(left, right, pair, wide)
     disp, conf = matcher.match(_to_tensor(lw, device), _to_tensor(rw, device), float(search))

@@ -8,6 +8,7 @@ for it): inputs ``left``, ``right`` float32 ``(B, 3, H, W)`` RGB in [0, 1]; outp
 from __future__ import annotations
 
 import copy
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -48,13 +49,44 @@ def export_onnx(model: MCPStereo, path: str | Path, height: int, width: int, ops
     dummy = torch.rand(1, 3, height, width)
     net.check_inputs(dummy, dummy)
     path = Path(path)
-    with atomic_path(path) as tmp, torch.no_grad():
+    with atomic_path(path) as tmp, torch.no_grad(), warnings.catch_warnings():
+        # sizes are baked into the graph on purpose (fixed H, W); the tracer warns about each of them
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(net, (dummy, dummy.clone()), str(tmp), input_names=INPUT_NAMES, output_names=OUTPUT_NAMES,
                           opset_version=opset, dynamo=False, do_constant_folding=True,
                           dynamic_axes={n: {0: "batch"} for n in INPUT_NAMES + OUTPUT_NAMES})
+        _tidy(tmp)
         if check:
             check_onnx(tmp)
     return path
+
+
+def _tidy(path: Path) -> None:
+    """Drop the TorchScript exporter's Identity nodes and turn Constant nodes into initializers."""
+    import onnx
+    from onnx import numpy_helper
+
+    model = onnx.load(str(path))
+    graph = model.graph
+    outputs = {o.name for o in graph.output}
+    rename: dict[str, str] = {}
+    keep = []
+    for node in graph.node:
+        if node.op_type == "Identity" and node.output[0] not in outputs:
+            rename[node.output[0]] = rename.get(node.input[0], node.input[0])
+        elif node.op_type == "Constant" and len(node.attribute) == 1 and node.attribute[0].name == "value":
+            tensor = numpy_helper.from_array(numpy_helper.to_array(node.attribute[0].t), node.output[0])
+            graph.initializer.append(tensor)
+        else:
+            keep.append(node)
+    for node in keep:
+        for i, name in enumerate(node.input):
+            if name in rename:
+                node.input[i] = rename[name]
+    del graph.node[:]
+    graph.node.extend(keep)
+    onnx.save(model, str(path))
 
 
 def check_onnx(path: str | Path) -> None:

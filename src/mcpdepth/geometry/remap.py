@@ -2,8 +2,8 @@
 
 :func:`build_map` computes, once per (source, destination, rotation), the source index coordinates of
 every destination pixel and caches them read-only; :func:`remap` applies a map to numpy images (OpenCV,
-float32 maps: fixed-point maps lose precision on depth) or to torch tensors (``grid_sample``), and
-the two paths agree. Images are bilinear; disparity, depth and masks take ``mode="nearest"`` so that
+float32 maps: fixed-point maps lose precision on depth; only uint8 pictures take the faster fixed-point
+form) or to torch tensors (``grid_sample``), and the two paths agree. Images are bilinear; disparity, depth and masks take ``mode="nearest"`` so that
 depth is never blended across an edge. The 360° axis of the source wraps around its seam; destination
 pixels whose ray leaves the source image, or that have no ray, are ``fill`` and False in ``map.valid``.
 """
@@ -42,6 +42,13 @@ class SamplingMap:
     v: np.ndarray
     valid: np.ndarray
     _torch_grids: dict = field(default_factory=dict, repr=False)
+    _fixed_point: list = field(default_factory=list, repr=False)
+
+    def fixed_point_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """The map in OpenCV's fixed-point form (``CV_16SC2`` + 1/32-pixel weight table), built once."""
+        if not self._fixed_point:
+            self._fixed_point.extend(cv2.convertMaps(self.u, self.v, cv2.CV_16SC2))
+        return self._fixed_point[0], self._fixed_point[1]
 
     def torch_grid(self, device, dtype) -> torch.Tensor:
         """The map as a ``(1, H_dst, W_dst, 2)`` grid for ``grid_sample(align_corners=True)``, cached per device."""
@@ -163,8 +170,11 @@ def _remap_numpy(image: np.ndarray, smap: SamplingMap, mode: Mode, fill: float) 
         work = work.astype(np.float32)
     padded = _pad_numpy(work, smap.src.periodic_axis)
     interp = cv2.INTER_LINEAR if mode == "bilinear" else cv2.INTER_NEAREST
+    # 8-bit pictures: fixed-point maps are ~3x faster and quantize the weights to 1/32 pixel, below the 8-bit
+    # step on natural images; depth, disparity and 16-bit data keep the exact float maps
+    map1, map2 = smap.fixed_point_maps() if mode == "bilinear" and dtype == np.uint8 else (smap.u, smap.v)
     chans = [padded] if padded.ndim == 2 or padded.shape[2] <= 4 else [padded[..., i] for i in range(padded.shape[2])]
-    outs = [cv2.remap(np.ascontiguousarray(c), smap.u, smap.v, interp, borderMode=cv2.BORDER_REPLICATE) for c in chans]
+    outs = [cv2.remap(np.ascontiguousarray(c), map1, map2, interp, borderMode=cv2.BORDER_REPLICATE) for c in chans]
     out = outs[0] if len(outs) == 1 else np.stack(outs, -1)
     if out.ndim < image.ndim:  # OpenCV drops a trailing channel axis of size 1
         out = out[..., None]

@@ -55,11 +55,11 @@ class SGBMConfig:
     refine_blur: float = 0.8
     #: left-right check: discrepancies beyond ``lr_max`` px are rejected; ``lr_scale`` sets the falloff
     lr_max: float = 1.5
-    lr_scale: float = 0.75
+    lr_scale: float = 0.6
     #: texture term 1 - exp(-(g / texture_scale)^2), g the RMS horizontal gradient (gray levels / px)
-    texture_scale: float = 3.0
+    texture_scale: float = 0.8
     #: photometric term exp(-(e / photo_scale)^2), e the mean absolute residual (gray levels)
-    photo_scale: float = 12.0
+    photo_scale: float = 8.0
 
     def with_(self, **changes) -> "SGBMConfig":
         return replace(self, **changes)
@@ -136,7 +136,7 @@ def lr_discrepancy(disp_left: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
 def texture_strength(gray: np.ndarray, window: int) -> np.ndarray:
     """RMS horizontal (epipolar) gradient over a ``window`` box, gray levels per pixel, ``(H, W)`` float32."""
     gx = cv2.Sobel(gray.astype(np.float32), cv2.CV_32F, 1, 0, ksize=1) * 0.5  # central difference
-    return np.sqrt(_box(gx * gx, window))
+    return np.sqrt(np.maximum(_box(gx * gx, window), 0.0))  # the box sum can round below 0
 
 
 def refine_subpixel(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, window: int = 7,

@@ -73,6 +73,9 @@ class OptimConfig:
     batch_size: int = 4
     weight_decay: float = 0.0
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
+    #: Adam's epsilon; gradients far below it (e.g. of a bias ahead of a softmax, which is exactly 0 in
+    #: exact arithmetic) then stay small updates instead of being normalized into +-lr steps
+    eps: float = 1e-8
     #: stage 1: weights of the smooth-L1 losses of the three hourglass outputs
     loss_weights: list[float] = field(default_factory=lambda: [0.5, 0.7, 1.0])
     #: clip the global gradient norm (0 = off)

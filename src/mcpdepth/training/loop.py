@@ -128,7 +128,7 @@ def fit(cfg: TrainConfig, task: Task, ctx: DistContext, resume: bool = False) ->
     model = wrap_model(task.build_model(), ctx, cfg.run.batchnorm)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=cfg.optim.lr, betas=tuple(cfg.optim.betas),
-                                 weight_decay=cfg.optim.weight_decay)
+                                 eps=cfg.optim.eps, weight_decay=cfg.optim.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor(cfg.optim.milestones, cfg.optim.gamma))
     scaler = torch.amp.GradScaler("cuda", enabled=ctx.device.type == "cuda" and cfg.run.amp)
     pos = Position()

@@ -1,0 +1,167 @@
+"""``mcpdepth predict``: outputs on a small rig, and every kind of bad input as one line, exit 2, nothing written."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from mcpdepth.cli import main
+from mcpdepth.io.images import write_image
+from mcpdepth.metrics import depth_metrics
+
+from test_pipeline import TRIANGLE, write_rig
+
+OUTPUTS = {"depth.npy", "depth.png", "confidence.npy", "points.ply", "depth_color.png", "confidence_color.png"}
+
+
+@pytest.fixture(scope="module")
+def rig_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("rig")
+    path, renders = write_rig(folder, TRIANGLE, height=64)
+    return path, renders
+
+
+def _run(capsys, *argv) -> tuple[int, str, str]:
+    code = main(["predict", *map(str, argv)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _one_line_error(code: int, err: str, *words: str) -> None:
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mcpdepth predict: error: "), err
+    assert "Traceback" not in err
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def test_predict_writes_the_spec_outputs(tmp_path, capsys, rig_dir):
+    rig, renders = rig_dir
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o")
+    assert code == 0, err
+    assert {p.name for p in (tmp_path / "o").iterdir()} == OUTPUTS
+    depth = np.load(tmp_path / "o" / "depth.npy")
+    assert depth.shape == (64, 128) and depth.dtype == np.float32
+    m = depth_metrics(depth, renders["a"][1])
+    assert m["coverage"] > 0.95 and m["absrel"] < 0.04
+    assert "wrote" in out and "coverage" in out
+
+
+def test_images_on_the_command_line_in_rig_order(tmp_path, capsys, rig_dir):
+    rig, _ = rig_dir
+    # strip the rig's image paths: the images must then come from the command line
+    data = json.loads(rig.read_text())
+    for cam in data["cameras"]:
+        del cam["image"]
+    bare = tmp_path / "bare.json"
+    bare.write_text(json.dumps(data))
+    imgs = [rig.parent / f"{n}.png" for n in TRIANGLE]
+    code, _, err = _run(capsys, "--rig", bare, "--out", tmp_path / "o", *imgs, "--quiet")
+    assert code == 0, err
+    code, _, err = _run(capsys, "--rig", bare, "--out", tmp_path / "o2")
+    _one_line_error(code, err, "has no image")
+    assert not (tmp_path / "o2").exists() or not any((tmp_path / "o2").iterdir())
+
+
+def test_height_option_sets_the_output_grid(tmp_path, capsys, rig_dir):
+    rig, _ = rig_dir
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--height", "32", "--quiet")
+    assert code == 0, err
+    assert np.load(tmp_path / "o" / "depth.npy").shape == (32, 64)
+
+
+def _bad_image_case(tmp_path, rig, kind):
+    imgs = [rig.parent / f"{n}.png" for n in TRIANGLE]
+    if kind == "count":
+        return imgs[:2], "expected 3 images"
+    if kind == "missing":
+        return imgs[:2] + [tmp_path / "nope.png"], "nope.png"
+    if kind == "corrupt":
+        bad = tmp_path / "corrupt.png"
+        bad.write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 10)
+        return imgs[:2] + [bad], "corrupt.png"
+    if kind == "size":
+        small = tmp_path / "small.png"
+        write_image(small, np.zeros((32, 64, 3), np.uint8))
+        return imgs[:2] + [small], "small.png"
+    if kind == "aspect":
+        sq = tmp_path / "square.png"
+        write_image(sq, np.zeros((64, 64, 3), np.uint8))
+        return [sq] + imgs[1:], "2:1"
+    raise AssertionError(kind)
+
+
+@pytest.mark.parametrize("kind", ["count", "missing", "corrupt", "size", "aspect"])
+def test_bad_images(tmp_path, capsys, rig_dir, kind):
+    rig, _ = rig_dir
+    imgs, word = _bad_image_case(tmp_path, rig, kind)
+    out = tmp_path / "out"
+    code, _, err = _run(capsys, "--rig", rig, "--out", out, *imgs)
+    _one_line_error(code, err, word)
+    assert not out.exists() or not any(out.iterdir())  # nothing half-written
+
+
+RIG_ERRORS = {
+    "missing": (None, "rig file not found"),
+    "json": ("{not json", "not valid JSON"),
+    "one camera": ({"cameras": [{"name": "a", "model": "erp", "position": [0, 0, 0], "rotation": np.eye(3).tolist()}]},
+                   "at least 2 cameras"),
+    "duplicate": ({"cameras": [{"name": "a", "model": "erp", "position": [0, 0, 0], "rotation": np.eye(3).tolist()},
+                               {"name": "a", "model": "erp", "position": [1, 0, 0], "rotation": np.eye(3).tolist()}]},
+                  "duplicate"),
+    "rotation": ({"cameras": [{"name": "a", "model": "erp", "position": [0, 0, 0], "rotation": (2 * np.eye(3)).tolist()},
+                              {"name": "b", "model": "erp", "position": [1, 0, 0], "rotation": np.eye(3).tolist()}]},
+                 "not a rotation"),
+    "model": ({"cameras": [{"name": "a", "model": "magic", "position": [0, 0, 0], "rotation": np.eye(3).tolist()},
+                           {"name": "b", "model": "erp", "position": [1, 0, 0], "rotation": np.eye(3).tolist()}]},
+              "unknown camera model"),
+    "same place": ({"cameras": [{"name": "a", "model": "erp", "position": [0, 0, 0], "rotation": np.eye(3).tolist()},
+                                {"name": "b", "model": "erp", "position": [0, 0, 0], "rotation": np.eye(3).tolist()}]},
+                   "no baseline"),
+    "reference": ({"reference": "zz", "cameras": [
+        {"name": "a", "model": "erp", "position": [0, 0, 0], "rotation": np.eye(3).tolist()},
+        {"name": "b", "model": "erp", "position": [1, 0, 0], "rotation": np.eye(3).tolist()}]}, "reference camera"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(RIG_ERRORS))
+def test_rig_errors(tmp_path, capsys, rig_dir, case):
+    content, word = RIG_ERRORS[case]
+    path = tmp_path / "rig.json"
+    if content is not None:
+        path.write_text(content if isinstance(content, str) else json.dumps(content))
+    imgs = [rig_dir[0].parent / f"{n}.png" for n in ("a", "b")]
+    code, _, err = _run(capsys, "--rig", path, "--out", tmp_path / "out", *imgs)
+    _one_line_error(code, err, word, "rig.json")
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_unwritable_output_folder(tmp_path, capsys, rig_dir):
+    rig, _ = rig_dir
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    code, _, err = _run(capsys, "--rig", rig, "--out", blocker)
+    _one_line_error(code, err, "a-file")
+    code, _, err = _run(capsys, "--rig", rig, "--out", blocker / "sub")
+    _one_line_error(code, err, "a-file")
+    assert blocker.read_text() == "x"
+
+
+def test_backend_errors(tmp_path, capsys, rig_dir):
+    rig, _ = rig_dir
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--matcher", "net",
+                        "--weights", tmp_path / "none.safetensors")
+    _one_line_error(code, err, "none.safetensors")
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--weights", tmp_path / "w.safetensors")
+    _one_line_error(code, err, "--weights")
+    import torch
+
+    if not torch.cuda.is_available():
+        code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--device", "cuda")
+        _one_line_error(code, err, "CUDA")
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--height", "2")
+    _one_line_error(code, err, "--height")

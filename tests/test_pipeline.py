@@ -1,0 +1,175 @@
+"""The pipeline end to end on an analytic scene (a textured sphere room), plus its helpers and errors.
+
+The sphere room needs no renderer: every camera inside a sphere of radius ``RADIUS`` around the rig
+origin sees the wall at the analytic range, textured by a sum of 3D sinusoids of the wall point, so all
+views agree exactly. Other test files import :func:`render_sphere_room` and :func:`write_rig` from here.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mcpdepth.errors import InputError
+from mcpdepth.geometry.erp import ERP
+from mcpdepth.io.images import write_image
+from mcpdepth.io.ply import read_ply
+from mcpdepth.matching import SGBMMatcher
+from mcpdepth.metrics import depth_metrics
+from mcpdepth.pipeline import (PipelineConfig, depth_to_png, load_rig_images, output_size, predict,
+                               range_to_points, write_outputs)
+from mcpdepth.rig import load_rig, make_rig
+
+RADIUS = 3.0
+TRIANGLE = {"a": (0.0, 0.0, 0.0), "b": (0.3, 0.0, 0.0), "c": (0.0, -0.3, 0.0)}
+
+
+def render_sphere_room(rig, height: int, seed: int = 0, waves: int = 32) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``{camera: (rgb uint8 (H, 2H, 3), range float32 (H, 2H))}`` of the sphere room seen by ``rig``'s cameras."""
+    rng = np.random.default_rng(seed)
+    pixel = RADIUS * np.pi / height  # meters per ERP pixel on the wall
+    k = rng.normal(size=(waves, 3))
+    k *= (2 * np.pi / (pixel * rng.uniform(3.0, 10.0, waves)))[:, None] / np.linalg.norm(k, axis=1, keepdims=True)
+    phase = rng.uniform(0, 2 * np.pi, (waves, 3))
+    rays, _ = ERP(height, 2 * height).rays()
+    out = {}
+    for cam in rig.cameras:
+        d = rays @ cam.rotation.T  # camera rays in the rig frame
+        c = cam.position
+        b = d @ c
+        t = -b + np.sqrt(b * b - (c @ c - RADIUS ** 2))
+        s = np.sin(((c + t[..., None] * d) @ k.T)[..., None] + phase).mean(-2)
+        out[cam.name] = (np.clip(128 + 120 * np.tanh(4.0 * s), 0, 255).astype(np.uint8), t.astype(np.float32))
+    return out
+
+
+def write_rig(folder: Path, positions: dict, height: int = 64, rotations: dict | None = None) -> tuple[Path, dict]:
+    """A rig file with one PNG per camera in ``folder``; returns its path and the renders."""
+    rig = make_rig(positions, rotations)
+    renders = render_sphere_room(rig, height)
+    folder.mkdir(parents=True, exist_ok=True)
+    data = rig.to_json()
+    for cam in data["cameras"]:
+        write_image(folder / f"{cam['name']}.png", renders[cam["name"]][0])
+        cam["image"] = f"{cam['name']}.png"
+    (folder / "rig.json").write_text(json.dumps(data))
+    return folder / "rig.json", renders
+
+
+@pytest.fixture(scope="module")
+def triangle_prediction():
+    rig = make_rig(TRIANGLE)
+    renders = render_sphere_room(rig, 64)
+    pred = predict(rig, {n: v[0] for n, v in renders.items()}, SGBMMatcher())
+    return rig, renders, pred
+
+
+def test_three_cameras_cover_and_measure_the_room(triangle_prediction):
+    rig, renders, pred = triangle_prediction
+    assert pred.depth.shape == pred.confidence.shape == (64, 128)
+    assert pred.depth.dtype == pred.confidence.dtype == np.float32
+    assert len(pred.pairs) == 3 and pred.reference.name == "a"
+    m = depth_metrics(pred.depth, renders["a"][1])
+    assert m["coverage"] > 0.97
+    assert m["absrel"] < 0.03 and m["delta1"] > 97
+    assert np.all(pred.confidence[pred.depth == 0] == 0)
+    assert 0 <= pred.confidence.min() and pred.confidence.max() <= 1
+    assert pred.confidence[pred.depth > 0].mean() > 0.3
+
+
+def test_pair_results_are_consistent_with_their_geometry(triangle_prediction):
+    rig, renders, pred = triangle_prediction
+    for p in pred.pairs:
+        assert p.disparity.shape == p.confidence.shape == p.projection.shape == (128, 64)
+        assert p.left.shape == (128, 64, 3) and p.range.shape == (64, 128)
+        # disparity = R B / rho: in a sphere room of radius 3 m, rho <= 3 m + baseline
+        ok = p.disparity > 0
+        assert ok.mean() > 0.8
+        assert np.percentile(p.disparity[ok], 1) > p.projection.radius * p.pair.baseline / (RADIUS + 0.5)
+
+
+def test_rotated_cameras_give_the_same_depth():
+    """Camera orientations are only a relabelling of rays: depth must not depend on them."""
+    rot = {"b": np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float), "c": np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)}
+    rig = make_rig(TRIANGLE, rot)
+    renders = render_sphere_room(rig, 64)
+    pred = predict(rig, {n: v[0] for n, v in renders.items()}, SGBMMatcher())
+    m = depth_metrics(pred.depth, renders["a"][1])
+    assert m["coverage"] > 0.97 and m["absrel"] < 0.03
+
+
+def test_two_cameras_leave_the_baseline_axis_uncovered():
+    rig = make_rig({"a": (0, 0, 0), "b": (0.3, 0, 0)})
+    renders = render_sphere_room(rig, 64)
+    pred = predict(rig, {n: v[0] for n, v in renders.items()}, SGBMMatcher())
+    m = depth_metrics(pred.depth, renders["a"][1])
+    assert m["absrel"] < 0.03
+    rays, _ = pred.grid.rays()
+    near_axis = np.abs(rays[..., 0]) > np.sin(np.radians(70))  # within 20° of the baseline (x) axis
+    assert (pred.depth[near_axis] == 0).mean() > 0.9
+    assert 0.5 < m["coverage"] < 0.95
+
+
+def test_write_outputs(tmp_path, triangle_prediction):
+    _, _, pred = triangle_prediction
+    files = write_outputs(pred, tmp_path / "out")
+    assert sorted(files) == sorted(["depth.npy", "depth.png", "confidence.npy", "points.ply", "depth_color.png",
+                                    "confidence_color.png"])
+    depth = np.load(files["depth.npy"])
+    assert depth.dtype == np.float32 and np.array_equal(depth, pred.depth)
+    from mcpdepth.io.images import read_image
+
+    png = read_image(files["depth.png"], color=False)
+    assert png.dtype == np.uint16 and np.array_equal(png, depth_to_png(depth))
+    assert np.allclose(np.load(files["confidence.npy"]), pred.confidence)
+    pts, cols = read_ply(files["points.ply"])
+    assert len(pts) == int((depth > 0).sum()) and cols is not None
+    assert np.allclose(np.sort(np.linalg.norm(pts, axis=1)), np.sort(depth[depth > 0]), rtol=1e-5)
+    assert not [p for p in (tmp_path / "out").iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+def test_range_to_points_is_the_erp_ray_times_range():
+    grid = ERP(4, 8)
+    depth = np.zeros((4, 8), np.float32)
+    depth[1, 4] = 2.0  # lat = 22.5° up, lon = 22.5° right of +z
+    img = np.full((4, 8, 3), 7, np.uint8)
+    pts, cols = range_to_points(depth, grid, img)
+    lat, lon = np.radians(22.5), np.radians(22.5)
+    assert np.allclose(pts, [[2 * np.cos(lat) * np.sin(lon), -2 * np.sin(lat), 2 * np.cos(lat) * np.cos(lon)]], atol=1e-6)
+    assert np.array_equal(cols, [[7, 7, 7]])
+
+
+def test_depth_png_is_millimeters_and_saturates():
+    d = np.array([[0.0, 1.2345, np.nan, 70.0, -1.0]], np.float32)
+    assert depth_to_png(d).tolist() == [[0, 1234, 0, 65535, 0]]  # 1234.5 mm rounds half to even
+
+
+def test_load_rig_images_errors(tmp_path):
+    rig_path, _ = write_rig(tmp_path / "r", TRIANGLE, height=16)
+    rig = load_rig(rig_path)
+    assert set(load_rig_images(rig)) == {"a", "b", "c"}
+    with pytest.raises(InputError, match="expected 3 images"):
+        load_rig_images(rig, [tmp_path / "r" / "a.png"])
+    write_image(tmp_path / "small.png", np.zeros((8, 16, 3), np.uint8))
+    with pytest.raises(InputError, match="one size"):
+        load_rig_images(rig, [tmp_path / "r" / "a.png", tmp_path / "r" / "b.png", tmp_path / "small.png"])
+    write_image(tmp_path / "square.png", np.zeros((16, 16, 3), np.uint8))
+    with pytest.raises(InputError, match="2:1"):
+        load_rig_images(rig, [tmp_path / "square.png"] * 3)
+    bare = make_rig(TRIANGLE)
+    with pytest.raises(InputError, match="has no image"):
+        load_rig_images(bare)
+
+
+def test_output_size_rules():
+    rig = make_rig(TRIANGLE)
+    imgs = {n: np.zeros((32, 64, 3), np.uint8) for n in TRIANGLE}
+    assert output_size(rig, imgs, PipelineConfig()) == (32, 64)
+    assert output_size(rig, imgs, PipelineConfig(height=16)) == (16, 32)
+    assert output_size(rig, imgs, PipelineConfig(pair_height=48)) == (24, 48)
+    assert output_size(rig, imgs, PipelineConfig(height=16, pair_height=64)) == (16, 64)
+    with pytest.raises(InputError):
+        output_size(rig, imgs, PipelineConfig(height=2))
