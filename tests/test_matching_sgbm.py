@@ -59,8 +59,8 @@ def test_protocol():
 def test_recovers_smooth_disparity_with_subpixel_accuracy():
     d_true = _smooth_disparity()
     left, right = _pair(d_true)
-    refined, _ = SGBMMatcher().match_numpy(_u8(left), _u8(right), 32)
-    raw, _ = SGBMMatcher(SGBMConfig(refine_iterations=0)).match_numpy(_u8(left), _u8(right), 32)
+    refined, _ = SGBMMatcher(SGBMConfig(refine_iterations=3)).match_numpy(_u8(left), _u8(right), 32)
+    raw, _ = SGBMMatcher().match_numpy(_u8(left), _u8(right), 32)  # default: SGBM's own 1/16 px
     ok = (refined > 0) & (np.arange(W)[None] >= MARGIN)
     assert ok.mean() > 0.6
     err = refined[ok] - d_true[ok]
@@ -69,6 +69,7 @@ def test_recovers_smooth_disparity_with_subpixel_accuracy():
     # SGBM's 1/16 px disparities are pulled toward integers; the refinement removes most of that bias
     assert np.abs(err).mean() < 0.75 * np.abs(err_raw).mean()
     assert abs(err.mean()) < 0.02
+    assert np.abs(err_raw).mean() < 0.15
 
 
 def test_refine_subpixel_from_rounded_start():
@@ -145,7 +146,7 @@ def test_torch_interface_shapes_and_device():
     assert disp.dtype == conf.dtype == torch.float32 and disp.device == lt.device
     assert torch.equal(disp[0], disp[1])
     ok = disp[0].numpy() > 0
-    assert np.abs(disp[0].numpy() - d_true)[ok].mean() < 0.1
+    assert np.abs(disp[0].numpy() - d_true)[ok].mean() < 0.15
     with pytest.raises(ValueError):
         SGBMMatcher().match(lt, rt[:, :, :-1], 20.0)
 

@@ -173,3 +173,31 @@ def test_output_size_rules():
     assert output_size(rig, imgs, PipelineConfig(height=16, pair_height=64)) == (16, 64)
     with pytest.raises(InputError):
         output_size(rig, imgs, PipelineConfig(height=2))
+
+
+def test_fisheye_cameras_with_an_output_height(tmp_path):
+    """Non-ERP cameras go through the camera-model registry; the output ERP size comes from ``height``."""
+    size = 160
+    fish = {"model": "equidistant", "fx": size / np.pi * 1.0, "fy": size / np.pi * 1.0, "cx": (size - 1) / 2,
+            "cy": (size - 1) / 2, "fov_deg": 190.0}
+    data = {"reference": "a", "cameras": [
+        {"name": n, "position": list(p), "rotation": np.eye(3).tolist(), **fish} for n, p in TRIANGLE.items()]}
+    from mcpdepth.cameras import camera_projection
+    from mcpdepth.rig import rig_from_json
+
+    rig = rig_from_json(data)
+    images = {}
+    erp = render_sphere_room(rig, 160)
+    for cam in rig.cameras:  # resample each camera's ERP render into its fisheye image
+        from mcpdepth.geometry.remap import build_map, remap
+
+        smap = build_map(ERP(160, 320), camera_projection(cam, size, size))
+        images[cam.name] = remap(erp[cam.name][0], smap)
+    pred = predict(rig, images, SGBMMatcher(), PipelineConfig(height=64))
+    assert pred.depth.shape == (64, 128)
+    gt = render_sphere_room(rig, 64)["a"][1]
+    m = depth_metrics(pred.depth, gt)
+    assert m["absrel"] < 0.05
+    assert 0.3 < m["coverage"] < 0.9  # the front hemisphere (190° lenses), not the back
+    rays, _ = pred.grid.rays()
+    assert (pred.depth[rays[..., 2] < -0.3] == 0).mean() > 0.9

@@ -43,6 +43,18 @@ def test_ring_conv3d_commutes_with_roll_and_plain_does_not():
     torch.testing.assert_close(ring(x)[..., 1:-1, :], plain(x)[..., 1:-1, :])
 
 
+@pytest.mark.parametrize("rows,stride,dilation", [(5, 1, 1), (8, 1, 1), (12, 2, 1), (13, 1, 2), (16, 2, 2)])
+def test_ring_conv3d_edge_fix_equals_wrapped_padding(rows, stride, dilation):
+    torch.manual_seed(0)
+    conv = RingConv3d(2, 3, 3, stride=stride, padding=dilation, dilation=dilation)
+    x = torch.randn(1, 2, 3, rows, 4)
+    ref = F.conv3d(ring_pad(x, dilation, dilation), conv.weight, conv.bias, stride, (dilation, 0, dilation), dilation)
+    torch.testing.assert_close(conv(x), ref)
+    with torch.no_grad():
+        traced = torch.jit.trace(conv, x)  # the export path (concatenation instead of in-place rows)
+    torch.testing.assert_close(traced(x), ref)
+
+
 def test_ring_conv_transpose3d_is_circular_transpose_of_strided_ring_conv():
     torch.manual_seed(0)
     up = RingConvTranspose3d(3, 2, 3, stride=2, padding=1, output_padding=1, bias=False)

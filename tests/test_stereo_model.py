@@ -120,13 +120,13 @@ def test_circular_model_commutes_with_rolls_along_the_ring(attention):
 def test_non_circular_model_is_not_roll_equivariant():
     """The equivariance test above can fail: the reference layout (zero padding, linear offsets) breaks it."""
     torch.manual_seed(0)
-    left, right = _pair(1, 96, 32, seed=1)
+    left, right = _pair(2, 96, 32, seed=1)  # plain pyramid pooling gives 1x1 maps here: BN needs a batch of 2
     model = _calibrate(create_model("mcp-lite", circular_padding=False, attention_wrap=False, **TINY), left, right)
     assert not model.config.circular
     with torch.no_grad():
         d0, _ = model(left, right)
         d, _ = model(torch.roll(left, 16, 2), torch.roll(right, 16, 2))
-    assert (d - torch.roll(d0, 16, 1)).abs().max() > 1e-2
+    assert (d - torch.roll(d0, 16, 1)).abs().max() > 0.1
 
 
 def test_config_round_trips_through_json():

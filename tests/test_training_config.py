@@ -48,3 +48,14 @@ def test_bad_files(tmp_path):
         load_config("stereo", tmp_path / "f.json")
     with pytest.raises(InputError, match="unknown training stage"):
         default_config("stage3")
+
+
+def test_shipped_configs_load():
+    from pathlib import Path
+
+    files = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.json"))
+    assert len(files) >= 4
+    for f in files:
+        stage = json.loads(f.read_text())["stage"]
+        cfg = load_config(stage, f)
+        assert cfg.optim.lr == (1e-3 if stage == "stereo" else 1e-4)

@@ -16,21 +16,26 @@ Images are numpy ``(H, W, 3)`` uint8 RGB as read by :func:`mcpdepth.io.images.re
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Mapping, Sequence
 
+import cv2
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from .cameras import MODELS, camera_projection
 from .errors import InputError
+from .fusion.classical import fuse_classical
+from .fusion.splat import panoramas_in_grid, splat_pair
 from .geometry.cylindrical import Cylindrical
 from .geometry.erp import ERP
 from .io.images import read_image
 from .matching.base import Matcher, disparity_search_range
-from .pairs import pair_projection, rectify_pair
+from .pairs import pair_projection, rectification_map, rectify_pair
 from .rig import Camera, Rig, StereoPair
 
 __all__ = ["PipelineConfig", "PairResult", "Prediction", "load_rig_images", "predict", "match_pair",
@@ -44,6 +49,9 @@ class PipelineConfig:
     height: output ERP rows (width 2x); default the reference camera's ERP height, else ``pair_height / 2``.
     pair_height: rows of every pair panorama (360°); default twice the output height (the cameras' ERP width).
     min_depth: nearest distance from a baseline (m) the disparity search must reach.
+    max_disparity: cap on the disparity search, as a fraction of the pair height (0.25: 256 px for 1024-row
+        pairs, near the paper's 272); a long baseline then reaches down to ``R B / cap`` from its line
+        instead of ``min_depth`` (0.64 m for 1 m), which keeps SGBM's cost bounded.
     max_margin: cap on the matching margin (columns on each side), as a fraction of the pair width.
     fusion: ``"classical"`` (confidence-weighted, no weights) or ``"net"`` (needs a fusion model).
     max_footprint: splat footprint cap (grid pixels), see :mod:`mcpdepth.fusion.splat`.
@@ -54,6 +62,7 @@ class PipelineConfig:
     height: int | None = None
     pair_height: int | None = None
     min_depth: float = 0.3
+    max_disparity: float = 0.25
     max_margin: float = 0.5
     fusion: Literal["classical", "net"] = "classical"
     max_footprint: int = 8
@@ -120,15 +129,10 @@ def load_rig_images(rig: Rig, paths: Sequence[str | Path] | None = None) -> dict
                 raise InputError(f"image is {w}x{h} but {erp_size[1]} is {erp_size[0][1]}x{erp_size[0][0]}: "
                                  "ERP images of one rig must have one size", str(f))
             erp_size = erp_size or ((h, w), f)
-        camera_projection(replace_image(cam, str(f)), h, w)  # the model's own size checks, naming the file
+        # the model's own size checks, naming the file actually read
+        camera_projection(dataclasses.replace(cam, image=str(f)), h, w)
         images[cam.name] = img
     return images
-
-
-def replace_image(camera: Camera, image: str) -> Camera:
-    """The same camera with its ``image`` field set (so model errors name the file actually read)."""
-    return Camera(name=camera.name, model=camera.model, position=camera.position, rotation=camera.rotation,
-                  image=image, params=camera.params)
 
 
 def output_size(rig: Rig, images: Mapping[str, np.ndarray], config: PipelineConfig) -> tuple[int, int]:
@@ -157,14 +161,16 @@ def _to_tensor(image: np.ndarray, device) -> torch.Tensor:
 
 def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: StereoPair, pair_height: int,
                min_depth: float = 0.3, max_margin: float = 0.5, device: str | torch.device = "cpu",
-               ) -> tuple[Cylindrical, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+               max_disparity: float = 0.25) -> tuple[Cylindrical, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Rectify one pair (on a cylinder widened by the matching margin), match, crop back.
 
     Returns the pair projection (``pair_height`` x ``pair_height / 2``), the rectified left and right
     images on it (uint8 RGB) and the disparity (px) and confidence maps ``(H, W)`` float32.
+    The search reaches ``min_depth`` from the baseline, at most ``max_disparity * pair_height`` pixels.
     """
     proj = pair_projection(pair_height)
-    search = disparity_search_range(pair.baseline, proj.radius, min_depth)
+    cap = max(16, int(round(max_disparity * pair_height / 16)) * 16)
+    search = min(disparity_search_range(pair.baseline, proj.radius, min_depth), cap)
     fixed = getattr(matcher, "input_size", None)  # e.g. an ONNX graph: its width sets the margin
     if fixed is not None:
         margin = max(0, (int(fixed[1]) - proj.width) // 2)
@@ -173,15 +179,31 @@ def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: Ster
     wide = Cylindrical(height=proj.height, width=proj.width + 2 * margin, radius=proj.radius)
     lw, rw = rectify_pair(left, right, pair, wide)
     disp, conf = matcher.match(_to_tensor(lw, device), _to_tensor(rw, device), float(search))
+    disp = disp[0].float().cpu().numpy()
+    conf = conf[0].float().cpu().numpy()
+    # cameras that do not see all around (fisheyes) leave pair pixels without content: no match may start
+    # or end there, nor within a few pixels of it (the matcher's window would straddle the edge)
+    seen_l = _seen(rectification_map(pair.left, left.shape[:2], pair, wide).valid)
+    seen_r = _seen(rectification_map(pair.right, right.shape[:2], pair, wide).valid)
+    if not (seen_l.all() and seen_r.all()):
+        cols = np.rint(np.arange(wide.width)[None, :] - disp).astype(np.int64)
+        hit = seen_r[np.arange(wide.height)[:, None], np.clip(cols, 0, wide.width - 1)] & (cols >= 0)
+        keep = seen_l & hit
+        disp, conf = np.where(keep, disp, 0.0), np.where(keep, conf, 0.0)
     crop = slice(margin, margin + proj.width)
-    disp = disp[0, :, crop].float().cpu().numpy()
-    conf = conf[0, :, crop].float().cpu().numpy()
-    return proj, np.ascontiguousarray(lw[:, crop]), np.ascontiguousarray(rw[:, crop]), disp, conf
+    return (proj, np.ascontiguousarray(lw[:, crop]), np.ascontiguousarray(rw[:, crop]),
+            np.ascontiguousarray(disp[:, crop], dtype=np.float32), np.ascontiguousarray(conf[:, crop], dtype=np.float32))
+
+
+def _seen(valid: np.ndarray, border: int = 3) -> np.ndarray:
+    """Pair pixels with image content, ``border`` pixels away from the edge of the camera's field of view."""
+    if valid.all():
+        return valid
+    kernel = np.ones((2 * border + 1, 2 * border + 1), np.uint8)
+    return cv2.erode(valid.astype(np.uint8), kernel, borderType=cv2.BORDER_REPLICATE).astype(bool)
 
 
 def _reference_image(images: Mapping[str, np.ndarray], rig: Rig, grid: ERP) -> np.ndarray:
-    from .fusion.splat import panoramas_in_grid
-
     ref = rig.reference_camera
     img = images[ref.name]
     if MODELS[ref.model].panoramic and img.shape[:2] == grid.shape:
@@ -199,11 +221,6 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     ``fusion_model`` is used when ``config.fusion == "net"`` (a :class:`mcpdepth.fusion.FusionNet`).
     ``progress`` shows a tqdm bar over the pairs (on stderr).
     """
-    from tqdm import tqdm
-
-    from .fusion.classical import fuse_classical
-    from .fusion.splat import splat_pair
-
     config = config or PipelineConfig()
     missing = [c.name for c in rig.cameras if c.name not in images]
     if missing:
@@ -214,7 +231,8 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     results = []
     for pair in tqdm(rig.pairs(), desc="pairs", unit="pair", disable=not progress, leave=False):
         proj, lp, rp, disp, conf = match_pair(matcher, images[pair.left.name], images[pair.right.name], pair,
-                                              pair_h, config.min_depth, config.max_margin, device)
+                                              pair_h, config.min_depth, config.max_margin, device,
+                                              config.max_disparity)
         disp = np.where(conf >= config.min_confidence, disp, 0.0).astype(np.float32)
         conf = np.where(disp > 0, conf, 0.0).astype(np.float32)
         d_t = torch.from_numpy(disp).to(device)
@@ -239,8 +257,6 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
 
 def _fuse_net(model: torch.nn.Module, ranges: torch.Tensor, confs: torch.Tensor, images: Mapping[str, np.ndarray],
               rig: Rig, grid: ERP, device) -> torch.Tensor:
-    from .fusion.splat import panoramas_in_grid
-
     ref = rig.reference_camera
     pans = [panoramas_in_grid(torch.from_numpy(np.ascontiguousarray(images[c.name])).permute(2, 0, 1).float()
                               .to(device) / 255.0, c, ref, grid) for c in rig.cameras]

@@ -44,7 +44,7 @@ def colorize_depth(depth: np.ndarray, max_depth: float | None = None, min_depth:
     ok = np.isfinite(d) & (d > 0)
     far = max_depth if max_depth is not None else _robust_max(d, ok, 99.0)
     near = min_depth if min_depth is not None else (float(np.percentile(d[ok], 1.0)) if ok.any() else far / 10)
-    near = min(near, far * 0.999)
+    near = min(near, far * 0.5) if near >= far else near  # a flat scene still gets a color ramp
     inv = np.where(ok, 1.0 / np.where(ok, d, 1.0), 0.0)
     return colorize(inv, 1.0 / far, 1.0 / near, "turbo", ok)
 
@@ -75,7 +75,7 @@ def summary_figure(path: str | Path, inputs: Sequence[tuple[str, np.ndarray]],
     """Write the demo's one-page summary PNG (atomically).
 
     Rows: the input panoramas ``(name, rgb)``; per pair ``(name, disparity, confidence)`` its cylindrical
-    disparity and confidence; the fused range, the ground truth and the AbsRel error map (``gt`` given,
+    disparity and confidence (turned 90° so the ring runs horizontally, the right camera's side up); the fused range, the ground truth and the AbsRel error map (``gt`` given,
     clipped at ``error_vmax``).
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -109,8 +109,9 @@ def summary_figure(path: str | Path, inputs: Sequence[tuple[str, np.ndarray]],
         show(0, i, rgb, f"input {name}")
     for k, (name, disp, conf) in enumerate(pairs):
         r, c = 1 + (2 * k) // ncol, (2 * k) % ncol
-        show(r, c, colorize_disparity(disp), f"pair {name}: disparity")
-        show(r, c + 1, colorize_confidence(conf), f"pair {name}: confidence")
+        # pair maps are (ring, columns): turned a quarter so the 360° ring runs across like the inputs
+        show(r, c, np.rot90(colorize_disparity(disp)), f"pair {name}: disparity")
+        show(r, c + 1, np.rot90(colorize_confidence(conf)), f"pair {name}: confidence")
     last = rows - 1
     show(last, 0, colorize_depth(d, top, near), f"fused range (coverage {ok.mean():.1%})")
     if gt is not None:

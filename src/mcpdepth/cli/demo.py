@@ -13,14 +13,19 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import InputError
 from .predict import add_backend_arguments, check_backend_arguments
+
+if TYPE_CHECKING:
+    from ..pipeline import Prediction
 
 #: held-out scenes start here (training data generators use small seeds)
 HELD_OUT_SEED = 90_000
@@ -50,7 +55,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 class SceneResult:
     """One evaluated scene: the prediction, the ground truth and the metric rows."""
 
-    prediction: object
+    prediction: Prediction
     images: dict
     gt: np.ndarray
     depth: dict
@@ -149,9 +154,9 @@ def run(args) -> int:
         return 0
 
     t0 = time.perf_counter()
-    print(f"rendering a {what} at {args.height}x{2 * args.height} ...", flush=True)
+    print(f"rendering an {what} at {args.height}x{2 * args.height} ...", flush=True)
     r = evaluate_scene(args.kind, rig, args.seed, args.height, matcher, config, args.device, fusion_model,
-                       progress=True)
+                       progress=sys.stderr.isatty())
     pred = r.prediction
     print(f"predicted with {matcher.name} + {args.fusion} fusion in {r.seconds:.1f} s "
           f"({len(pred.pairs)} pairs)\n")

@@ -1,9 +1,10 @@
 """The project's own layout: one folder per frame with a rig file, ERP images and per-camera range.
 
-Layout (provisional until ``mcpdepth synth``'s writer fixes it; the loader reads only what it needs)::
+Layout (written by :func:`mcpdepth.synth.writers.write_native`; the loader reads only what it needs)::
 
-    ROOT[/<split>]/<frame>/rig.json          the rig (``shared/spec/conventions.md``), image paths relative
-    ROOT[/<split>]/<frame>/depth/<camera>.npy float32 range in meters of that camera's ERP, 0 = unknown
+    ROOT[/<split>]/<scene>/rig.json             the rig (``shared/spec/conventions.md``), image paths relative
+    ROOT[/<split>]/<scene>/<camera>.png         ERP color
+    ROOT[/<split>]/<scene>/<camera>_range.npy   float32 range in meters of that ERP, sky = max range, 0 = no ray
 
 Every pair of the rig (:meth:`mcpdepth.rig.Rig.pairs`, file order) whose left camera has a range map is
 an item. Frames must share one rig geometry (the pairs are taken from the first frame's rig).
@@ -36,7 +37,7 @@ def scan_frames(root: str | Path, split: str = "") -> tuple[list[ErpFrame], Rig]
         rig = load_rig(rf)
         first = first or rig
         images = {c.name: rig.image_path(c) for c in rig.cameras if c.image is not None}
-        ranges = {c.name: rf.parent / "depth" / f"{c.name}.npy" for c in rig.cameras}
+        ranges = {c.name: rf.parent / f"{c.name}_range.npy" for c in rig.cameras}
         frames.append(ErpFrame(name=rf.parent.name, images=images,
                                ranges={k: v for k, v in ranges.items() if v.is_file()}))
     return frames, first

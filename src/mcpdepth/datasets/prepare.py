@@ -26,7 +26,7 @@ from torch.utils.data import Dataset
 from ..errors import InputError
 from ..io.atomic import write_text_atomic
 from ..io.images import write_image, write_npy
-from .base import apply_limit, image_tensor, pair_sample, read_array, read_rgb, require_dir
+from .base import apply_limit, pair_sample, read_array, read_rgb, require_dir
 
 META = "meta.json"
 DEFAULT_SPLITS = {"deep360": ("training", "validation", "testing"), "3d60": ("",), "sd360": ("train", "val", "test")}

@@ -126,9 +126,23 @@ class FusionNet(nn.Module):
             x = self.fuse[s](torch.cat([x, g], dim=1))
             skips.append(x)
         for s in range(len(cfg.channels) - 2, -1, -1):
-            x = F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
+            x = self._upsample(x)
             x = self.decoder[s](torch.cat([x, skips[s]], dim=1))
         return torch.sigmoid(self.head(self._pad_head(x)))[:, 0] * cfg.max_depth
+
+    def _upsample(self, x: torch.Tensor) -> torch.Tensor:
+        """Bilinear x2 that interpolates across the seam of the periodic axis (wrap one pixel, crop two)."""
+        ax = self.config.periodic_axis
+        if ax == "u":
+            x = torch.cat([x[..., -1:], x, x[..., :1]], dim=-1)
+        elif ax == "v":
+            x = torch.cat([x[..., -1:, :], x, x[..., :1, :]], dim=-2)
+        x = F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
+        if ax == "u":
+            return x[..., 2:-2]
+        if ax == "v":
+            return x[..., 2:-2, :]
+        return x
 
     def _pad_head(self, x: torch.Tensor) -> torch.Tensor:
         ax = self.config.periodic_axis

@@ -10,12 +10,14 @@ grid is a projection (ERP by default) whose frame is the reference camera's fram
 Splat footprint. A source pixel is splatted to every grid pixel whose center lies in its footprint: an
 axis-aligned box around its projection whose half-size is half the grid-pixel step to its neighbours
 (a finite-difference Jacobian, per axis ``0.5 (|du/dcol| + |du/drow|)``). Differences across a depth edge
-are dropped (the neighbour's range differs by more than ``edge_tolerance``, relative), so footprints never
-bridge an occlusion; a footprint is at most ``max_footprint`` grid pixels wide. This fills the sampling
-gaps where the grid is finer than the pair (ERP rows near the poles, near surfaces seen from afar) at the
-cost of a few duplicate candidates; measured coverage is in ``benchmarks/fusion.py``. The z-buffer keeps
-the nearest candidate of every grid pixel (``scatter_reduce`` 'amin' on range); its confidence travels
-with it. Pixels nothing lands on stay 0 in both outputs.
+are dropped (a lone range jump larger than ``edge_tolerance``, relative), so footprints do not bridge an
+occlusion; a footprint spans at most ``max_footprint`` of the grid's coarsest pixels (an angle, so ERP
+rows near the poles still fill). This fills the sampling gaps where the grid is finer than the pair (ERP
+rows near the poles, near surfaces seen from afar) for about two candidates per source pixel; measured
+coverage is in ``benchmarks/fusion.py``. Each candidate takes the range along its grid pixel's own ray to
+the source point's tangent plane (normal from the neighbours), so footprints do not smear range. The
+z-buffer keeps the nearest candidate of every grid pixel (``scatter_reduce`` 'amin' on range); its
+confidence travels with it. Pixels nothing lands on stay 0 in both outputs.
 """
 
 from __future__ import annotations
@@ -30,10 +32,12 @@ from ..cameras import camera_projection
 from ..geometry.base import Projection
 from ..geometry.cassini import Cassini
 from ..geometry.cylindrical import Cylindrical
-from ..geometry.erp import ERP
 from ..geometry.remap import build_map, remap
 from ..geometry.stereo import cassini_disparity_to_range, cylindrical_disparity_to_range
 from ..rig import Camera, StereoPair
+
+#: relative range jump between neighbouring pixels that counts as a depth edge (unless the steps are even)
+EDGE_TOLERANCE = 0.1
 
 
 def pair_range(disparity: torch.Tensor, pair: StereoPair, projection: Projection) -> torch.Tensor:
@@ -57,10 +61,18 @@ def _pixel_rays(projection: Projection) -> np.ndarray:
     return rays
 
 
+@lru_cache(maxsize=16)
+def _pixel_rays_tensor(projection: Projection, device: str, dtype: torch.dtype) -> torch.Tensor:
+    return torch.tensor(_pixel_rays(projection), dtype=dtype, device=device)
+
+
 def pixel_rays(projection: Projection, like: torch.Tensor) -> torch.Tensor:
-    """Unit rays ``(H, W, 3)`` of every pixel center (NaN where the pixel has none), on ``like``'s device/dtype."""
+    """Unit rays ``(H, W, 3)`` of every pixel center (NaN where the pixel has none), on ``like``'s device/dtype.
+
+    Cached per projection, device and dtype: treat the result as read-only.
+    """
     dtype = like.dtype if like.is_floating_point() else torch.float32
-    return torch.as_tensor(_pixel_rays(projection), dtype=dtype, device=like.device)
+    return _pixel_rays_tensor(projection, str(like.device), dtype)
 
 
 def pair_points(rng: torch.Tensor, projection: Projection) -> torch.Tensor:
@@ -120,13 +132,22 @@ def _grid_tensors(grid: Projection, device: str, dtype: torch.dtype) -> tuple[to
     return tuple(torch.tensor(a, dtype=dtype, device=device) for a in _grid_geometry(grid))
 
 
+def _roll(x: torch.Tensor, shift: int, dims: int) -> torch.Tensor:
+    """``torch.roll`` by +-1 as a concatenation of two slices (several times faster along the last axis on CPU)."""
+    n = x.shape[dims]
+    if shift == 1:
+        return torch.cat([x.narrow(dims, n - 1, 1), x.narrow(dims, 0, n - 1)], dims)
+    return torch.cat([x.narrow(dims, 1, n - 1), x.narrow(dims, 0, 1)], dims)
+
+
 def _local_geometry(u: torch.Tensor, v: torch.Tensor, pts: torch.Tensor, rng: torch.Tensor, valid: torch.Tensor,
                     periodic: dict[int, bool], period: tuple[int | None, int | None], edge_tolerance: float):
     """Per source pixel: grid-pixel steps to its same-surface neighbours and the surface tangents.
 
     For source columns (dim 3) and rows (dim 2) of planar ``(B, C, H, W)`` stacks, a neighbour counts when
     it exists (the far edge of a non-periodic axis has none) and its range is within ``edge_tolerance``
-    (relative): differences across a depth edge are dropped. Returns ``steps`` ``{dim: (B, 2, H, W)}``
+    (relative) or its range step matches the next step's within that tolerance: differences across a
+    depth edge are dropped, an evenly receding (grazing) surface is kept. Returns ``steps`` ``{dim: (B, 2, H, W)}``
     (largest |du|, |dv| to such a neighbour, 0 if none) and ``tangents`` ``{dim: (B, 3, H, W)}`` (central
     difference of the 3D points, one-sided at edges, 0 if none).
     """
@@ -135,14 +156,18 @@ def _local_geometry(u: torch.Tensor, v: torch.Tensor, pts: torch.Tensor, rng: to
     zero = torch.zeros((), dtype=f.dtype, device=f.device)
     steps, tangents = {}, {}
     for dim in (3, 2):
-        fwd = torch.roll(f, -1, dims=dim) - f  # at j: f[j+1] - f[j]; the backward difference is its roll by +1
-        same_n = ok & torch.roll(ok, -1, dims=dim) & (fwd[:, 5:].abs() <= edge_tolerance * f[:, 5:])
+        fwd = _roll(f, -1, dims=dim) - f  # at j: f[j+1] - f[j]; the backward difference is its roll by +1
+        # a link j -> j+1 is on one surface when its range jump is small, or equals a neighbouring link's
+        # jump (a surface seen at a grazing angle steps evenly; a depth edge is one lone jump)
+        jump, tol = fwd[:, 5:], edge_tolerance * f[:, 5:]
+        smooth = ((jump - _roll(jump, 1, dims=dim)).abs() <= tol) | ((jump - _roll(jump, -1, dims=dim)).abs() <= tol)
+        same_n = ok & _roll(ok, -1, dims=dim) & ((jump.abs() <= tol) | smooth)
         if not periodic[dim]:  # the roll brought in the far edge: no neighbour there
             same_n.select(dim, -1).fill_(False)
         for i, per in enumerate(period):
             if per is not None:
                 fwd[:, i] = _wrap(fwd[:, i], per)
-        bwd, same_p = torch.roll(fwd[:, :5], 1, dims=dim), torch.roll(same_n, 1, dims=dim)
+        bwd, same_p = _roll(fwd[:, :5], 1, dims=dim), _roll(same_n, 1, dims=dim)
         d_n, d_p = fwd[:, :2].abs(), bwd[:, :2].abs()
         steps[dim] = torch.maximum(torch.where(same_n, d_n, zero), torch.where(same_p, d_p, zero))
         t_n, t_p = fwd[:, 2:5], bwd[:, 2:5]
@@ -151,7 +176,7 @@ def _local_geometry(u: torch.Tensor, v: torch.Tensor, pts: torch.Tensor, rng: to
 
 
 def splat_points(points: torch.Tensor, confidence: torch.Tensor, grid: Projection, source_periodic_axis=None,
-                 max_footprint: int = 8, edge_tolerance: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
+                 max_footprint: int = 8, edge_tolerance: float = EDGE_TOLERANCE) -> tuple[torch.Tensor, torch.Tensor]:
     """Forward-splat points ``(B, H, W, 3)`` (grid frame, m; NaN or 0-range = none) into ``grid`` with a z-buffer.
 
     ``points`` keep their source image layout (rows, columns) so that each point's footprint is measured
@@ -297,7 +322,8 @@ def splat_pair(disparity: torch.Tensor, confidence: torch.Tensor, pair: StereoPa
     t_t = torch.as_tensor(t, dtype=rng.dtype, device=rng.device)[None, :, None, None]
     pts = rays[None] * rng[:, None] + t_t
     pts = torch.where((rng > 0)[:, None], pts, torch.full_like(pts, math.nan))
-    out_r, out_c = _splat_planar(pts, confidence.to(pts.dtype), grid, projection.periodic_axis, max_footprint, 0.1)
+    out_r, out_c = _splat_planar(pts, confidence.to(pts.dtype), grid, projection.periodic_axis, max_footprint,
+                                 EDGE_TOLERANCE)
     return (out_r[0], out_c[0]) if squeeze else (out_r, out_c)
 
 
@@ -314,8 +340,3 @@ def panoramas_in_grid(image: torch.Tensor, camera: Camera, reference: Camera, gr
     # grid-frame rays -> reference frame -> rig -> this camera's frame
     to_src = np.asarray(camera.rotation, np.float64).T @ np.asarray(reference.rotation, np.float64) @ rg.T
     return remap(image, build_map(src, grid, rotation=to_src), mode="bilinear")
-
-
-def default_grid(height: int) -> ERP:
-    """The reference camera's ERP grid of ``height`` rows (the default output of the pipeline)."""
-    return ERP(height, 2 * height)

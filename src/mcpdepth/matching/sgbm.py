@@ -16,7 +16,7 @@ Everything is vectorized per image (OpenCV and numpy); there is no loop over pix
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Literal
 
 import cv2
@@ -60,9 +60,6 @@ class SGBMConfig:
     texture_scale: float = 0.8
     #: photometric term exp(-(e / photo_scale)^2), e the mean absolute residual (gray levels)
     photo_scale: float = 8.0
-
-    def with_(self, **changes) -> "SGBMConfig":
-        return replace(self, **changes)
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -168,6 +165,10 @@ def refine_subpixel(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, 
     return d.astype(np.float32), np.where(np.isfinite(d), res, np.nan).astype(np.float32)
 
 
+def _channels_last(images: torch.Tensor) -> np.ndarray:
+    return images.detach().float().permute(0, 2, 3, 1).cpu().numpy()
+
+
 class SGBMMatcher:
     """The classical :class:`~mcpdepth.matching.base.Matcher`: SGBM with a circular ring and LR confidence.
 
@@ -183,8 +184,7 @@ class SGBMMatcher:
         """``(B, 3, H, W)`` float images in [0, 1] -> disparity, confidence ``(B, H, W)`` float32."""
         if left.shape != right.shape or left.ndim != 4:
             raise ValueError(f"left and right must both be (B, C, H, W), got {tuple(left.shape)} and {tuple(right.shape)}")
-        to_np = lambda t: t.detach().float().permute(0, 2, 3, 1).cpu().numpy()
-        outs = [self.match_numpy(a, b, max_disparity) for a, b in zip(to_np(left), to_np(right))]
+        outs = [self.match_numpy(a, b, max_disparity) for a, b in zip(_channels_last(left), _channels_last(right))]
         disp = torch.from_numpy(np.stack([o[0] for o in outs])).to(left.device)
         conf = torch.from_numpy(np.stack([o[1] for o in outs])).to(left.device)
         return disp, conf

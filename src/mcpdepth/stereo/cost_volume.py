@@ -32,5 +32,6 @@ def concat_cost_volume(left: torch.Tensor, right: torch.Tensor, levels: int,
     # built channels-last, (B, D, H, W, 2C), so the concatenation writes each voxel's channels contiguously
     lf = left.permute(0, 2, 3, 1).unsqueeze(1).expand(-1, levels, -1, -1, -1)
     rf = right.permute(0, 2, 3, 1).index_select(2, index).view(-1, h, levels, w, c).transpose(1, 2)
-    volume = torch.cat([lf, rf], dim=-1) * mask
+    volume = torch.cat([lf, rf], dim=-1)
+    volume.mul_(mask)  # in place: the volume is the largest tensor of the network
     return volume.permute(0, 4, 1, 2, 3).contiguous(memory_format=memory_format)

@@ -65,10 +65,13 @@ class StackedHourglass(nn.Module):
             self.add_module(f"dres{k + 2}", Hourglass(channels, circular))
             self.add_module(f"classif{k + 1}", classifier(channels, circular))
 
-    def forward(self, cost: torch.Tensor) -> list[torch.Tensor]:
+    def stem(self, cost: torch.Tensor) -> torch.Tensor:
+        """``dres0`` and the residual ``dres1``: volume ``(B, 2F, D, H, W)`` -> ``(B, C, D, H, W)``."""
         cost0 = self.dres0(cost)
-        del cost  # the concatenation volume is the largest tensor: let it go early in inference
-        cost0 = self.dres1(cost0) + cost0
+        return self.dres1(cost0) + cost0
+
+    def head(self, cost0: torch.Tensor) -> list[torch.Tensor]:
+        """The stacked hourglasses and classifiers on the stem's output."""
         out, pre1, post = cost0, None, None
         scores: list[torch.Tensor] = []
         for k in range(self.num_hourglasses):
@@ -81,3 +84,6 @@ class StackedHourglass(nn.Module):
             # each classifier refines the previous score (PSMNet: cost2 = classif2(out2) + cost1)
             scores.append(score if not scores else score + scores[-1])
         return [s.squeeze(1) for s in scores]
+
+    def forward(self, cost: torch.Tensor) -> list[torch.Tensor]:
+        return self.head(self.stem(cost))

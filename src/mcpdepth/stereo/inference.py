@@ -11,8 +11,11 @@ PRECISIONS = ("fp32", "bf16")
 
 
 def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str | torch.device | None = None,
-                          channels_last: bool = True) -> MCPStereo:
-    """Eval mode, device, precision and memory layout, in place (returns the model).
+                          channels_last: bool = True, fuse: bool = True) -> MCPStereo:
+    """Eval mode, BN folded into the convolutions, device, precision and memory layout, in place.
+
+    The returned model (the same object) is for inference only: with ``fuse`` its state dict no longer
+    matches the config (save the model before preparing it).
 
     ``bf16`` stores every weight in bfloat16 (oneDNN runs the convolutions on AMX/AVX512-BF16 where the
     CPU has them); the soft-argmin regression still runs in fp32 and outputs stay float32. Inputs may
@@ -24,10 +27,13 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
         precision: ``"fp32"`` or ``"bf16"``.
         device: target device (default: where the model is).
         channels_last: use channels-last layouts.
+        fuse: fold BatchNorm into the preceding convolutions (:func:`fuse_batchnorm`).
     """
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     model.eval()
+    if fuse:
+        fuse_batchnorm(model)
     if device is not None:
         model.to(device)
     if precision == "bf16":
@@ -38,4 +44,30 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
                 m.weight.data = m.weight.data.contiguous(memory_format=torch.channels_last_3d)
             elif isinstance(m, nn.Conv2d) and m.weight.shape[-1] > 1:
                 m.weight.data = m.weight.data.contiguous(memory_format=torch.channels_last)
+    return model
+
+
+def fuse_batchnorm(model: nn.Module) -> nn.Module:
+    """Fold every eval-mode BatchNorm that directly follows a convolution in an ``nn.Sequential`` into it.
+
+    ``BN(conv(x)) = conv'(x)`` with per-output-channel scaled weights and a bias; the BN is replaced by
+    ``nn.Identity`` (one pass less over each volume). Inference only: the state dict changes.
+    """
+    convs = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose3d)
+    for seq in [m for m in model.modules() if isinstance(m, nn.Sequential)]:
+        for i in range(len(seq) - 1):
+            conv, bn = seq[i], seq[i + 1]
+            if not (isinstance(conv, convs) and isinstance(bn, nn.modules.batchnorm._BatchNorm)):
+                continue
+            with torch.no_grad():
+                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                shift = bn.bias - bn.running_mean * scale
+                # weight layout: (out, in, ...) for convolutions, (in, out, ...) for transposed ones
+                axis = 1 if isinstance(conv, nn.ConvTranspose3d) else 0
+                shape = [1] * conv.weight.dim()
+                shape[axis] = -1
+                conv.weight.mul_(scale.view(shape).to(conv.weight.dtype))
+                bias = shift if conv.bias is None else conv.bias * scale + shift
+                conv.bias = nn.Parameter(bias.to(conv.weight.dtype))
+            seq[i + 1] = nn.Identity()
     return model

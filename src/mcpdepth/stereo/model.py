@@ -45,8 +45,6 @@ class MCPStereo(nn.Module):
                                          cfg.attention_wrap, cfg.attention_chunk) if cfg.attention else None)
         self.volume = StackedHourglass(2 * cfg.feature_channels, cfg.volume_channels, cfg.num_hourglasses,
                                        circular=cfg.circular_padding)
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
         self._init_weights()
 
     @property
@@ -77,7 +75,11 @@ class MCPStereo(nn.Module):
 
     def features(self, image: torch.Tensor) -> torch.Tensor:
         """``(B, 3, H, W)`` RGB in [0, 1] -> ``(B, F, H/4, W/4)`` matching features (after attention)."""
-        x = (image - self.mean.to(image.dtype)) / self.std.to(image.dtype)
+        # normalize in fp32, then run in the weights' precision (bf16 after prepare_for_inference)
+        mean = torch.tensor(IMAGENET_MEAN, device=image.device).view(1, 3, 1, 1)
+        std = torch.tensor(IMAGENET_STD, device=image.device).view(1, 3, 1, 1)
+        dtype = self.feature_extraction.firstconv[0][0].weight.dtype
+        x = ((image.float() - mean) / std).to(dtype)
         f = self.feature_extraction(x)
         return f if self.attention is None else self.attention(f)
 
@@ -87,7 +89,9 @@ class MCPStereo(nn.Module):
         fl, fr = self.features(left), self.features(right)
         cost = concat_cost_volume(fl, fr, self.config.max_disparity // FEATURE_STRIDE, self._volume_format())
         del fl, fr
-        return self.volume(cost)
+        cost0 = self.volume.stem(cost)
+        del cost  # the concatenation volume is the largest tensor: free it before the hourglasses
+        return self.volume.head(cost0)
 
     def _volume_format(self) -> torch.memory_format:
         """Build the cost volume in the layout of the 3D weights (channels-last after prepare_for_inference)."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 RING_DIM = -2  # the 360° axis: rows of (B, C, H, W) and (B, C, D, H, W)
 
@@ -54,14 +55,55 @@ class RingConv2d(nn.Conv2d):
 
 
 class RingConv3d(nn.Conv3d):
-    """``nn.Conv3d`` on ``(B, C, D, H, W)`` whose padding along H wraps around; D and W keep zeros."""
+    """``nn.Conv3d`` on ``(B, C, D, H, W)`` whose padding along H wraps around; D and W keep zeros.
+
+    Cost volumes are large, so instead of a wrap-padded copy of the input this runs the plain
+    zero-padded convolution and recomputes only the few output rows whose window crosses the ring's
+    ends from thin wrapped slabs of the input (same numbers, one input-sized copy less per layer).
+    """
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self.ring_padding, self.padding = _ring_split(self.padding)
+        self.ring_padding = self.padding[-2]
+        if self.padding_mode != "zeros":
+            raise ValueError("RingConv3d pads with zeros along D and W")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return super().forward(ring_pad(x, self.ring_padding, self.ring_padding))
+        p, s = self.ring_padding, self.stride[-2]
+        span = self.dilation[-2] * (self.kernel_size[-2] - 1)  # rows covered by one window, minus 1
+        n = int(x.shape[RING_DIM])
+        slab_padding = self.padding[:-2] + (0,) + self.padding[-1:]
+        if n < 2 * (span + s):  # short ring: windows may wrap at both ends, pad the whole input
+            return F.conv3d(ring_pad(x, p, p), self.weight, self.bias, self.stride, slab_padding, self.dilation,
+                            self.groups)
+        y = super().forward(x)
+        m = int(y.shape[RING_DIM])
+        top = -(-p // s)                                           # windows starting above row 0
+        first_bottom = max(top, -(-(n + p - span) // s))           # windows ending below row n - 1
+        fixes = []
+        if top:
+            rows = (top - 1) * s + span - p + 1
+            slab = torch.cat([x.narrow(RING_DIM, n - p, p), x.narrow(RING_DIM, 0, rows)], dim=RING_DIM)
+            fixes.append((0, slab))
+        if first_bottom < m:
+            start = first_bottom * s - p
+            slab = ring_pad(x.narrow(RING_DIM, start, n - start), 0, (m - 1) * s + span - p - (n - 1))
+            fixes.append((first_bottom, slab))
+        fixed = [(row, F.conv3d(slab, self.weight, self.bias, self.stride, slab_padding, self.dilation, self.groups))
+                 for row, slab in fixes]
+        if not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()):
+            for row, rows in fixed:  # in place: no copy of the (large) output
+                y.narrow(RING_DIM, row, int(rows.shape[RING_DIM])).copy_(rows)
+            return y
+        parts, at = [], 0
+        for row, rows in fixed:
+            if row > at:
+                parts.append(y.narrow(RING_DIM, at, row - at))
+            parts.append(rows)
+            at = row + int(rows.shape[RING_DIM])
+        if at < m:
+            parts.append(y.narrow(RING_DIM, at, m - at))
+        return torch.cat(parts, dim=RING_DIM)
 
 
 class RingConvTranspose3d(nn.ConvTranspose3d):

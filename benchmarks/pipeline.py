@@ -1,0 +1,83 @@
+"""Acceptance figures of the training-free pipeline (SGBM + classical fusion) on held-out synthetic scenes.
+
+For each case (scene kind, built-in rig, baseline, rotated cameras) it renders ``--scenes`` held-out scenes
+at ``--height`` x 2 ``--height`` ERP, runs the pipeline and evaluates the fused range in the reference
+camera's ERP grid (gt <= 20 m indoors, <= 100 m outdoors: the 1000 m sky is left out) with
+:func:`mcpdepth.metrics.depth_metrics` (errors on the pixels the prediction covers, plus coverage).
+Prints one table row per case, then ONE JSON line with everything.
+
+    .venv/bin/python benchmarks/pipeline.py                 # the full matrix, 1 scene per case
+    .venv/bin/python benchmarks/pipeline.py --scenes 2 --height 256 --cases indoor-triangle
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+
+#: name -> (kind, rig, baseline or None for the rig's own, rotated)
+CASES = {
+    "indoor-triangle": ("indoor", "triangle", None, False),
+    "indoor-triangle-rot": ("indoor", "triangle", None, True),
+    "indoor-square-0.5m": ("indoor", "square", 0.5, False),
+    "indoor-square-1m-rot": ("indoor", "square", None, True),
+    "indoor-vertical": ("indoor", "vertical", None, False),
+    "outdoor-square": ("outdoor", "square", None, False),
+    "outdoor-square-rot": ("outdoor", "square", None, True),
+    "outdoor-triangle-1m": ("outdoor", "triangle", 1.0, False),
+    "outdoor-vertical-1m": ("outdoor", "vertical", 1.0, False),
+}
+#: the issue's acceptance thresholds, per kind: (max AbsRel, min delta1 %)
+TARGETS = {"indoor": (0.03, 97.0), "outdoor": (0.10, 90.0)}
+MIN_COVERAGE_3PLUS = 0.98
+
+
+def main(argv=None) -> int:
+    from mcpdepth.cli.demo import HELD_OUT_SEED, evaluate_scene
+    from mcpdepth.matching import SGBMMatcher
+    from mcpdepth.metrics import format_metrics_table, mean_metrics
+    from mcpdepth.synth import builtin_rig
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--height", type=int, default=512)
+    ap.add_argument("--scenes", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=HELD_OUT_SEED + 500)
+    ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
+    args = ap.parse_args(argv)
+
+    matcher = SGBMMatcher()
+    rows, results = {}, {}
+    for name in args.cases:
+        kind, rig_name, baseline, rotate = CASES[name]
+        per_scene, seconds, cams = [], [], 0
+        for i in range(args.scenes):
+            seed = args.seed + 37 * i + len(results)
+            rig = builtin_rig(rig_name, baseline=baseline, rotate=rotate, seed=seed)
+            cams = len(rig.cameras)
+            r = evaluate_scene(kind, rig, seed, args.height, matcher, pair_metrics=False)
+            per_scene.append(r.depth)
+            seconds.append(r.seconds)
+        m = mean_metrics(per_scene)
+        max_absrel, min_d1 = TARGETS[kind]
+        ok = m["absrel"] <= max_absrel and m["delta1"] >= min_d1 and (cams < 3 or m["coverage"] >= MIN_COVERAGE_3PLUS)
+        rows[f"{name} ({cams} cams)"] = m
+        results[name] = {"kind": kind, "cameras": cams, "absrel": m["absrel"], "delta1": m["delta1"],
+                         "coverage": m["coverage"], "sqrel_paper": m["sqrel_paper"], "rmse": m["rmse"],
+                         "predict_seconds": float(np.mean(seconds)), "meets_target": bool(ok)}
+        print(f"{name}: AbsRel {m['absrel']:.4f}  d1 {m['delta1']:.2f}%  coverage {m['coverage']:.2%}  "
+              f"predict {np.mean(seconds):.1f} s  {'OK' if ok else 'below target'}", flush=True)
+    print()
+    print(format_metrics_table(rows))
+    four = [v["predict_seconds"] for v in results.values() if v["cameras"] == 4]
+    summary = {"benchmark": "pipeline", "matcher": matcher.name, "height": args.height, "scenes_per_case": args.scenes,
+               "cases": results, "all_meet_target": all(v["meets_target"] for v in results.values()),
+               "predict_seconds_4cam_max": max(four) if four else None}
+    print(json.dumps(summary, default=lambda v: None if isinstance(v, float) and math.isnan(v) else v))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

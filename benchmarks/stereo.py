@@ -1,0 +1,170 @@
+"""Stereo network speed on this machine: latency per pair (fp32, bf16, onnxruntime), peak RSS, FLOPs.
+
+    python benchmarks/stereo.py --config mcp-deep360 [--repeats 3] [--weights W.safetensors]
+
+Each precision runs in its own subprocess so its peak RSS is its own. Latency is the best of
+``--repeats`` runs after one warm-up (the CPU is shared: best-of-N is the least noisy figure).
+Without ``--weights`` the model is randomly initialized with BN statistics set from the input; random
+weights make the bf16-vs-fp32 difference larger than trained ones would. Ends with one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def _pair(height: int, width: int, shift: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """A smooth random texture and the same texture shifted by ``shift`` columns (constant disparity)."""
+    g = torch.Generator().manual_seed(seed)
+    coarse = torch.rand(1, 3, height // 8, width // 8 + 8, generator=g)
+    tex = torch.nn.functional.interpolate(coarse, size=(height, width + 64), mode="bicubic", align_corners=False)
+    tex = (tex + 0.1 * torch.rand(tex.shape, generator=g)).clamp(0, 1)
+    return tex[..., 32:32 + width].contiguous(), tex[..., 32 + shift:32 + shift + width].contiguous()
+
+
+def _model(args):
+    from mcpdepth.stereo import create_model, load_model
+
+    torch.manual_seed(0)
+    if args.weights:
+        return load_model(args.weights)
+    overrides = {"max_disparity": args.max_disparity} if args.max_disparity else {}
+    model = create_model(args.config, **overrides)
+    # BN statistics from a small copy of the input (random-init running stats saturate the softmax)
+    left, right = _pair(max(64, args.height // 4 // 16 * 16), max(64, args.width // 4 // 16 * 16), 2)
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.momentum = None
+    with torch.no_grad():
+        model.train()(torch.cat([left, left.flip(2)]), torch.cat([right, right.flip(2)]))
+    return model.eval()
+
+
+def _worker(args) -> dict:
+    from mcpdepth.stereo import prepare_for_inference
+
+    left, right = _pair(args.height, args.width, args.shift)
+    times = []
+    if args.worker == "onnx":
+        from mcpdepth.export.onnx import OnnxStereo
+
+        runner = OnnxStereo(args.onnx)
+        ln, rn = left.numpy(), right.numpy()
+        run = lambda: runner(ln, rn)[0]  # noqa: E731
+    else:
+        model = prepare_for_inference(_model(args), args.worker)
+        run = lambda: model(left, right)[0].numpy()  # noqa: E731
+    with torch.inference_mode():
+        disp = run()  # warm-up (oneDNN primitive creation)
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            disp = run()
+            times.append(time.perf_counter() - t)
+    np.save(args.out_disp, disp)
+    return {"mode": args.worker, "best_s": min(times), "times_s": times,
+            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+
+
+def _flops(args) -> float:
+    """Forward FLOPs (2 x multiply-adds of convolutions and matrix products) counted on the meta device."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from mcpdepth.stereo import create_model
+
+    overrides = {"max_disparity": args.max_disparity} if args.max_disparity else {}
+    with torch.device("meta"):
+        model = create_model(args.config, **overrides).eval()
+        x = torch.empty(1, 3, args.height, args.width)
+        with FlopCounterMode(display=False) as counter, torch.no_grad():
+            model(x, x)
+    return float(counter.get_total_flops())
+
+
+def _spawn(args, mode: str, tmp: Path, extra: list[str]) -> dict:
+    cmd = [sys.executable, __file__, "--config", args.config, "--height", str(args.height), "--width", str(args.width),
+           "--repeats", str(args.repeats), "--shift", str(args.shift), "--worker", mode,
+           "--out-disp", str(tmp / f"{mode}.npy"), *extra]
+    if args.weights:
+        cmd += ["--weights", args.weights]
+    if args.max_disparity:
+        cmd += ["--max-disparity", str(args.max_disparity)]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode:
+        sys.stderr.write(res.stderr)
+        raise SystemExit(f"{mode} worker failed")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default="mcp-deep360")
+    p.add_argument("--weights")
+    p.add_argument("--height", type=int)
+    p.add_argument("--width", type=int)
+    p.add_argument("--max-disparity", type=int)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--shift", type=int, default=24, help="disparity of the synthetic pair (pixels)")
+    p.add_argument("--modes", default="fp32,bf16,onnx")
+    p.add_argument("--worker", help=argparse.SUPPRESS)
+    p.add_argument("--out-disp", help=argparse.SUPPRESS)
+    p.add_argument("--onnx", help=argparse.SUPPRESS)
+    args = p.parse_args()
+    from mcpdepth.stereo import native_size
+
+    h0, w0 = native_size(args.config)
+    args.height, args.width = args.height or h0, args.width or w0
+    if args.worker:
+        if args.worker == "export":
+            from mcpdepth.export.onnx import export_onnx
+
+            export_onnx(_model(args), args.onnx, args.height, args.width)
+            print(json.dumps({"mode": "export"}))
+        else:
+            print(json.dumps(_worker(args)))
+        return
+
+    modes = args.modes.split(",")
+    flops = _flops(args)
+    print(f"{args.config} {args.height}x{args.width}: {flops / 1e9:.0f} GFLOP per pair; torch {torch.__version__}, "
+          f"{torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f}")
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for mode in modes:
+            extra = []
+            if mode == "onnx":
+                _spawn(args, "export", tmp, ["--onnx", str(tmp / "model.onnx")])
+                extra = ["--onnx", str(tmp / "model.onnx")]
+            r = _spawn(args, mode, tmp, extra)
+            results[mode] = r
+            print(f"{mode:>5}: best {r['best_s']:.2f} s of {[round(t, 2) for t in r['times_s']]}, "
+                  f"{flops / r['best_s'] / 1e9:.0f} GFLOP/s, peak RSS {r['peak_rss_gb']:.2f} GB")
+        disp = {m: np.load(tmp / f"{m}.npy") for m in modes}
+    diff = {m: float(np.abs(disp[m] - disp["fp32"]).mean()) for m in modes if m != "fp32" and "fp32" in disp}
+    for m, d in diff.items():
+        print(f"{m} vs fp32: mean |d disparity| {d:.4f} px")
+    summary = {"config": args.config, "height": args.height, "width": args.width, "gflops": round(flops / 1e9, 1),
+               "repeats": args.repeats, "load_avg": round(os.getloadavg()[0], 2)}
+    for m in modes:
+        summary[f"{m}_s"] = round(results[m]["best_s"], 3)
+        summary[f"{m}_peak_rss_gb"] = round(results[m]["peak_rss_gb"], 3)
+        summary[f"{m}_gflops_per_s"] = round(flops / results[m]["best_s"] / 1e9, 1)
+    summary["peak_rss_gb"] = summary.get("fp32_peak_rss_gb")
+    summary["bf16_mean_abs_diff_px"] = round(diff["bf16"], 5) if "bf16" in diff else None
+    summary["onnx_mean_abs_diff_px"] = round(diff["onnx"], 5) if "onnx" in diff else None
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()

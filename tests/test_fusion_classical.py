@@ -1,0 +1,133 @@
+"""Training-free fusion: hand cases of the robust rule, then the 4-camera square end to end."""
+
+import numpy as np
+import pytest
+import torch
+
+from mcpdepth.fusion import fuse_classical, splat_pair
+from mcpdepth.geometry import ERP
+from test_fusion_scene import Room, pair_gt, reference_range, square_rig
+
+
+def _px(values, confs):
+    """One pixel, N candidates -> tensors (1, N, 1, 1)."""
+    r = torch.tensor(values, dtype=torch.float64).reshape(1, -1, 1, 1)
+    return r, torch.tensor(confs, dtype=torch.float64).reshape(1, -1, 1, 1)
+
+
+def _fuse(values, confs, **kw):
+    r, c = fuse_classical(*_px(values, confs), **kw)
+    return float(r), float(c)
+
+
+def test_single_candidate_and_empty():
+    assert _fuse([3.0, 0.0], [0.8, 0.0]) == pytest.approx((3.0, 0.8))
+    assert _fuse([0.0, 0.0], [0.0, 0.0]) == (0.0, 0.0)
+    assert _fuse([float("nan"), 2.0], [1.0, 0.5]) == pytest.approx((2.0, 0.5))
+
+
+def test_weighted_median_of_the_agreeing_candidates():
+    # three agree around 10 (weights 0.5, 0.9, 0.6), one far outlier
+    r, c = _fuse([10.0, 10.2, 10.4, 30.0], [0.5, 0.9, 0.6, 0.7])
+    # sorted 10.0 (0.5), 10.2 (0.9), 10.4 (0.6): half of 2.0 is reached at 10.2
+    assert r == pytest.approx(10.2)
+    # the farther outlier is consistent with occlusion: it does not lower the confidence
+    assert c == pytest.approx(1 - 0.5 * 0.1 * 0.4)
+
+
+def test_nearest_supported_surface_wins_over_a_majority_behind_it():
+    # one confident pair sees the occluder at 2 m; three see the wall behind it at 6 m
+    r, c = _fuse([2.0, 6.0, 6.1, 5.9], [1.0, 0.9, 0.9, 0.9])
+    assert r == pytest.approx(2.0) and c == pytest.approx(1.0)
+
+
+def test_weak_near_outlier_is_outvoted_and_lowers_confidence():
+    r, c = _fuse([1.0, 6.0, 6.1], [0.3, 0.9, 0.8])
+    assert r == pytest.approx(6.0, rel=0.02)
+    support = 1.7
+    assert c == pytest.approx(support / (support + 0.3) * (1 - 0.1 * 0.2))
+
+
+def test_matches_a_per_pixel_reference():
+    gen = np.random.default_rng(3)
+    n, h, w = 5, 6, 7
+    base = gen.uniform(1, 10, (h, w))
+    r = base * (1 + gen.normal(0, 0.02, (n, h, w)))
+    r[gen.random((n, h, w)) < 0.3] *= gen.uniform(0.3, 3)
+    r[gen.random((n, h, w)) < 0.2] = 0
+    c = gen.uniform(0, 1, (n, h, w))
+    fr, fc = fuse_classical(torch.from_numpy(r)[None], torch.from_numpy(c)[None], rel_tolerance=0.05, min_support=1.0)
+    fr, fc = fr[0].numpy(), fc[0].numpy()
+    assert ((fc >= 0) & (fc <= 1)).all()
+    for i in range(h):
+        for j in range(w):
+            ri, ci = r[:, i, j], np.where(r[:, i, j] > 0, c[:, i, j], 0)
+            ok = ri > 0
+            if not ok.any():
+                assert fr[i, j] == 0 and fc[i, j] == 0
+                continue
+            wi = np.where(ok, np.maximum(ci, 1e-6), 0)
+            agree = ok[:, None] & ok[None] & (np.abs(ri[:, None] - ri[None]) <= 0.05 * np.minimum(ri[:, None], ri[None]))
+            sup = (agree * wi[None]).sum(1)
+            cand = np.where(ok & (sup >= 1.0), ri, np.inf)
+            a = int(np.argmin(cand)) if np.isfinite(cand).any() else int(np.argmax(np.where(ok, sup - 1e-9 * ri, -1)))
+            m = agree[a]
+            order = np.argsort(np.where(m, ri, np.inf))
+            cum = np.cumsum(np.where(m, wi, 0)[order])
+            med = ri[order][min(int((cum < 0.5 * cum[-1]).sum()), n - 1)]
+            assert fr[i, j] == pytest.approx(med, rel=1e-9)
+
+
+def _fused_square(room, height):
+    rig = square_rig()
+    ref = rig.reference_camera
+    grid = ERP(height, 2 * height)
+    rs, cs = [], []
+    for pair in rig.pairs():
+        proj, disp, _ = pair_gt(room, pair, 2 * height)
+        d = torch.as_tensor(disp, dtype=torch.float32)[None]
+        r, c = splat_pair(d, torch.ones_like(d), pair, proj, ref, grid)
+        rs.append(r), cs.append(c)
+    fused, conf = fuse_classical(torch.stack(rs, 1), torch.stack(cs, 1))
+    return fused[0].numpy(), conf[0].numpy(), reference_range(room, ref, grid), grid
+
+
+def test_four_camera_square_covers_the_sphere():
+    room = Room(spheres=(((0.5, 0.3, 1.5), 0.4), ((-1.0, -0.3, -1.2), 0.3)))
+    fused, conf, gt, grid = _fused_square(room, 48)
+    solid = np.cos(np.pi / 2 - (np.arange(grid.height) + 0.5) * np.pi / grid.height)[:, None] * np.ones(grid.width)
+    hit = fused > 0
+    assert (solid * hit).sum() / solid.sum() >= 0.99
+    rel = np.abs(fused[hit] - gt[hit]) / gt[hit]
+    assert np.median(rel) < 0.01 and np.mean(rel < 0.05) > 0.98
+    assert conf[hit].min() >= 0 and conf.max() <= 1 and np.median(conf[hit]) > 0.9
+
+
+def test_occluder_in_front_of_one_camera_fused():
+    room = Room(spheres=(((1.45, 0.0, 0.2), 0.25),))
+    fused, _, gt, _ = _fused_square(room, 64)
+    ball = gt < reference_range(Room(), square_rig().reference_camera, ERP(64, 128)) - 0.1
+    rel = (fused[ball] - gt[ball]) / gt[ball]
+    assert ball.sum() > 20 and (fused[ball] > 0).all()
+    assert np.mean(rel > 0.05) < 0.05 and np.median(np.abs(rel)) < 0.01  # the farther wall does not win
+
+
+def test_synthetic_scene_through_the_stage():
+    synth = pytest.importorskip("mcpdepth.synth")
+    from mcpdepth.pairs import pair_projection
+
+    scene, rig = synth.make_scene(0, "indoor"), synth.builtin_rig("square")
+    ref, h = rig.reference_camera, 48
+    gt = synth.render_rig(scene, rig, h)[ref.name][1]
+    proj = pair_projection(2 * h)
+    rs, cs = [], []
+    for pair in rig.pairs():
+        disp, valid = synth.pair_ground_truth(scene, pair, proj)
+        d = torch.as_tensor(np.where(valid, disp, 0), dtype=torch.float32)[None]
+        r, c = splat_pair(d, torch.as_tensor(valid, dtype=torch.float32)[None], pair, proj, ref, ERP(h, 2 * h))
+        rs.append(r), cs.append(c)
+    fused = fuse_classical(torch.stack(rs, 1), torch.stack(cs, 1))[0][0].numpy()
+    ok = np.isfinite(gt) & (gt > 0)
+    hit = ok & (fused > 0)
+    rel = np.abs(fused[hit] - gt[hit]) / gt[hit]
+    assert hit.sum() >= 0.97 * ok.sum() and np.median(rel) < 0.01

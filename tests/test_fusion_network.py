@@ -1,0 +1,112 @@
+"""The learned fusion network and its loss: shapes, range, gradients, save/load, ONNX parity."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mcpdepth.errors import InputError
+from mcpdepth.fusion import FusionNet, load_fusion_net, save_fusion_net, silog_loss
+
+SMALL = (8, 16, 32, 64)
+
+
+def _net(**kw):
+    torch.manual_seed(0)
+    return FusionNet(n_pairs=6, n_cameras=4, max_depth=20.0, channels=SMALL, **kw)
+
+
+def test_channels_from_the_rig_and_output_range():
+    net = _net()
+    assert net.config.depth_in == 12 and net.config.image_in == 12  # Deep360: 6 pairs, 4 cameras
+    assert net.depth_encoder[0][0].conv.in_channels == 12 and net.image_encoder[0][0].conv.in_channels == 12
+    d, c, img = net.example_inputs(16, 32, batch=2)
+    net.check_inputs(d, c, img)
+    out = net(d, c, img)
+    assert out.shape == (2, 16, 32) and (out > 0).all() and (out < 20.0).all()
+    with pytest.raises(ValueError):
+        net.check_inputs(d[:, :5], c[:, :5], img)
+    with pytest.raises(ValueError):
+        net.check_inputs(d[..., :12], c[..., :12], img[..., :12])  # width not a multiple of 8
+
+
+def test_convolutions_wrap_around_the_seam():
+    # ERP is periodic in u: a rolled input gives the rolled output (8 = a multiple of the total stride);
+    # a network with zero padding at the seam does not (so the check can tell them apart)
+    for axis, equivariant in (("u", True), (None, False)):
+        net = _net(periodic_axis=axis).eval()
+        d, c, img = net.example_inputs(16, 32)
+        with torch.no_grad():
+            out = net(d, c, img)
+            rolled = net(*(torch.roll(x, 8, dims=-1) for x in (d, c, img)))
+        err = float((rolled - torch.roll(out, 8, dims=-1)).abs().max())
+        assert (err < 1e-5) if equivariant else (err > 1e-3), (axis, err)
+
+
+def test_gradients_reach_both_encoders():
+    net = _net()
+    d, c, img = net.example_inputs(16, 32, batch=2)
+    target = torch.rand(2, 16, 32) * 19 + 0.5
+    loss = silog_loss(net(d, c, img), target)
+    loss.backward()
+    assert torch.isfinite(loss) and loss > 0
+    for name in ("depth_encoder.0.0.conv.weight", "image_encoder.0.0.conv.weight", "head.weight"):
+        g = dict(net.named_parameters())[name].grad
+        assert g is not None and g.abs().sum() > 0, name
+
+
+def test_silog_loss_values():
+    t = torch.tensor([1.0, 2.0, 4.0, 8.0])
+    # a constant log ratio g = log 2: mean(g²) - 0.5 mean(g)² = 0.5 log² 2; scale-invariant form: 0
+    assert float(silog_loss(2 * t, t)) == pytest.approx(0.5 * np.log(2) ** 2)
+    assert float(silog_loss(2 * t, t, variance_focus=1.0)) == pytest.approx(0.0, abs=1e-7)
+    p = torch.tensor([1.0, 1.0, 4.0, 8.0])
+    g = np.log([1.0, 0.5, 1.0, 1.0])
+    assert float(silog_loss(p, t)) == pytest.approx(np.mean(g ** 2) - 0.5 * np.mean(g) ** 2, rel=1e-6)
+    mask = torch.tensor([True, False, True, True])
+    assert float(silog_loss(p, t, mask)) == pytest.approx(0.0, abs=1e-7)  # the one wrong pixel is masked
+    empty = silog_loss(p.requires_grad_(), torch.zeros(4))
+    assert float(empty) == 0 and empty.requires_grad
+
+
+def test_save_load_round_trip(tmp_path):
+    net = _net(periodic_axis="v").eval()
+    path = save_fusion_net(net, tmp_path / "fusion.safetensors")
+    cfg = json.loads((tmp_path / "fusion.json").read_text())
+    assert cfg["n_pairs"] == 6 and cfg["channels"] == list(SMALL) and cfg["periodic_axis"] == "v"
+    back = load_fusion_net(path).eval()
+    ins = net.example_inputs(16, 32)
+    torch.testing.assert_close(back(*ins), net(*ins))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fusion.json", "fusion.safetensors"]  # no temp files
+
+
+def test_load_errors_name_the_file(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        load_fusion_net(tmp_path / "missing.safetensors")
+    path = save_fusion_net(_net(), tmp_path / "f.safetensors")
+    path.write_bytes(b"not safetensors")
+    with pytest.raises(InputError, match="f.safetensors"):
+        load_fusion_net(path)
+    other = save_fusion_net(FusionNet(3, 3, 20.0, channels=SMALL), tmp_path / "g.safetensors")
+    (tmp_path / "g.json").write_text(json.dumps({**json.loads((tmp_path / "f.json").read_text())}))
+    with pytest.raises(InputError, match="do not fit"):
+        load_fusion_net(other)
+
+
+def test_onnx_export_matches_onnxruntime(tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    onnx = pytest.importorskip("onnx")
+    net = _net().eval()
+    ins = net.example_inputs(16, 32)
+    path = tmp_path / "fusion.onnx"
+    torch.onnx.export(net, ins, str(path), input_names=["depth", "confidence", "panoramas"], output_names=["range"],
+                      opset_version=17, dynamo=False)
+    model = onnx.load(str(path))
+    assert max(o.version for o in model.opset_import if o.domain in ("", "ai.onnx")) >= 17
+    assert {n.domain for n in model.graph.node} <= {""}  # standard ops only
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    out = sess.run(None, {k: v.numpy() for k, v in zip(["depth", "confidence", "panoramas"], ins)})[0]
+    with torch.no_grad():
+        ref = net(*ins).numpy()
+    np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-3)
