@@ -137,7 +137,7 @@ def write_native(root, n=2):
         cams = []
         for i, (name, pos) in enumerate(positions.items()):
             write_image(d / f"{name}.png", noise_image(i))
-            write_npy(d / "depth" / f"{name}.npy", erp_range(pos).astype(np.float32))
+            write_npy(d / f"{name}_range.npy", erp_range(pos).astype(np.float32))
             cams.append({"name": name, "model": "erp", "image": f"{name}.png", "position": list(pos),
                          "rotation": np.eye(3).tolist()})
         (d / "rig.json").write_text(json.dumps({"reference": "a", "cameras": cams}))

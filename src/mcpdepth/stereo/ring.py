@@ -87,7 +87,8 @@ class RingConv3d(nn.Conv3d):
             fixes.append((0, slab))
         if first_bottom < m:
             start = first_bottom * s - p
-            slab = ring_pad(x.narrow(RING_DIM, start, n - start), 0, (m - 1) * s + span - p - (n - 1))
+            extra = (m - 1) * s + span - p - (n - 1)  # rows past the end, taken from the ring's start
+            slab = torch.cat([x.narrow(RING_DIM, start, n - start), x.narrow(RING_DIM, 0, extra)], dim=RING_DIM)
             fixes.append((first_bottom, slab))
         fixed = [(row, F.conv3d(slab, self.weight, self.bias, self.stride, slab_padding, self.dilation, self.groups))
                  for row, slab in fixes]
