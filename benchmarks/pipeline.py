@@ -39,6 +39,7 @@ def main(argv=None) -> int:
     from mcpdepth.cli.demo import HELD_OUT_SEED, evaluate_scene
     from mcpdepth.matching import SGBMMatcher
     from mcpdepth.metrics import format_metrics_table, mean_metrics
+    from mcpdepth.pipeline import PipelineConfig
     from mcpdepth.synth import builtin_rig
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -46,7 +47,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", type=int, default=1)
     ap.add_argument("--seed", type=int, default=HELD_OUT_SEED + 500)
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--min-confidence", type=float, default=None, help="override PipelineConfig.min_confidence")
     args = ap.parse_args(argv)
+    config = PipelineConfig() if args.min_confidence is None else PipelineConfig(min_confidence=args.min_confidence)
 
     matcher = SGBMMatcher()
     rows, results = {}, {}
@@ -57,7 +60,7 @@ def main(argv=None) -> int:
             seed = args.seed + 37 * i + len(results)
             rig = builtin_rig(rig_name, baseline=baseline, rotate=rotate, seed=seed)
             cams = len(rig.cameras)
-            r = evaluate_scene(kind, rig, seed, args.height, matcher, pair_metrics=False)
+            r = evaluate_scene(kind, rig, seed, args.height, matcher, config, pair_metrics=False)
             per_scene.append(r.depth)
             seconds.append(r.seconds)
         m = mean_metrics(per_scene)

@@ -144,10 +144,11 @@ def test_bf16_inference_is_close_to_fp32():
     with torch.no_grad():
         d32, c32 = model(left, right)
         prepare_for_inference(model, "bf16")
-        assert next(model.parameters()).dtype == torch.bfloat16
+        assert model.volume.dres0[0][0].weight.dtype == torch.bfloat16
+        assert model.feature_extraction.firstconv[0][0].weight.dtype == torch.float32
         d16, c16 = model(left, right)
     assert d16.dtype == torch.float32 and d16.shape == d32.shape
-    assert (d16 - d32).abs().mean() < 1.0  # random weights are far more sensitive than trained ones
+    assert (d16 - d32).abs().mean() < 0.5  # random weights are far more sensitive than trained ones
     assert c16.min() >= 0 and c16.max() <= 1 + 1e-6
     with pytest.raises(ValueError):
         prepare_for_inference(model, "fp8")

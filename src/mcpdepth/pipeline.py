@@ -66,7 +66,7 @@ class PipelineConfig:
     max_margin: float = 0.5
     fusion: Literal["classical", "net"] = "classical"
     max_footprint: int = 8
-    min_confidence: float = 0.05
+    min_confidence: float = 0.01
 
 
 @dataclass

@@ -86,7 +86,9 @@ class MCPStereo(nn.Module):
     def scores(self, left: torch.Tensor, right: torch.Tensor) -> list[torch.Tensor]:
         """Score volumes ``(B, max_disparity/4, H/4, W/4)``, one per hourglass (logits over disparity levels)."""
         self.check_inputs(left, right)
-        fl, fr = self.features(left), self.features(right)
+        # the 3D network may run in another precision than the features (bf16 after prepare_for_inference)
+        dtype = self.volume.dres0[0][0].weight.dtype
+        fl, fr = self.features(left).to(dtype), self.features(right).to(dtype)
         cost = concat_cost_volume(fl, fr, self.config.max_disparity // FEATURE_STRIDE, self._volume_format())
         del fl, fr
         cost0 = self.volume.stem(cost)
