@@ -1,4 +1,5 @@
-"""``mcpdepth evaluate``: the paper's depth metrics of a prediction against a ground-truth range map."""
+"""``mcpdepth evaluate``: the paper's metrics of a prediction against a ground-truth range map
+(``--pred/--gt``), or of weights over a dataset split with the paper's protocol (``--data/--root/--weights``)."""
 
 from __future__ import annotations
 
@@ -18,8 +19,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description="Compare a predicted range map with a ground-truth range map (same ERP grid) with the "
                     "paper's metrics: MAE, RMSE, AbsRel, SqRel (mean (p-t)^2/t) and SqRel(paper) (mean (p-t)^2/t^2, "
                     "as MODE's code), SILog, delta1-3, on 0 < gt <= max depth and the pixels the prediction covers.")
-    p.add_argument("--pred", required=True, type=Path, help="prediction folder (its depth.npy) or a .npy/.npz/.png file")
-    p.add_argument("--gt", required=True, type=Path, help="ground-truth range: .npy/.npz in meters or uint16 .png in mm")
+    p.add_argument("--pred", type=Path, help="prediction folder (its depth.npy) or a .npy/.npz/.png file")
+    p.add_argument("--gt", type=Path, help="ground-truth range: .npy/.npz in meters or uint16 .png in mm")
+    d = p.add_argument_group("dataset protocol (disparity in the Cassini domain on the central columns; "
+                             "depth after resampling to ERP)")
+    d.add_argument("--data", choices=["deep360", "3d60", "sd360", "native", "prepared"], help="dataset layout")
+    d.add_argument("--root", type=Path, help="dataset root folder")
+    d.add_argument("--weights", type=Path, help="stage-1 stereo weights (.safetensors with its .json)")
+    d.add_argument("--fusion-weights", type=Path, help="stage-2 fusion weights: also report depth metrics")
+    d.add_argument("--split", default=None, help="split name or split file (default: the protocol's test split)")
+    d.add_argument("--limit", type=int, default=0, help="evaluate the first N items only (0 = all)")
+    d.add_argument("--device", default="auto", help="auto | cpu | cuda[:N]")
     p.add_argument("--max-depth", type=float, default=None, help="evaluate only gt <= this range (m)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line instead of a table")
     p.set_defaults(func=run)
@@ -44,6 +54,10 @@ def read_range(path: Path) -> np.ndarray:
 
 
 def run(args) -> int:
+    if args.data is not None:
+        return run_dataset(args)
+    if args.pred is None or args.gt is None:
+        raise InputError("give --pred and --gt, or --data, --root and --weights")
     from ..metrics import depth_metrics, format_metrics_table
 
     if args.max_depth is not None and not args.max_depth > 0:
@@ -61,4 +75,26 @@ def run(args) -> int:
         print(format_metrics_table({str(args.pred): m}))
         print("SqRel = mean((p-t)^2/t); SqRel(paper) = mean((p-t)^2/t^2) as in MODE/MCPDepth's tables; "
               "d1-3 in %; cover% = evaluated pixels with a prediction")
+    return 0
+
+
+def run_dataset(args) -> int:
+    from ..metrics import format_metrics_table
+    from ..training.evaluate_dataset import evaluate_dataset
+
+    if args.root is None or args.weights is None:
+        raise InputError("--data needs --root and --weights")
+    if not args.root.is_dir():
+        raise InputError("dataset root is not a folder", str(args.root))
+    for w in (args.weights, args.fusion_weights):
+        if w is not None and not w.is_file():
+            raise InputError("weights file not found", str(w))
+    res = evaluate_dataset(args.data, args.root, args.weights, split=args.split, fusion_weights=args.fusion_weights,
+                           device=args.device, limit=args.limit)
+    if args.json:
+        print(json.dumps({k: {m: float(v) for m, v in row.items()} for k, row in res.items()}))
+    else:
+        for stage, row in res.items():
+            print(f"{stage} metrics ({args.data}, {args.root}):")
+            print(format_metrics_table({str(args.weights.name): row}))
     return 0

@@ -9,7 +9,9 @@ from .cassini import Cassini
 from .cubemap import Cubemap
 from .cylindrical import Cylindrical
 from .erp import ERP
+from .fisheye import Equidistant, KannalaBrandt
+from .ocam import OCam
 from .perspective import Perspective
 from .remap import SamplingMap, build_map, remap
 
-__all__ = ["Projection", "ERP", "Cassini", "Cylindrical", "Cubemap", "Perspective", "SamplingMap", "build_map", "remap"]
+__all__ = ["Projection", "ERP", "Cassini", "Cylindrical", "Cubemap", "Perspective", "Equidistant", "KannalaBrandt", "OCam", "SamplingMap", "build_map", "remap"]
