@@ -16,6 +16,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .errors import InputError
+from .io.text import read_text_file
 
 #: camera models a rig may name; each maps to a factory of its projection (see :mod:`mcpdepth.cameras`)
 MIN_CAMERA_DISTANCE_M = 1e-3
@@ -243,12 +244,7 @@ def rig_from_json(data: Any, path: str | Path | None = None) -> Rig:
 def load_rig(path: str | Path) -> Rig:
     """Read and validate a rig JSON file."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError("rig file not found", str(path)) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read rig file ({e.__class__.__name__})", str(path)) from None
+    text = read_text_file(path, "rig file")
     try:
         data = json.loads(text)
     except json.JSONDecodeError as e:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io.text import read_text_file
 
 
 def _numbers(line: str, path: Path, what: str) -> list[float]:
@@ -31,12 +32,7 @@ def read_ocam_file(path: str | Path) -> dict:
     ``[width, height]``. Raises InputError naming the file when it is missing or malformed.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError("OCamCalib file not found", str(path)) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read OCamCalib file ({e.__class__.__name__})", str(path)) from None
+    text = read_text_file(path, "OCamCalib file")
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if len(lines) < 5:
         raise InputError(f"not an OCamCalib file: expected 5 data lines (pol, invpol, center, affine, size), "
@@ -74,12 +70,7 @@ def read_poses_file(path: str | Path) -> list[tuple[np.ndarray, np.ndarray]]:
     converted, see :mod:`mcpdepth.geometry.ocam`): ``X_rig = R(r) X_cam + t``, so ``t`` is the camera center.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError("pose file not found", str(path)) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read pose file ({e.__class__.__name__})", str(path)) from None
+    text = read_text_file(path, "pose file")
     poses = []
     for k, line in enumerate(text.splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
