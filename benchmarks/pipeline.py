@@ -4,6 +4,8 @@ For each case (scene kind, built-in rig, baseline, rotated cameras) it renders `
 at ``--height`` x 2 ``--height`` ERP, runs the pipeline and evaluates the fused range in the reference
 camera's ERP grid (gt <= 20 m indoors, <= 100 m outdoors: the 1000 m sky is left out) with
 :func:`mcpdepth.metrics.depth_metrics` (errors on the pixels the prediction covers, plus coverage).
+Each case also reports coverage and errors when the fused confidence is thresholded (``--thresholds``):
+the confidence ranks the pixels by reliability, so a user trades coverage for accuracy with it.
 Prints one table row per case, then ONE JSON line with everything.
 
     .venv/bin/python benchmarks/pipeline.py                 # the full matrix, 1 scene per case
@@ -36,9 +38,9 @@ MIN_COVERAGE_3PLUS = 0.98
 
 
 def main(argv=None) -> int:
-    from mcpdepth.cli.demo import HELD_OUT_SEED, evaluate_scene
+    from mcpdepth.cli.demo import HELD_OUT_SEED, evaluate_scene, max_depth_for
     from mcpdepth.matching import SGBMMatcher
-    from mcpdepth.metrics import format_metrics_table, mean_metrics
+    from mcpdepth.metrics import depth_metrics, format_metrics_table, mean_metrics
     from mcpdepth.pipeline import PipelineConfig
     from mcpdepth.synth import builtin_rig
 
@@ -48,6 +50,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=HELD_OUT_SEED + 500)
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     ap.add_argument("--min-confidence", type=float, default=None, help="override PipelineConfig.min_confidence")
+    ap.add_argument("--thresholds", type=float, nargs="*", default=[0.2, 0.4],
+                    help="fused-confidence thresholds to report coverage / errors at")
     args = ap.parse_args(argv)
     config = PipelineConfig() if args.min_confidence is None else PipelineConfig(min_confidence=args.min_confidence)
 
@@ -56,22 +60,31 @@ def main(argv=None) -> int:
     for name in args.cases:
         kind, rig_name, baseline, rotate = CASES[name]
         per_scene, seconds, cams = [], [], 0
+        gated = {t: [] for t in args.thresholds}
         for i in range(args.scenes):
-            seed = args.seed + 37 * i + len(results)
+            # the case's place in CASES (not in this run) picks its scenes, so a subset reproduces the full run
+            seed = args.seed + 37 * i + list(CASES).index(name)
             rig = builtin_rig(rig_name, baseline=baseline, rotate=rotate, seed=seed)
             cams = len(rig.cameras)
             r = evaluate_scene(kind, rig, seed, args.height, matcher, config, pair_metrics=False)
             per_scene.append(r.depth)
             seconds.append(r.seconds)
+            for t in args.thresholds:
+                kept = np.where(r.prediction.confidence >= t, r.prediction.depth, 0.0)
+                gated[t].append(depth_metrics(kept, r.gt, max_depth=max_depth_for(kind)))
         m = mean_metrics(per_scene)
+        by_threshold = {f"{t:g}": {k: mean_metrics(v)[k] for k in ("absrel", "delta1", "coverage")} for t, v in gated.items()}
         max_absrel, min_d1 = TARGETS[kind]
         ok = m["absrel"] <= max_absrel and m["delta1"] >= min_d1 and (cams < 3 or m["coverage"] >= MIN_COVERAGE_3PLUS)
         rows[f"{name} ({cams} cams)"] = m
         results[name] = {"kind": kind, "cameras": cams, "absrel": m["absrel"], "delta1": m["delta1"],
                          "coverage": m["coverage"], "sqrel_paper": m["sqrel_paper"], "rmse": m["rmse"],
-                         "predict_seconds": float(np.mean(seconds)), "meets_target": bool(ok)}
+                         "predict_seconds": float(np.mean(seconds)), "meets_target": bool(ok),
+                         "confidence_thresholds": by_threshold}
         print(f"{name}: AbsRel {m['absrel']:.4f}  d1 {m['delta1']:.2f}%  coverage {m['coverage']:.2%}  "
-              f"predict {np.mean(seconds):.1f} s  {'OK' if ok else 'below target'}", flush=True)
+              f"predict {np.mean(seconds):.1f} s  {'OK' if ok else 'below target'}"
+              + "".join(f" | conf>={t}: AbsRel {v['absrel']:.4f} d1 {v['delta1']:.2f}% cov {v['coverage']:.2%}"
+                        for t, v in by_threshold.items()), flush=True)
     print()
     print(format_metrics_table(rows))
     four = [v["predict_seconds"] for v in results.values() if v["cameras"] == 4]

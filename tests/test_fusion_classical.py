@@ -131,3 +131,17 @@ def test_synthetic_scene_through_the_stage():
     hit = ok & (fused > 0)
     rel = np.abs(fused[hit] - gt[hit]) / gt[hit]
     assert hit.sum() >= 0.97 * ok.sum() and np.median(rel) < 0.01
+
+
+def test_precision_weighs_the_median_only():
+    r = torch.tensor([10.0, 10.3, 10.1]).reshape(1, 3, 1, 1)
+    c = torch.tensor([0.9, 0.9, 0.2]).reshape(1, 3, 1, 1)
+    r0, c0 = fuse_classical(r, c)
+    # equal precision: sorted 10.0 (0.9), 10.1 (0.2), 10.3 (0.9); half of 2.0 is reached at 10.1
+    assert r0.item() == pytest.approx(10.1)
+    # the second map (e.g. three times the baseline) is nine times as precise: its candidate wins the median
+    r1, c1 = fuse_classical(r, c, precision=torch.tensor([1.0, 9.0, 4.0]))
+    assert r1.item() == pytest.approx(10.3)
+    assert c1.item() == pytest.approx(c0.item())
+    per_pixel = torch.tensor([1.0, 9.0, 4.0]).reshape(1, 3, 1, 1)
+    assert fuse_classical(r, c, precision=per_pixel)[0].item() == pytest.approx(10.3)

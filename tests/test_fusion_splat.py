@@ -144,3 +144,37 @@ def test_panoramas_in_grid_rotation_only():
     turned = make_rig({"a": (0, 0, 0), "b": (1, 0, 0)}, rotations={"b": yaw}).camera("b")
     out = panoramas_in_grid(img, turned, ref, ERP(16, 32))
     torch.testing.assert_close(out, torch.roll(img, 8, dims=-1), atol=1e-4, rtol=0)
+
+
+def test_pixel_rays_are_a_writable_copy_without_warnings():
+    """The cached numpy rays are read-only: the tensor must be built from a copy (no 'not writable' warning)."""
+    import warnings
+
+    from mcpdepth.fusion.splat import pixel_rays
+
+    proj = pair_projection(40)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rays = pixel_rays(proj, torch.zeros(1, dtype=torch.float64))
+    assert rays.shape == (*proj.shape, 3) and rays.dtype == torch.float64
+    norms = torch.linalg.norm(rays, dim=-1)
+    assert torch.allclose(norms[torch.isfinite(norms)], torch.ones((), dtype=torch.float64), atol=1e-12)
+
+
+def test_batched_sources_splat_like_single_ones():
+    """Two sources in one call (batch) give exactly what each gives alone (the batch offset of the z-buffer)."""
+    rig = square_rig()
+    ref, pairs = rig.reference_camera, rig.pairs()
+    grid = ERP(24, 48)
+    outs, disps, projs = [], [], []
+    for p in pairs[:2]:
+        proj, disp, _ = pair_gt(ROOM, p, 48)
+        outs.append(splat_pair(torch.as_tensor(disp, dtype=torch.float32), torch.full(disp.shape, 0.5), p, proj, ref, grid))
+        disps.append(disp)
+        projs.append(proj)
+    # the same pair twice in one batch must give the single result twice
+    d = torch.as_tensor(np.stack([disps[0], disps[0]]), dtype=torch.float32)
+    r2, c2 = splat_pair(d, torch.full_like(d, 0.5), pairs[0], projs[0], ref, grid)
+    assert torch.equal(r2[0], outs[0][0]) and torch.equal(r2[1], outs[0][0])
+    assert torch.equal(c2[1], outs[0][1])
+    assert (outs[0][0] > 0).float().mean() > 0.5

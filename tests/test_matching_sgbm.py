@@ -156,3 +156,34 @@ def test_texture_strength_is_zero_on_flat_and_grows_with_contrast():
     ramp = np.tile(np.arange(20, dtype=np.float32) * 3, (20, 1))
     assert np.allclose(texture_strength(flat, 5), 0)
     assert np.allclose(texture_strength(ramp, 5)[5:-5, 5:-5], 3.0, atol=1e-4)  # 3 gray levels per px
+
+
+def _far_pair(shift: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Left(u) = right(u - shift) for a whole-pixel ``shift``, textured far enough left for every match."""
+    h, w = 96, 160
+    tex = _u8(_texture(11, h, w + shift, sigma=2.0))
+    return tex[:, :w].copy(), tex[:, shift:].copy(), np.full((h, w), float(shift), np.float32)
+
+
+def test_search_beyond_the_fine_limit_uses_the_coarse_pass():
+    """fine_disparities=16 and a true disparity of 40: the half-resolution pass must find it."""
+    left, right, d_true = _far_pair(40)
+    config = SGBMConfig(fine_disparities=16)
+    d, c = SGBMMatcher(config).match_numpy(left, right, 64)
+    ok = d > 0
+    assert ok.mean() > 0.8
+    assert np.median(np.abs(d - d_true)[ok]) < 1.0
+    # a search that stops at 16 has no right answer: nothing may come back within the guard of the limit
+    d16, _ = SGBMMatcher(config).match_numpy(left, right, 16)
+    assert np.all(d16[d16 > 0] < 16 - config.limit_guard)
+
+
+def test_within_the_fine_limit_the_full_resolution_answer_is_kept():
+    """Where the coarse pass agrees, the result is the fine one (sub-pixel accurate), not the coarse one."""
+    d_true = _smooth_disparity()
+    left, right = _pair(d_true)
+    fine = SGBMMatcher(SGBMConfig(fine_disparities=64)).match_numpy(_u8(left), _u8(right), 32)[0]
+    both = SGBMMatcher(SGBMConfig(fine_disparities=16)).match_numpy(_u8(left), _u8(right), 32)[0]
+    ok = (fine > 0) & (both > 0)
+    assert ok.mean() > 0.8
+    assert np.mean(both[ok] == fine[ok]) > 0.95

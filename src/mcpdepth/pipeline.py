@@ -35,11 +35,12 @@ from .geometry.cylindrical import Cylindrical
 from .geometry.erp import ERP
 from .io.images import read_image
 from .matching.base import Matcher, disparity_search_range
+from .matching.consistency import reprojection_residual
 from .pairs import pair_projection, rectification_map, rectify_pair
 from .rig import Camera, Rig, StereoPair
 
 __all__ = ["PipelineConfig", "PairResult", "Prediction", "load_rig_images", "predict", "match_pair",
-           "range_to_points", "output_size", "write_outputs", "depth_to_png"]
+           "range_to_points", "output_size", "write_outputs", "depth_to_png", "fill_small_holes"]
 
 
 @dataclass(frozen=True)
@@ -49,24 +50,35 @@ class PipelineConfig:
     height: output ERP rows (width 2x); default the reference camera's ERP height, else ``pair_height / 2``.
     pair_height: rows of every pair panorama (360°); default twice the output height (the cameras' ERP width).
     min_depth: nearest distance from a baseline (m) the disparity search must reach.
-    max_disparity: cap on the disparity search, as a fraction of the pair height (0.25: 256 px for 1024-row
-        pairs, near the paper's 272); a long baseline then reaches down to ``R B / cap`` from its line
-        instead of ``min_depth`` (0.64 m for 1 m), which keeps SGBM's cost bounded.
+    max_disparity: cap on the disparity search, as a fraction of the pair height (0.75: 768 px for 1024-row
+        pairs, ``min_depth`` 0.3 m for baselines up to 1.41 m, the 1 m square's diagonal); a longer baseline
+        reaches down to ``R B / cap`` from its line. The matcher bounds its own cost (SGBM searches far
+        disparities at half resolution; a network has its fixed range).
     max_margin: cap on the matching margin (columns on each side), as a fraction of the pair width.
     fusion: ``"classical"`` (confidence-weighted, no weights) or ``"net"`` (needs a fusion model).
     max_footprint: splat footprint cap (grid pixels), see :mod:`mcpdepth.fusion.splat`.
     min_confidence: matches below this confidence are dropped before splatting; the z-buffer keeps the
         nearest surface, so an unreliable near match would otherwise hide a reliable far one.
+    photo_scale, photo_max: plausibility of a splatted candidate of a pair without the reference camera
+        (:mod:`mcpdepth.matching.consistency`): its confidence is scaled by ``exp(-(e / photo_scale)^2)``,
+        ``e`` the reference-vs-pair-camera gray residual at its 3D point, and it is dropped beyond
+        ``photo_max`` gray levels (such a pair sees the background behind the reference's near objects).
+        ``photo_max = 0`` turns the check off.
+    fill_holes: an unknown output pixel with at least this many known neighbours (of 8) takes their median
+        range (the splat's and the fusion's pinholes); 0 = off. Nothing else is filled.
     """
 
     height: int | None = None
     pair_height: int | None = None
     min_depth: float = 0.3
-    max_disparity: float = 0.25
+    max_disparity: float = 0.75
     max_margin: float = 0.5
     fusion: Literal["classical", "net"] = "classical"
     max_footprint: int = 8
     min_confidence: float = 0.01
+    photo_scale: float = 15.0
+    photo_max: float = 20.0
+    fill_holes: int = 5
 
 
 @dataclass
@@ -161,7 +173,7 @@ def _to_tensor(image: np.ndarray, device) -> torch.Tensor:
 
 def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: StereoPair, pair_height: int,
                min_depth: float = 0.3, max_margin: float = 0.5, device: str | torch.device = "cpu",
-               max_disparity: float = 0.25) -> tuple[Cylindrical, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+               max_disparity: float = 0.75) -> tuple[Cylindrical, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Rectify one pair (on a cylinder widened by the matching margin), match, crop back.
 
     Returns the pair projection (``pair_height`` x ``pair_height / 2``), the rectified left and right
@@ -238,11 +250,16 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         d_t = torch.from_numpy(disp).to(device)
         c_t = torch.from_numpy(conf).to(device)
         rng, rc = splat_pair(d_t, c_t, pair, proj, ref, grid, max_footprint=config.max_footprint)
-        results.append(PairResult(pair, proj, lp, rp, disp, conf, rng.float().cpu().numpy(), rc.float().cpu().numpy()))
+        rng, rc = rng.float().cpu().numpy(), rc.float().cpu().numpy()
+        if config.photo_max > 0 and ref.name not in (pair.left.name, pair.right.name):
+            rng, rc = _photo_check(rng, rc, pair, images, rig, grid, config)
+        results.append(PairResult(pair, proj, lp, rp, disp, conf, rng, rc))
     ranges = torch.from_numpy(np.stack([r.range for r in results]))[None].to(device)
     confs = torch.from_numpy(np.stack([r.range_confidence for r in results]))[None].to(device)
     ref_img = _reference_image(images, rig, grid)
-    depth, conf = fuse_classical(ranges, confs)
+    # a pair's range noise at a given range goes as 1 / baseline: weigh the fused median by B^2
+    precision = torch.tensor([r.pair.baseline ** 2 for r in results], dtype=ranges.dtype, device=ranges.device)
+    depth, conf = fuse_classical(ranges, confs, precision=precision)
     if config.fusion == "net":
         if fusion_model is None:
             raise InputError("fusion 'net' needs fusion weights (none given or shipped); use --fusion classical")
@@ -252,7 +269,64 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     conf = conf[0].float().cpu().numpy()
     depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
     conf = np.clip(np.where(depth > 0, np.nan_to_num(conf), 0.0), 0, 1).astype(np.float32)
+    if config.fill_holes:
+        depth, conf = fill_small_holes(depth, conf, config.fill_holes)
     return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results)
+
+
+def fill_small_holes(depth: np.ndarray, confidence: np.ndarray, min_neighbours: int = 5,
+                     periodic_columns: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Fill pinholes of a range map ``(H, W)`` (0 = unknown) from their 8 neighbours, in one pass.
+
+    A pixel is filled when at least ``min_neighbours`` (1..8) neighbours are known: it takes their median
+    range, and their median confidence scaled by the known fraction. Columns wrap when
+    ``periodic_columns`` (ERP); rows do not. Larger holes stay unknown (their surroundings may be two
+    different surfaces), as do known pixels. Returns new float32 arrays.
+    """
+    if not 1 <= min_neighbours <= 8:
+        raise ValueError(f"min_neighbours must be in 1..8, got {min_neighbours}")
+    known = np.isfinite(depth) & (depth > 0)
+    d = np.pad(np.where(known, depth, np.nan).astype(np.float32), ((1, 1), (0, 0)), constant_values=np.nan)
+    c = np.pad(np.where(known, confidence, np.nan).astype(np.float32), ((1, 1), (0, 0)), constant_values=np.nan)
+    h, w = depth.shape
+
+    def shifted(x, di, dj):
+        x = x[1 + di:1 + di + h]
+        if periodic_columns:
+            return np.roll(x, -dj, axis=1)
+        return np.pad(x, ((0, 0), (1, 1)), constant_values=np.nan)[:, 1 + dj:1 + dj + w]
+
+    offsets = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
+    nd = np.stack([shifted(d, di, dj) for di, dj in offsets])
+    count = np.isfinite(nd).sum(0)
+    fill = ~known & (count >= min_neighbours)
+    if not fill.any():
+        return depth.astype(np.float32), confidence.astype(np.float32)
+    nc = np.stack([shifted(c, di, dj) for di, dj in offsets])
+    d_fill = np.nanmedian(nd[:, fill], axis=0)
+    c_fill = np.nanmedian(nc[:, fill], axis=0) * count[fill] / 8.0
+    out_d, out_c = depth.astype(np.float32).copy(), confidence.astype(np.float32).copy()
+    out_d[fill], out_c[fill] = d_fill, c_fill
+    return out_d, out_c
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    """Lightly blurred float32 gray (0..255): the photometric check compares regions, not aliased pixels."""
+    return cv2.GaussianBlur(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32), (0, 0), 1.0)
+
+
+def _photo_check(rng: np.ndarray, conf: np.ndarray, pair: StereoPair, images: Mapping[str, np.ndarray], rig: Rig,
+                 grid: ERP, config: PipelineConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Down-weight / drop a non-reference pair's candidates whose colour disagrees with the reference's."""
+    ref = rig.reference_camera
+    ref_gray = _gray(_reference_image(images, rig, grid))
+    res = np.stack([reprojection_residual(rng, grid, ref_gray, ref, cam, _gray(images[cam.name]))
+                    for cam in (pair.left, pair.right)])
+    # the worse of the pair's two views: the background seen past a near object disagrees in both
+    e = np.where(np.isnan(res).all(0), 0.0, np.nan_to_num(res, nan=-1.0).max(0))
+    keep = (rng > 0) & (e <= config.photo_max)
+    conf = np.where(keep, conf * np.exp(-np.square(e / config.photo_scale)), 0.0).astype(np.float32)
+    return np.where(keep, rng, 0.0).astype(np.float32), conf
 
 
 def _fuse_net(model: torch.nn.Module, ranges: torch.Tensor, confs: torch.Tensor, images: Mapping[str, np.ndarray],

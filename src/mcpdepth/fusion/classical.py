@@ -8,7 +8,10 @@ Candidates *agree* when they differ by at most ``rel_tolerance`` of the smaller 
   visible surface is the first one, and a pair that sees a farther surface there (because the near one is
   hidden from it) must not outvote it. When no candidate is supported enough, the best-supported one is
   the anchor.
-- The fused range is the confidence-weighted median of the candidates that agree with the anchor.
+- The fused range is the confidence-weighted median of the candidates that agree with the anchor; with
+  ``precision`` (e.g. the squared baseline of each pair: a pair's range noise at a given range goes as
+  ``1 / B``) the weights are ``c_i * precision_i``, so a short baseline does not pull a long one's
+  estimate toward its noise. Precision only weighs the median; support and confidence do not use it.
 - The fused confidence is ``S / (S + W_near) · (1 - Π (1 - c_j))``: ``S`` the anchor's support, ``W_near`` the
   confidence of nearer candidates that disagree (they claim the ray is blocked before the anchor), and the
   product over the agreeing candidates (the chance that at least one of them is right). Farther
@@ -27,13 +30,15 @@ MIN_WEIGHT = 1e-6
 
 
 def fuse_classical(ranges: torch.Tensor, confidences: torch.Tensor, rel_tolerance: float = 0.05,
-                   min_support: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+                   min_support: float = 1.0, precision: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Fuse aligned range maps ``(B, N, H, W)`` (m, 0 = none) and their confidences ``(B, N, H, W)`` in [0, 1].
 
     Args:
         rel_tolerance: relative range difference within which two candidates agree (0.05 = 5 %).
         min_support: summed confidence a candidate needs to be preferred for being nearest (1.0: one fully
             confident pair, or two fairly confident ones).
+        precision: optional relative precision of the candidates (> 0), broadcastable to ``(B, N, H, W)``
+            or one value per map ``(N,)``; weighs the median only (None: all equal).
 
     Returns:
         range ``(B, H, W)`` in meters (0 where no pair gives a candidate) and confidence ``(B, H, W)`` in [0, 1].
@@ -58,7 +63,13 @@ def fuse_classical(ranges: torch.Tensor, confidences: torch.Tensor, rel_toleranc
     anchor = torch.where(has_ok, nearest_ok, best)  # (B, 1, H, W)
 
     members = agree.gather(1, anchor[:, :, None].expand(-1, 1, r.shape[1], -1, -1))[:, 0]  # (B, N, H, W)
-    w_m = torch.where(members, w, torch.zeros_like(w))
+    w_med = w
+    if precision is not None:
+        prec = torch.as_tensor(precision, dtype=r.dtype, device=r.device)
+        if prec.ndim == 1:
+            prec = prec.reshape(1, -1, 1, 1)
+        w_med = w * prec.clamp_min(MIN_WEIGHT)
+    w_m = torch.where(members, w_med, torch.zeros_like(w))
     order = torch.where(members, r, inf).argsort(1)
     r_sorted, w_sorted = r.gather(1, order), w_m.gather(1, order)
     cum = w_sorted.cumsum(1)

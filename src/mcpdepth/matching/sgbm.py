@@ -9,7 +9,14 @@ perspective matcher works on them unchanged. Three things make it work on a 360Â
   few Lucas-Kanade steps along the epipolar rows on the bilinearly warped right image;
 - a smooth confidence in [0, 1] is the product of a left-right consistency term (matching R -> L by
   flipping both images), a texture term (horizontal gradient energy: SGBM guesses on flat regions)
-  and a photometric term (the residual after refinement).
+  and a photometric term (the residual after refinement);
+- SGBM's cost grows with the number of disparities, so a search beyond ``fine_disparities`` runs at full
+  resolution up to that limit and at half resolution over the whole range (a quarter of the pixels and
+  half the disparities: about 1/8 of the cost per disparity). A point nearer than the full-resolution
+  reach has no right answer there, and SGBM then returns some wrong, often confident, match: the
+  half-resolution pass says where that is (its disparity lies beyond the reach, or disagrees), and gives
+  the answer there instead. Matches within ``limit_guard`` px of a pass's search limit are dropped: a
+  disparity that piles up at the limit is usually a point beyond it.
 
 Everything is vectorized per image (OpenCV and numpy); there is no loop over pixels or disparities.
 """
@@ -60,6 +67,14 @@ class SGBMConfig:
     texture_scale: float = 0.8
     #: photometric term exp(-(e / photo_scale)^2), e the mean absolute residual (gray levels)
     photo_scale: float = 8.0
+    #: largest search (px) run at full resolution; a longer one adds a half-resolution pass over it all
+    fine_disparities: int = 256
+    #: matches within this many px of a pass's search limit are dropped (points beyond it pile up there)
+    limit_guard: float = 3.0
+    #: a full-resolution match is kept where the half-resolution one differs by at most this (px, full res)
+    coarse_tolerance: float = 3.0
+    #: radius (full-res px) around a pixel without a coarse answer searched for coarse answers beyond the reach
+    coarse_neighbourhood: int = 8
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -195,28 +210,67 @@ class SGBMMatcher:
         Disparity in pixels (0 = no match), confidence in [0, 1] (0 = no match).
         """
         c = self.config
-        h = left.shape[0]
-        pad = min(c.ring_pad, h)
-        gl, gr = _wrap_rows(to_gray(left), pad), _wrap_rows(to_gray(right), pad)
+        gl, gr = to_gray(left), to_gray(right)
         num = max(16, int(-(-float(max_disparity) // 16) * 16))
-        d_l = sgbm_disparity(gl, gr, num, c)
-        d_r = sgbm_disparity(gr[:, ::-1], gl[:, ::-1], num, c)[:, ::-1]
-        e_lr = lr_discrepancy(d_l, np.ascontiguousarray(d_r))
-        keep = np.isfinite(e_lr) & (e_lr <= c.lr_max)
-        d_l = np.where(keep, d_l, np.nan)
-
-        fl, fr = gl.astype(np.float32), gr.astype(np.float32)
-        if c.refine_blur > 0:
-            fl = cv2.GaussianBlur(fl, (0, 0), c.refine_blur)
-            fr = cv2.GaussianBlur(fr, (0, 0), c.refine_blur)
-        if c.refine_iterations > 0:
-            d_l, res = refine_subpixel(fl, fr, d_l, c.refine_window, c.refine_iterations)
-        else:
-            _, res = refine_subpixel(fl, fr, d_l, c.refine_window, 0)
-        tex = texture_strength(fl, c.refine_window)
-        conf = (np.exp(-np.square(e_lr / c.lr_scale)) * (1.0 - np.exp(-np.square(tex / c.texture_scale)))
-                * np.exp(-np.square(res / c.photo_scale)))
-        ok = np.isfinite(d_l) & (d_l > 0) & np.isfinite(conf)
-        disp = np.where(ok, d_l, 0.0)[pad:pad + h].astype(np.float32)
-        conf = np.clip(np.where(ok, conf, 0.0), 0.0, 1.0)[pad:pad + h].astype(np.float32)
+        fine = max(16, int(c.fine_disparities) // 16 * 16)
+        if num <= fine or min(gl.shape) < 32:
+            return _match_level(gl, gr, num, c, min(c.ring_pad, gl.shape[0]))
+        d_f, c_f = _match_level(gl, gr, fine, c, min(c.ring_pad, gl.shape[0]))
+        d_c, c_c = _coarse_match(gl, gr, num, c)
+        reach = fine - c.limit_guard
+        # beyond the full-resolution reach only the coarse pass can be right; within it the fine match is
+        # kept unless the coarse pass, where it has an answer, contradicts it
+        beyond = (d_c > 0) & (d_c >= reach)
+        # where the coarse pass has no answer, a nearby coarse answer beyond the reach makes the fine one
+        # suspect (the fine search had no right answer to find there)
+        k = 2 * int(c.coarse_neighbourhood) + 1
+        near_beyond = cv2.dilate(d_c, np.ones((k, k), np.uint8)) >= reach
+        agrees = np.where(d_c > 0, np.abs(d_f - d_c) <= c.coarse_tolerance, ~near_beyond)
+        use_fine = (d_f > 0) & ~beyond & agrees
+        use_coarse = beyond | ((d_f <= 0) & (d_c > 0))
+        disp = np.where(use_fine, d_f, np.where(use_coarse, d_c, 0.0)).astype(np.float32)
+        conf = np.where(use_fine, c_f, np.where(use_coarse, c_c, 0.0)).astype(np.float32)
         return disp, conf
+
+
+def _match_level(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, pad: int) -> tuple[np.ndarray, np.ndarray]:
+    """SGBM with LR check, optional refinement and confidence on gray uint8 ``(H, W)``; ``num`` disparities."""
+    h = gl.shape[0]
+    gl, gr = _wrap_rows(gl, pad), _wrap_rows(gr, pad)
+    d_l = sgbm_disparity(gl, gr, num, c)
+    d_r = sgbm_disparity(gr[:, ::-1], gl[:, ::-1], num, c)[:, ::-1]
+    e_lr = lr_discrepancy(d_l, np.ascontiguousarray(d_r))
+    keep = np.isfinite(e_lr) & (e_lr <= c.lr_max) & (d_l < num - c.limit_guard)
+    d_l = np.where(keep, d_l, np.nan)
+
+    fl, fr = gl.astype(np.float32), gr.astype(np.float32)
+    if c.refine_blur > 0:
+        fl = cv2.GaussianBlur(fl, (0, 0), c.refine_blur)
+        fr = cv2.GaussianBlur(fr, (0, 0), c.refine_blur)
+    if c.refine_iterations > 0:
+        d_l, res = refine_subpixel(fl, fr, d_l, c.refine_window, c.refine_iterations)
+    else:
+        _, res = refine_subpixel(fl, fr, d_l, c.refine_window, 0)
+    tex = texture_strength(fl, c.refine_window)
+    conf = (np.exp(-np.square(e_lr / c.lr_scale)) * (1.0 - np.exp(-np.square(tex / c.texture_scale)))
+            * np.exp(-np.square(res / c.photo_scale)))
+    ok = np.isfinite(d_l) & (d_l > 0) & np.isfinite(conf)
+    disp = np.where(ok, d_l, 0.0)[pad:pad + h].astype(np.float32)
+    conf = np.clip(np.where(ok, conf, 0.0), 0.0, 1.0)[pad:pad + h].astype(np.float32)
+    return disp, conf
+
+
+def _coarse_match(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_match_level` at half resolution over ``num`` (full-resolution) px, back at full size (px).
+
+    Halving maps a full-resolution column ``u`` to ``(u + 0.5) / 2 - 0.5``, so disparities scale by 2
+    exactly; each half-resolution pixel's answer is repeated over the 2x2 pixels it covers.
+    """
+    h, w = gl.shape
+    hc, wc = (h + 1) // 2, (w + 1) // 2
+    small = [cv2.resize(g, (wc, hc), interpolation=cv2.INTER_AREA) for g in (gl, gr)]
+    num_c = max(16, int(-(-num // 32)) * 16)
+    d, conf = _match_level(small[0], small[1], num_c, c, min(c.ring_pad // 2, hc))
+    d = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST) * (w / wc)
+    conf = cv2.resize(conf, (w, h), interpolation=cv2.INTER_NEAREST)
+    return d.astype(np.float32), conf.astype(np.float32)

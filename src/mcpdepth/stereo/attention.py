@@ -25,6 +25,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+#: logits elements per eval step (8 MB in fp32): a few columns at a time stay near the CPU caches
+LOGITS_PER_STEP = 2**21
+
 
 def relative_offset_index(length: int, span: int, wrap: bool) -> np.ndarray:
     """Table index ``[o, p]`` of the offset ``p - o`` for a ring of ``length`` positions.
@@ -69,18 +72,14 @@ class CircularAttention(nn.Module):
         kqv = self.kqv_bn(self.kqv_conv(x))
         index = torch.as_tensor(relative_offset_index(length, self.span, self.wrap).reshape(-1), device=x.device)
         enc = self.rel_encoding.index_select(1, index).view(2 * self.dh, length, length).to(kqv.dtype)
-        # columns are independent problems; in eval they run in chunks to bound the (heads, L, L) logits
-        step = w if self.training or self.chunk <= 0 else min(self.chunk, w)
-        outs = []
-        for part in kqv.split(step, dim=3):
-            wc = int(part.shape[3])
-            # (B, 2C, L, wc) -> (B wc, heads, 2 dh, L)
-            seq = part.permute(0, 3, 1, 2).reshape(-1, self.heads, 2 * self.dh, length)
-            outs.append(self._attend(seq, enc).view(-1, wc, c, length).permute(0, 2, 3, 1))
-        return outs[0] if len(outs) == 1 else torch.cat(outs, dim=3)
+        if self.training:
+            # train: the logits' BN needs batch statistics over all columns at once
+            seq = kqv.permute(0, 3, 1, 2).reshape(-1, self.heads, 2 * self.dh, length)
+            return self._attend(seq, enc).view(-1, w, c, length).permute(0, 2, 3, 1)
+        return self._attend_eval(kqv, enc)
 
     def _attend(self, kqv: torch.Tensor, enc: torch.Tensor) -> torch.Tensor:
-        """``(N, heads, 2 dh, L)`` keys/queries/values -> ``(N, heads * dh, L)`` attended values."""
+        """``(N, heads, 2 dh, L)`` keys/queries/values -> ``(N, heads * dh, L)`` attended values (train mode)."""
         h, length = self.heads, int(kqv.shape[-1])
         half = self.dh // 2
         k, q, v = torch.split(kqv, [half, half, self.dh], dim=2)
@@ -94,6 +93,59 @@ class CircularAttention(nn.Module):
         attn = torch.matmul(weights, v.transpose(2, 3)).transpose(2, 3)      # (N, h, dh, L)
         attn = attn + torch.einsum("nhop,cop->nhco", weights, v_enc)
         return attn.reshape(-1, h * self.dh, length)
+
+    def _logit_scales(self) -> torch.Tensor:
+        """The eval-mode logits BN as per-(term, head) scales ``(3, heads)``; its shifts are constant per
+        softmax row (one per head) and cancel in the softmax."""
+        bn = self.logits_bn
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps) if bn.affine else torch.rsqrt(bn.running_var + bn.eps)
+        return scale.view(3, self.heads)
+
+    def _attend_eval(self, kqv: torch.Tensor, enc: torch.Tensor) -> torch.Tensor:
+        """Eval-mode attention of ``(B, 2C, L, W)`` keys/queries/values -> ``(B, C, L, W)``, same numbers as
+        :meth:`_attend` with the logits' BN in eval mode.
+
+        The BN folds into per-head scales of q and k; the relative terms have only ``dh/2`` channels, so
+        they are broadcast multiply-adds into the logits (one pass per channel) instead of batched matmuls
+        over ``L`` tiny problems; the value term is one matmul per chunk with the offset tables batched
+        over the query position. Columns run in chunks of at most ``chunk`` (bounds the ``heads x L x L`` logits),
+        fewer where the logits would outgrow :data:`LOGITS_PER_STEP`.
+        """
+        length, w = int(kqv.shape[2]), int(kqv.shape[3])
+        h, dh, half = self.heads, self.dh, self.dh // 2
+        scale = self._logit_scales().to(kqv.dtype)
+        q_enc, k_enc, v_enc = torch.split(enc, [half, half, dh], dim=0)
+        k_enc_t = k_enc.transpose(1, 2).contiguous()                        # [c, o, p] = r^k_(o-p)
+        v_enc_t = v_enc.permute(1, 2, 0).contiguous()                       # (L_o, L_p, dh)
+        # chunks of columns (not of B x W sequences: the batch stays dynamic in an exported graph)
+        step = max(1, min(w if self.chunk <= 0 else self.chunk, LOGITS_PER_STEP // (h * length * length)))
+        outs = []
+        for part in kqv.split(step, dim=3):
+            wc = int(part.shape[3])
+            # (B, 2C, L, wc) -> (B wc, h, 2 dh, L): one sequence per column and head
+            seq = part.permute(0, 3, 1, 2).reshape(-1, h, 2 * dh, length)
+            k, q, v = torch.split(seq, [half, half, dh], dim=2)
+            logits = torch.matmul((q * scale[0].view(1, h, 1, 1)).transpose(2, 3), k)   # (n, h, L_o, L_p)
+            qr_q = (q * scale[1].view(1, h, 1, 1)).unsqueeze(-1)            # (n, h, half, L_o, 1)
+            kr_k = (k * scale[2].view(1, h, 1, 1)).unsqueeze(-2)            # (n, h, half, 1, L_p)
+            for ch in range(half):  # dh/2 (2) channels: broadcast FMAs, no (L, L)-batched tiny matmuls
+                logits = _add_product(logits, qr_q[:, :, ch], q_enc[ch])
+                logits = _add_product(logits, kr_k[:, :, ch], k_enc_t[ch])
+            weights = torch.softmax(logits, dim=-1)
+            del logits
+            attn = torch.matmul(v, weights.transpose(2, 3))                 # (n, h, dh, L_o)
+            # sum_p w[o, p] r^v_(p-o): a matmul batched over the query position o
+            rel = torch.matmul(weights.view(-1, length, length).transpose(0, 1), v_enc_t)  # (L_o, n h, dh)
+            attn = attn + rel.permute(1, 2, 0).reshape(-1, h, dh, length)
+            outs.append(attn.view(-1, wc, h * dh, length).permute(0, 2, 3, 1))
+        return outs[0] if len(outs) == 1 else torch.cat(outs, dim=3)
+
+
+def _add_product(x: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``x + a * b`` (broadcast), in place on ``x`` except while tracing for ONNX (plain Mul/Add there)."""
+    if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export():
+        return x + a * b
+    return x.addcmul_(a, b)
 
 
 class AttentionBlock(nn.Module):

@@ -13,6 +13,14 @@ from torch.nn import functional as F
 from .ring import conv2d, conv_bn2d, ring_pad
 
 
+def run_in_weight_dtype(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """``module(x)`` computed in the precision of the module's weights, returned in ``x``'s precision.
+
+    Lets a bf16 convolution sit in an fp32 network: the caller's sums stay fp32 (no-op when they match).
+    """
+    return module(x.to(next(module.parameters()).dtype)).to(x.dtype)
+
+
 class BasicBlock(nn.Module):
     """PSMNet residual block: conv-BN-ReLU, conv-BN, add the (projected) input; no ReLU after the sum."""
 
@@ -25,8 +33,11 @@ class BasicBlock(nn.Module):
             self.downsample = nn.Sequential(nn.Conv2d(cin, cout, 1, stride=stride, bias=False), nn.BatchNorm2d(cout))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = self.conv2(self.conv1(x))
-        return out + (x if self.downsample is None else self.downsample(x))
+        # convolutions in the weights' precision; the residual stream stays in x's (fp32 when the convs are bf16:
+        # rounding the sum of ~25 blocks to bf16 is what made all-bf16 features drift)
+        y = x.to(self.conv1[0][0].weight.dtype)
+        out = self.conv2(self.conv1(y)).to(x.dtype)
+        return out + (x if self.downsample is None else self.downsample(y).to(x.dtype))
 
 
 class PyramidBranch(nn.Sequential):
@@ -52,7 +63,7 @@ class PyramidBranch(nn.Sequential):
             pooled = F.avg_pool2d(ring_pad(pooled, kh // 2, kh - 1 - kh // 2), (kh, 1), stride=1)
         else:
             pooled = F.avg_pool2d(x, (kh, kw), stride=(kh, kw))
-        y = self[2](self[1](pooled))
+        y = self[2](self[1](pooled.to(self[1][0].weight.dtype))).to(pooled.dtype)
         return F.interpolate(y, size=(h, w), mode="bilinear", align_corners=True)
 
 
@@ -96,9 +107,10 @@ class FeatureExtraction(nn.Module):
                                       conv2d(c4, out_channels, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = self.layer1(self.firstconv(x))
+        """``x`` sets the precision of the sums between layers; each convolution runs in its weights' precision."""
+        out = self.layer1(run_in_weight_dtype(self.firstconv, x))
         raw = self.layer2(out)
         skip = self.layer4(self.layer3(raw))
         # PSMNet's concatenation order: raw, skip, then the branches from the finest pooling to the coarsest
         branches = [self.branch4(skip), self.branch3(skip), self.branch2(skip), self.branch1(skip)]
-        return self.lastconv(torch.cat([raw, skip, *branches], dim=1))
+        return run_in_weight_dtype(self.lastconv, torch.cat([raw, skip, *branches], dim=1))

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from .ring import conv3d, conv_bn3d, conv_transpose3d_up2
 
@@ -29,10 +28,12 @@ class Hourglass(nn.Module):
 
     def forward(self, x: torch.Tensor, presqu: torch.Tensor | None,
                 postsqu: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        # in-place sums and ReLUs on fresh conv/BN outputs (autograd-safe: neither saves its output): volumes are
+        # large, a new one per sum costs an allocation and page faults
         pre = self.conv2(self.conv1(x))
-        pre = F.relu(pre if postsqu is None else pre + postsqu)
+        pre = (pre if postsqu is None else pre.add_(postsqu)).relu_()
         out = self.conv4(self.conv3(pre))
-        post = F.relu(self.conv5(out) + (pre if presqu is None else presqu))
+        post = self.conv5(out).add_(pre if presqu is None else presqu).relu_()
         return self.conv6(post), pre, post
 
 
@@ -68,7 +69,7 @@ class StackedHourglass(nn.Module):
     def stem(self, cost: torch.Tensor) -> torch.Tensor:
         """``dres0`` and the residual ``dres1``: volume ``(B, 2F, D, H, W)`` -> ``(B, C, D, H, W)``."""
         cost0 = self.dres0(cost)
-        return self.dres1(cost0) + cost0
+        return self.dres1(cost0).add_(cost0)  # in place on a fresh BN/conv output (see Hourglass.forward)
 
     def head(self, cost0: torch.Tensor) -> list[torch.Tensor]:
         """The stacked hourglasses and classifiers on the stem's output."""
@@ -79,10 +80,10 @@ class StackedHourglass(nn.Module):
             # PSMNet feeds the first hourglass's `pre` as `presqu` of every later one
             out, pre, post = hourglass(out, pre1, post)
             pre1 = pre if k == 0 else pre1
-            out = out + cost0
+            out = out.add_(cost0)
             score = getattr(self, f"classif{k + 1}")(out)
             # each classifier refines the previous score (PSMNet: cost2 = classif2(out2) + cost1)
-            scores.append(score if not scores else score + scores[-1])
+            scores.append(score if not scores else score.add_(scores[-1]))
         return [s.squeeze(1) for s in scores]
 
     def forward(self, cost: torch.Tensor) -> list[torch.Tensor]:

@@ -7,7 +7,7 @@ from torch import nn
 
 from .model import MCPStereo
 
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "bf16-3d")
 
 
 def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str | torch.device | None = None,
@@ -17,15 +17,18 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
     The returned model (the same object) is for inference only: with ``fuse`` its state dict no longer
     matches the config (save the model before preparing it).
 
-    ``bf16`` stores the 3D network's weights in bfloat16 (oneDNN runs its convolutions, ~90% of the
-    FLOPs, on AMX/AVX512-BF16 where the CPU has them); the feature network and attention stay fp32
-    (in bf16 their errors compound through ~40 layers: 5% relative feature error measured), and the
-    soft-argmin regression runs in fp32; outputs stay float32. Inputs stay float32. ``channels_last`` stores 3D weights channels-last-3d and 2D
-    weights channels-last, and the cost volume is then built channels-last as well.
+    ``bf16`` stores the weights of the 3D network and of the feature CNN after its stem in bfloat16
+    (oneDNN runs them on AMX/AVX512-BF16 where the CPU has them: ~97% of the FLOPs); accumulation-
+    sensitive parts stay fp32: the stem (raw pixels), the residual sums between feature blocks (rounding
+    them to bf16 is what made all-bf16 features drift), the attention (its softmax sharpens errors) and
+    the soft-argmin regression; outputs stay float32. Measured with the shipped mcp-lite weights on
+    rendered pairs: mean |disparity - fp32| 0.022 px (``bf16-3d``: 0.016 px). ``bf16-3d`` is the previous
+    mode: only the 3D network in bf16. Inputs stay float32. ``channels_last`` stores 3D weights
+    channels-last-3d and 2D weights channels-last, and the cost volume is then built channels-last.
 
     Args:
         model: a model from ``create_model`` / ``load_model``.
-        precision: ``"fp32"`` or ``"bf16"``.
+        precision: ``"fp32"``, ``"bf16"`` or ``"bf16-3d"``.
         device: target device (default: where the model is).
         channels_last: use channels-last layouts.
         fuse: fold BatchNorm into the preceding convolutions (:func:`fuse_batchnorm`).
@@ -37,8 +40,12 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
         fuse_batchnorm(model)
     if device is not None:
         model.to(device)
-    if precision == "bf16":
+    if precision in ("bf16", "bf16-3d"):
         model.volume.to(torch.bfloat16)
+    if precision == "bf16":
+        for name, child in model.feature_extraction.named_children():
+            if name != "firstconv":  # the stem sees raw pixels at half resolution: fp32, ~2% of the FLOPs
+                child.to(torch.bfloat16)
     if channels_last:
         for m in model.modules():
             if isinstance(m, (nn.Conv3d, nn.ConvTranspose3d)):

@@ -10,7 +10,7 @@ from torch import nn
 from .attention import AttentionBlock
 from .config import FEATURE_STRIDE, SIZE_MULTIPLE, StereoConfig
 from .cost_volume import concat_cost_volume
-from .features import FeatureExtraction
+from .features import FeatureExtraction, run_in_weight_dtype
 from .hourglass import StackedHourglass
 from .regression import regress_disparity
 
@@ -75,20 +75,24 @@ class MCPStereo(nn.Module):
 
     def features(self, image: torch.Tensor) -> torch.Tensor:
         """``(B, 3, H, W)`` RGB in [0, 1] -> ``(B, F, H/4, W/4)`` matching features (after attention)."""
-        # normalize in fp32, then run in the weights' precision (bf16 after prepare_for_inference)
+        # normalized in fp32; the feature convolutions run in their weights' precision (bf16 after
+        # prepare_for_inference) with fp32 sums between them, the attention in its own
         mean = torch.tensor(IMAGENET_MEAN, device=image.device).view(1, 3, 1, 1)
         std = torch.tensor(IMAGENET_STD, device=image.device).view(1, 3, 1, 1)
-        dtype = self.feature_extraction.firstconv[0][0].weight.dtype
-        x = ((image.float() - mean) / std).to(dtype)
-        f = self.feature_extraction(x)
-        return f if self.attention is None else self.attention(f)
+        f = self.feature_extraction((image.float() - mean) / std)
+        if self.attention is None:
+            return f
+        return run_in_weight_dtype(self.attention, f)
 
     def scores(self, left: torch.Tensor, right: torch.Tensor) -> list[torch.Tensor]:
         """Score volumes ``(B, max_disparity/4, H/4, W/4)``, one per hourglass (logits over disparity levels)."""
         self.check_inputs(left, right)
         # the 3D network may run in another precision than the features (bf16 after prepare_for_inference)
         dtype = self.volume.dres0[0][0].weight.dtype
-        fl, fr = self.features(left).to(dtype), self.features(right).to(dtype)
+        if self.training:  # separate BN batch statistics per view, as PSMNet trains
+            fl, fr = self.features(left).to(dtype), self.features(right).to(dtype)
+        else:  # one batch of 2B images: larger convolutions and matmuls, same numbers in eval
+            fl, fr = self.features(torch.cat([left, right])).to(dtype).chunk(2)
         cost = concat_cost_volume(fl, fr, self.config.max_disparity // FEATURE_STRIDE, self._volume_format())
         del fl, fr
         cost0 = self.volume.stem(cost)

@@ -55,17 +55,21 @@ def regress_disparity(score: torch.Tensor, max_disparity: int, height: int, widt
         disparity ``(B, H, W)`` in input pixels (float32) and confidence ``(B, H, W)`` in [0, 1] (or None).
     """
     score = score.float()  # the softmax runs in fp32 whatever the network's precision
-    values = torch.arange(max_disparity, device=score.device, dtype=score.dtype).view(1, 1, -1, 1)
+    values = torch.arange(max_disparity, device=score.device, dtype=score.dtype).view(1, 1, 1, -1)
     disps, confs = [], []
     for r0 in range(0, height, tile_rows):
         r1 = min(r0 + tile_rows, height)
         band = upsample_linear(score, height, 2, align_corners=True, circular=circular, start=r0, stop=r1)
         # (B, D, t, w) -> (B, t, D, w): bands of rows as channels, bilinear over (disparity, W)
         band = F.interpolate(band.transpose(1, 2), size=(max_disparity, width), mode="bilinear", align_corners=True)
-        prob = F.softmax(band, dim=2)
-        disp = (prob * values).sum(2)
+        # softmax by hand: exp once, normalize the sums only; in place on the band (the largest tensor here)
+        # unless autograd needs it
+        peak = band.amax(dim=2, keepdim=True)
+        band = (band - peak).exp() if band.requires_grad else band.sub_(peak).exp_()
+        total = band.sum(dim=2)
+        disp = torch.matmul(values, band).squeeze(2) / total          # expectation as one GEMV per row
         disps.append(disp)
         if with_confidence:
-            confs.append(confidence_from_probabilities(prob, disp, dim=2))
+            confs.append(confidence_from_probabilities(band, disp, dim=2) / total)
     disparity = torch.cat(disps, dim=1)
     return disparity, (torch.cat(confs, dim=1) if with_confidence else None)

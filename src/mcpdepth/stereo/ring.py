@@ -35,6 +35,22 @@ def ring_pad(x: torch.Tensor, before: int, after: int) -> torch.Tensor:
     return torch.cat(parts, dim=RING_DIM)
 
 
+def _onednn_conv3d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: tuple[int, ...],
+                   padding: tuple[int, ...], dilation: tuple[int, ...], groups: int) -> torch.Tensor:
+    """``F.conv3d``, sent to oneDNN on the CPU for inference.
+
+    PyTorch's heuristic picks its slow reference kernel when ``C * D * H`` of the input is small (the
+    thin wrapped slabs below, every layer of small-channel models); oneDNN is many times faster there.
+    Autograd, tracing and other devices keep ``F.conv3d``.
+    """
+    fast = (x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
+            and torch.backends.mkldnn.is_available() and not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad))
+            and not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()))
+    if not fast:
+        return F.conv3d(x, weight, bias, stride, padding, dilation, groups)
+    return torch.mkldnn_convolution(x, weight, bias, list(padding), list(stride), list(dilation), groups)
+
+
 def _ring_split(padding: tuple[int, ...]) -> tuple[int, tuple[int, ...]]:
     """Split a padding tuple into the ring part (second to last) and the rest (ring set to 0)."""
     rest = list(padding)
@@ -74,9 +90,9 @@ class RingConv3d(nn.Conv3d):
         n = int(x.shape[RING_DIM])
         slab_padding = self.padding[:-2] + (0,) + self.padding[-1:]
         if n < 2 * (span + s):  # short ring: windows may wrap at both ends, pad the whole input
-            return F.conv3d(ring_pad(x, p, p), self.weight, self.bias, self.stride, slab_padding, self.dilation,
-                            self.groups)
-        y = super().forward(x)
+            return _onednn_conv3d(ring_pad(x, p, p), self.weight, self.bias, self.stride, slab_padding, self.dilation,
+                                  self.groups)
+        y = _onednn_conv3d(x, self.weight, self.bias, self.stride, self.padding, self.dilation, self.groups)
         m = int(y.shape[RING_DIM])
         top = -(-p // s)                                           # windows starting above row 0
         first_bottom = max(top, -(-(n + p - span) // s))           # windows ending below row n - 1
@@ -90,7 +106,8 @@ class RingConv3d(nn.Conv3d):
             extra = (m - 1) * s + span - p - (n - 1)  # rows past the end, taken from the ring's start
             slab = torch.cat([x.narrow(RING_DIM, start, n - start), x.narrow(RING_DIM, 0, extra)], dim=RING_DIM)
             fixes.append((first_bottom, slab))
-        fixed = [(row, F.conv3d(slab, self.weight, self.bias, self.stride, slab_padding, self.dilation, self.groups))
+        fixed = [(row, _onednn_conv3d(slab, self.weight, self.bias, self.stride, slab_padding, self.dilation,
+                                      self.groups))
                  for row, slab in fixes]
         if not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()):
             for row, rows in fixed:  # in place: no copy of the (large) output

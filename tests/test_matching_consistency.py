@@ -1,0 +1,49 @@
+"""Photometric plausibility of a range map: true surfaces agree between views, wrong ones do not."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from test_pipeline import render_sphere_room
+
+from mcpdepth.geometry.erp import ERP
+from mcpdepth.matching.consistency import reprojection_residual
+from mcpdepth.rig import make_rig
+
+H = 48
+
+
+def _gray(rgb: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+
+
+def _setup():
+    rig = make_rig({"a": (0.0, 0.0, 0.0), "b": (0.6, 0.0, 0.0)})
+    views = render_sphere_room(rig, H)
+    return rig, views
+
+
+def test_true_depth_is_consistent_and_wrong_depth_is_not():
+    rig, views = _setup()
+    a, b = rig.cameras
+    grid = ERP(H, 2 * H)
+    (img_a, depth_a), (img_b, _) = views["a"], views["b"]
+    good = reprojection_residual(depth_a, grid, _gray(img_a), a, b, _gray(img_b))
+    bad = reprojection_residual(0.5 * depth_a, grid, _gray(img_a), a, b, _gray(img_b))
+    assert good.shape == depth_a.shape and good.dtype == np.float32
+    assert np.isfinite(good).all()
+    assert np.median(good) < 6.0
+    assert np.median(bad) > 3 * np.median(good)
+
+
+def test_no_depth_gives_nan_and_the_camera_itself_gives_zero():
+    rig, views = _setup()
+    a = rig.cameras[0]
+    grid = ERP(H, 2 * H)
+    img, depth = views["a"]
+    d = depth.copy()
+    d[:, :10] = 0.0
+    res = reprojection_residual(d, grid, _gray(img), a, a, _gray(img))
+    assert np.isnan(res[:, :10]).all()
+    # the same camera at any depth samples its own pixel centers: no difference at all
+    assert np.nanmax(res) < 1e-3

@@ -1,0 +1,85 @@
+"""The shipped stereo (and fusion) weights load and beat random weights on a freshly rendered pair."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mcpdepth.matching.factory import shipped_weights as factory_shipped
+from mcpdepth.pairs import pair_projection
+from mcpdepth.stereo import load_model
+from mcpdepth.stereo.model import MCPStereo
+from mcpdepth.synth import builtin_rig, make_scene, render_pair
+from mcpdepth.weights import STEREO_PAIR_SIZE, shipped_weights
+
+#: end-point error (px) the trained net must stay under on the test pair; random weights are far above it
+MAX_TRAINED_MAE = 2.5
+
+
+@pytest.fixture(scope="module")
+def rendered_pair():
+    """A square-rig pair of an unseen indoor scene (seed outside the training seeds), 128 x 64 cylindrical."""
+    rig = builtin_rig("square")
+    scene = make_scene(424242, "indoor", rig)
+    pair = rig.pairs()[0]
+    left, right, disp, valid, _ = render_pair(scene, pair, pair_projection(STEREO_PAIR_SIZE[0]))
+    return left, right, disp, valid
+
+
+def _mae(model: torch.nn.Module, pair) -> float:
+    left, right, disp, valid = pair
+    t = lambda im: torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1)[None].float() / 255.0  # noqa: E731
+    model.eval()
+    with torch.no_grad():
+        pred, conf = model(t(left), t(right))
+    pred = pred[0].numpy()
+    assert pred.shape == disp.shape and conf.shape[1:] == disp.shape
+    assert torch.all((conf >= 0) & (conf <= 1))
+    # columns whose match lies inside the right image, and disparities the net can represent
+    cols = np.arange(disp.shape[1])[None, :]
+    ok = valid & (disp > 0) & (disp < model.config.max_disparity) & (cols - disp >= 0)
+    return float(np.abs(pred - disp)[ok].mean())
+
+
+def test_shipped_paths_exist_and_agree_with_factory():
+    path = shipped_weights("stereo")
+    assert path is not None and path.is_file() and path.with_suffix(".json").is_file()
+    assert factory_shipped("stereo") == path
+    with pytest.raises(ValueError):
+        shipped_weights("nope")
+
+
+def test_shipped_stereo_beats_random(rendered_pair):
+    torch.manual_seed(0)
+    model = load_model(shipped_weights("stereo"))
+    assert model.config.attention and model.config.attention_wrap and model.config.circular_padding
+    trained = _mae(model, rendered_pair)
+    random = _mae(MCPStereo(model.config), rendered_pair)
+    assert trained < MAX_TRAINED_MAE, trained
+    assert random > 2 * MAX_TRAINED_MAE, random
+
+
+def test_shipped_stereo_commutes_with_ring_rolls(rendered_pair):
+    """Circular attention + padding: rolling both views along the ring rolls the disparity (up to float error)."""
+    left, right, _, _ = rendered_pair
+    model = load_model(shipped_weights("stereo")).eval()
+    t = lambda im: torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1)[None].float() / 255.0  # noqa: E731
+    shift = 3 * model.size_multiple
+    with torch.no_grad():
+        base, _ = model(t(left), t(right))
+        rolled, _ = model(t(np.roll(left, shift, 0)), t(np.roll(right, shift, 0)))
+    assert torch.allclose(torch.roll(base, shift, 1), rolled, atol=1e-3)
+
+
+def test_shipped_fusion_loads_when_present():
+    path = shipped_weights("fusion")
+    if path is None:
+        pytest.skip("no fusion weights shipped")
+    from mcpdepth.fusion import load_fusion_net
+
+    net = load_fusion_net(path)
+    depth, conf, pans = net.example_inputs(64, 128)
+    with torch.no_grad():
+        out = net(depth, conf, pans)
+    assert out.shape[-2:] == (64, 128) and torch.isfinite(out).all() and (out >= 0).all()

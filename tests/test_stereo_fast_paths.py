@@ -1,0 +1,159 @@
+"""The CPU inference fast paths give the reference numbers: eval attention, regression, oneDNN 3D convs, bf16."""
+
+import copy
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from mcpdepth.stereo import create_model, prepare_for_inference
+from mcpdepth.stereo.attention import CircularAttention, relative_offset_index
+from mcpdepth.stereo.cost_volume import concat_cost_volume
+from mcpdepth.stereo.features import BasicBlock, run_in_weight_dtype
+from mcpdepth.stereo.regression import regress_disparity
+from mcpdepth.stereo.ring import RingConv3d, _onednn_conv3d
+
+
+def _random_bn(module: torch.nn.Module) -> None:
+    with torch.no_grad():
+        for m in module.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                m.running_mean.uniform_(-1, 1)
+                m.running_var.uniform_(0.5, 2)
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.uniform_(-0.5, 0.5)
+
+
+@pytest.mark.parametrize("wrap,length,chunk", [(True, 6, 0), (True, 13, 1), (False, 9, 2), (False, 5, 16)])
+def test_eval_attention_equals_reference_path(wrap, length, chunk):
+    # the eval path folds the logits' BN and drops its shifts; the reference path applies BN (eval stats)
+    torch.manual_seed(0)
+    att = CircularAttention(16, heads=4, span=4, wrap=wrap, chunk=chunk)
+    _random_bn(att)
+    att.eval()
+    x = torch.randn(2, 16, length, 5)
+    with torch.no_grad():
+        kqv = att.kqv_bn(att.kqv_conv(x))
+        index = torch.as_tensor(relative_offset_index(length, 4, wrap).reshape(-1))
+        enc = att.rel_encoding.index_select(1, index).view(8, length, length)
+        seq = kqv.permute(0, 3, 1, 2).reshape(-1, 4, 8, length)
+        ref = att._attend(seq, enc).view(2, 5, 16, length).permute(0, 2, 3, 1)
+        fast = att(x)
+    assert fast.shape == x.shape
+    torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+    assert ref.abs().max() > 0.1  # not a vacuous comparison of zeros
+
+
+def _regression_reference(score, max_disparity, height, width):
+    """PSMNet's regression on the whole up-sampled volume (plain trilinear, softmax, expectation)."""
+    vol = F.interpolate(score[:, None], size=(max_disparity, height, width), mode="trilinear", align_corners=True)
+    prob = F.softmax(vol[:, 0], dim=1)
+    disp = (prob * torch.arange(max_disparity, dtype=prob.dtype).view(1, -1, 1, 1)).sum(1)
+    center = torch.round(disp).clamp(1, max_disparity - 2).long()
+    conf = sum(torch.gather(prob, 1, (center + k)[:, None])[:, 0] for k in (-1, 0, 1))
+    return disp, conf
+
+
+def test_regression_matches_full_softmax_and_backpropagates():
+    torch.manual_seed(0)
+    score = 3 * torch.randn(2, 6, 5, 4)
+    disp, conf = regress_disparity(score, 24, 20, 16, circular=False, tile_rows=7)
+    ref_disp, ref_conf = _regression_reference(score, 24, 20, 16)
+    torch.testing.assert_close(disp, ref_disp, rtol=1e-5, atol=1e-4)
+    same = torch.round(disp) == torch.round(ref_disp)  # the confidence window may flip where d is near .5
+    assert same.float().mean() > 0.99
+    torch.testing.assert_close(conf[same], ref_conf[same], rtol=1e-5, atol=1e-5)
+    assert ((conf >= 0) & (conf <= 1 + 1e-6)).all()
+    # train mode: the in-place softmax is replaced by out-of-place ops, gradients flow
+    score.requires_grad_(True)
+    d, _ = regress_disparity(score, 24, 20, 16, circular=True, tile_rows=8, with_confidence=False)
+    d.sum().backward()
+    assert score.grad is not None and score.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_onednn_conv3d_equals_conv3d_on_thin_inputs(dtype):
+    # C * D * H small: PyTorch's own heuristic would take its slow reference kernel here
+    torch.manual_seed(0)
+    x = torch.randn(1, 8, 6, 3, 10).to(dtype)
+    w = torch.randn(4, 8, 3, 3, 3).to(dtype)
+    b = torch.randn(4).to(dtype)
+    with torch.no_grad():
+        ref = F.conv3d(x.float(), w.float(), b.float(), (1, 1, 2), (1, 0, 1))
+        out = _onednn_conv3d(x, w, b, (1, 1, 2), (1, 0, 1), (1, 1, 1), 1)
+        out_cl = _onednn_conv3d(x.contiguous(memory_format=torch.channels_last_3d),
+                                w.contiguous(memory_format=torch.channels_last_3d), b, (1, 1, 2), (1, 0, 1), (1, 1, 1), 1)
+    tol = dict(rtol=1e-4, atol=1e-4) if dtype == torch.float32 else dict(rtol=2e-2, atol=0.3)
+    assert out.dtype == dtype and out.shape == ref.shape
+    torch.testing.assert_close(out.float(), ref, **tol)
+    torch.testing.assert_close(out_cl.float(), ref, **tol)
+
+
+def test_ring_conv3d_gradients_still_flow():
+    torch.manual_seed(0)
+    conv = RingConv3d(2, 3, 3, padding=1, bias=False)
+    x = torch.randn(1, 2, 4, 8, 5, requires_grad=True)
+    conv(x).square().sum().backward()
+    assert x.grad is not None and conv.weight.grad is not None and conv.weight.grad.abs().sum() > 0
+
+
+def test_bf16_block_keeps_fp32_residual_stream():
+    torch.manual_seed(0)
+    block = BasicBlock(8, 8, 1, 1, circular=True)
+    _random_bn(block)
+    block.eval()
+    x = torch.randn(1, 8, 16, 12)
+    with torch.no_grad():
+        ref = block(x)
+        low = copy.deepcopy(block).to(torch.bfloat16)
+        out = low(x)
+        assert out.dtype == torch.float32
+        # the identity path is exact: the error is the bf16 convolutions' only (< 1% of the residual)
+        assert ((out - ref).norm() / (ref - x).norm()) < 0.02
+        assert run_in_weight_dtype(low.conv1, x).dtype == torch.float32
+
+
+def _calibrated(name="mcp-lite", **kw):
+    torch.manual_seed(0)
+    model = create_model(name, max_disparity=32, **kw)
+    g = torch.Generator().manual_seed(0)
+    left = torch.rand(1, 3, 64, 48, generator=g)
+    right = torch.roll(left, -3, dims=3)
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.momentum = None
+    with torch.no_grad():
+        model.train()(left, right)
+    return model.eval(), left, right
+
+
+def test_batched_views_equal_separate_feature_passes():
+    model, left, right = _calibrated()
+    with torch.no_grad():
+        scores = model.scores(left, right)[-1]
+        # the same volume from one feature pass per view
+        fl, fr = model.features(left), model.features(right)
+        ref = model.volume(concat_cost_volume(fl, fr, 8))[-1]
+    # float noise only (oneDNN picks other kernels for a batch of 2; random weights amplify it)
+    assert (scores - ref).norm() / ref.norm() < 2e-4
+    torch.testing.assert_close(scores, ref, rtol=1e-2, atol=1e-2)
+
+
+def test_bf16_runs_feature_blocks_in_bf16_and_bf16_3d_does_not():
+    model, left, right = _calibrated()
+    fast = prepare_for_inference(copy.deepcopy(model), "bf16")
+    assert fast.feature_extraction.layer1[0].conv1[0][0].weight.dtype == torch.bfloat16
+    assert fast.feature_extraction.firstconv[0][0].weight.dtype == torch.float32
+    assert fast.attention.height_block.kqv_conv.weight.dtype == torch.float32
+    only_3d = prepare_for_inference(copy.deepcopy(model), "bf16-3d")
+    assert only_3d.feature_extraction.layer1[0].conv1[0][0].weight.dtype == torch.float32
+    assert only_3d.volume.dres0[0][0].weight.dtype == torch.bfloat16
+    with torch.no_grad():
+        f_ref, f_low = model.features(left), fast.features(left)
+        disp, conf = fast(left, right)
+    assert f_low.dtype == torch.float32
+    assert (f_low - f_ref).norm() / f_ref.norm() < 0.1
+    assert disp.dtype == conf.dtype == torch.float32 and disp.shape == (1, 64, 48)
+    assert torch.isfinite(disp).all() and ((disp >= 0) & (disp <= 31)).all()
+    with pytest.raises(ValueError):
+        prepare_for_inference(copy.deepcopy(model), "fp16")
