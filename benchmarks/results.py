@@ -188,8 +188,13 @@ def projection_rows(nets: dict, roots: list[str], scenes: int, max_disp: int) ->
     return {k: mean_metrics(r) for k, r in rows.items()}
 
 
-def pipeline_rows(matchers: dict, roots: list[str], scenes: int, max_disp: int, timings: dict) -> dict:
-    """Table (d): fused range vs the single best pair, per test set and matcher; fills ``timings``."""
+def pipeline_rows(matchers: dict, roots: list[str], scenes: int, max_disp: int, timings: dict,
+                  min_confidence: float | None = None, fusion_model=None) -> dict:
+    """Table (d): fused range vs the single best pair, per test set and matcher; fills ``timings``.
+
+    ``min_confidence`` adds rows of the nets with that confidence floor; ``fusion_model`` adds learned
+    fusion rows (only for rigs of the fusion net's camera count).
+    """
     from mcpdepth.pipeline import PipelineConfig, predict
 
     rows: dict = {}
@@ -198,16 +203,23 @@ def pipeline_rows(matchers: dict, roots: list[str], scenes: int, max_disp: int, 
         ref = rig.reference_camera.name
         gt = read_range(frame.ranges[ref])
         h = gt.shape[1]
-        config = PipelineConfig(max_disparity=max_disp / h)
         for mname, m in matchers.items():
-            t0 = time.perf_counter()
-            pred = predict(rig, images, m, config)
-            timings.setdefault(mname, []).append(time.perf_counter() - t0)
-            fused = depth_metrics(pred.depth, gt, MAX_DEPTH)
-            per_pair = [depth_metrics(p.range, gt, MAX_DEPTH) for p in pred.pairs]
-            best = best_pair(per_pair)
-            rows.setdefault((set_name, mname, "fused (classical)"), []).append(fused)
-            rows.setdefault((set_name, mname, "best single pair"), []).append(best)
+            for min_conf in ([None, min_confidence] if min_confidence and mname != "sgbm" else [None]):
+                config = PipelineConfig(max_disparity=max_disp / h)
+                if min_conf is not None:
+                    config = dataclasses.replace(config, min_confidence=min_conf)
+                label = mname if min_conf is None else f"{mname} (min_confidence {min_conf})"
+                t0 = time.perf_counter()
+                pred = predict(rig, images, m, config)
+                timings.setdefault(label, []).append(time.perf_counter() - t0)
+                per_pair = [depth_metrics(p.range, gt, MAX_DEPTH) for p in pred.pairs]
+                rows.setdefault((set_name, label, "fused (classical)"), []).append(depth_metrics(pred.depth, gt, MAX_DEPTH))
+                rows.setdefault((set_name, label, "best single pair"), []).append(best_pair(per_pair))
+                if fusion_model is not None and mname != "sgbm":
+                    fused_net = predict(rig, images, m, dataclasses.replace(config, fusion="net"),
+                                        fusion_model=fusion_model)
+                    rows.setdefault((set_name, label, "fused (learned)"), []).append(
+                        depth_metrics(fused_net.depth, gt, MAX_DEPTH))
     return {f"{s} / {m} / {k}": mean_metrics(r) for (s, m, k), r in rows.items()}
 
 
@@ -285,6 +297,8 @@ def main() -> None:
     p.add_argument("--ablation", default="", help="nets of the ablation table (default: all cylindrical nets)")
     p.add_argument("--pipeline", default="sgbm,cyl", help="matchers of the pipeline table")
     p.add_argument("--projection", default="cyl=cylindrical,cas=cassini", help="NAME=PROJECTION nets of table (b)")
+    p.add_argument("--min-confidence", type=float, help="also run the nets with this pipeline min_confidence")
+    p.add_argument("--fusion-weights", help="a fusion net: adds learned-fusion rows (its rig's test sets only)")
     p.add_argument("--scenes", type=int, default=6, help="frames per test root")
     p.add_argument("--max-disp", type=int, default=48)
     p.add_argument("--face", type=int, default=64, help="cube face size (90° FoV)")
@@ -315,7 +329,13 @@ def main() -> None:
         result["ablation"] = rows
     timings: dict = {}
     if "pipeline" in tables:
-        rows = pipeline_rows(pick(args.pipeline), args.test, args.scenes, args.max_disp, timings)
+        fusion = None
+        if args.fusion_weights:
+            from mcpdepth.fusion import load_fusion_net
+
+            fusion = load_fusion_net(args.fusion_weights).eval()
+        rows = pipeline_rows(pick(args.pipeline), args.test, args.scenes, args.max_disp, timings,
+                             args.min_confidence, fusion)
         print("\n(d) pipeline, range in the reference ERP (sky excluded)\n")
         print(markdown(rows, DEPTH_KEYS, "test set / matcher / output"))
         result["pipeline"] = rows

@@ -1,6 +1,11 @@
 """Stereo network speed on this machine: latency per pair (fp32, bf16, onnxruntime), peak RSS, FLOPs.
 
     python benchmarks/stereo.py --config mcp-deep360 [--repeats 3] [--weights W.safetensors]
+    python benchmarks/stereo.py --config mcp-deep360 --stages [--modes fp32,bf16]   # per-stage CPU time
+
+``--modes`` takes any of fp32, bf16, bf16-3d (the precisions of ``prepare_for_inference``) and onnx.
+``--stages`` instead times each stage of one forward (features, attention, volume build, 3D stem,
+hourglasses, regression) as CPU seconds on one thread: the figure to compare on a shared machine.
 
 Each precision runs in its own subprocess so its peak RSS is its own. Latency is the best of
 ``--repeats`` runs after one warm-up (the CPU is shared: best-of-N is the least noisy figure).
@@ -76,6 +81,47 @@ def _worker(args) -> dict:
             "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 
 
+def _stages(args) -> dict:
+    """CPU seconds per stage of one forward on one thread (second of two runs: the first builds kernels)."""
+    from mcpdepth.stereo import prepare_for_inference
+    from mcpdepth.stereo.config import FEATURE_STRIDE
+    from mcpdepth.stereo.cost_volume import concat_cost_volume
+    from mcpdepth.stereo.model import IMAGENET_MEAN, IMAGENET_STD
+    from mcpdepth.stereo.regression import regress_disparity
+
+    torch.set_num_threads(1)
+    model = prepare_for_inference(_model(args), args.worker.split(":")[1])
+    cfg = model.config
+    left, right = _pair(args.height, args.width, args.shift)
+    x = (torch.cat([left, right]) - torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)) / torch.tensor(IMAGENET_STD).view(
+        1, 3, 1, 1)
+    out: dict[str, float] = {}
+
+    def timed(name, fn):
+        t = time.process_time()
+        result = fn()
+        out[name] = round(time.process_time() - t, 3)
+        return result
+
+    with torch.inference_mode():
+        for _ in range(2):
+            f = timed("features", lambda: model.feature_extraction(x))
+            if model.attention is not None:
+                f = timed("attention", lambda: model.attention(f))
+            dtype = model.volume.dres0[0][0].weight.dtype
+            cost = timed("volume", lambda: concat_cost_volume(f[:1].to(dtype), f[1:].to(dtype),
+                                                             cfg.max_disparity // FEATURE_STRIDE, model._volume_format()))
+            cost0 = timed("stem", lambda: model.volume.stem(cost))
+            del cost
+            scores = timed("hourglasses", lambda: model.volume.head(cost0))
+            del cost0
+            timed("regression", lambda: regress_disparity(scores[-1], cfg.max_disparity, args.height, args.width,
+                                                          cfg.circular_padding, cfg.regression_tile_rows))
+            del scores
+    out["total"] = round(sum(out.values()), 3)
+    return {"mode": args.worker, "cpu_s": out}
+
+
 def _flops(args) -> float:
     """Forward FLOPs (2 x multiply-adds of convolutions and matrix products) counted on the meta device."""
     from torch.utils.flop_counter import FlopCounterMode
@@ -116,6 +162,7 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--shift", type=int, default=24, help="disparity of the synthetic pair (pixels)")
     p.add_argument("--modes", default="fp32,bf16,onnx")
+    p.add_argument("--stages", action="store_true", help="per-stage CPU seconds on one thread instead of latency")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     p.add_argument("--out-disp", help=argparse.SUPPRESS)
     p.add_argument("--onnx", help=argparse.SUPPRESS)
@@ -131,10 +178,19 @@ def main() -> None:
             export_onnx(_model(args), args.onnx, args.height, args.width)
             print(json.dumps({"mode": "export"}))
         else:
-            print(json.dumps(_worker(args)))
+            print(json.dumps(_stages(args) if args.worker.startswith("stages:") else _worker(args)))
         return
 
     modes = args.modes.split(",")
+    if args.stages:
+        stages = {}
+        with tempfile.TemporaryDirectory() as tmp:
+            for mode in [m for m in modes if m != "onnx"]:
+                stages[mode] = _spawn(args, f"stages:{mode}", Path(tmp), [])["cpu_s"]
+                print(f"{mode:>7}: " + ", ".join(f"{k} {v:.2f} s" for k, v in stages[mode].items()))
+        print(json.dumps({"config": args.config, "height": args.height, "width": args.width, "threads": 1,
+                          "load_avg": round(os.getloadavg()[0], 2), "stage_cpu_s": stages}))
+        return
     flops = _flops(args)
     print(f"{args.config} {args.height}x{args.width}: {flops / 1e9:.0f} GFLOP per pair; torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f}")
@@ -163,6 +219,8 @@ def main() -> None:
     summary["peak_rss_gb"] = summary.get("fp32_peak_rss_gb")
     summary["bf16_mean_abs_diff_px"] = round(diff["bf16"], 5) if "bf16" in diff else None
     summary["onnx_mean_abs_diff_px"] = round(diff["onnx"], 5) if "onnx" in diff else None
+    for m in set(diff) - {"bf16", "onnx"}:
+        summary[f"{m}_mean_abs_diff_px"] = round(diff[m], 5)
     print(json.dumps(summary))
 
 

@@ -10,21 +10,27 @@ from mcpdepth.matching.factory import shipped_weights as factory_shipped
 from mcpdepth.pairs import pair_projection
 from mcpdepth.stereo import load_model
 from mcpdepth.stereo.model import MCPStereo
-from mcpdepth.synth import builtin_rig, make_scene, render_pair
+from mcpdepth.datasets.base import erp_pair_to_projection
+from mcpdepth.synth import builtin_rig, make_scene, render_rig
 from mcpdepth.weights import STEREO_PAIR_SIZE, shipped_weights
 
 #: end-point error (px) the trained net must stay under on the test pair; random weights are far above it
 MAX_TRAINED_MAE = 2.5
 
 
-@pytest.fixture(scope="module")
-def rendered_pair():
-    """A square-rig pair of an unseen indoor scene (seed outside the training seeds), 128 x 64 cylindrical."""
+def _erp_pair(seed: int, kind: str):
+    """Pair 12 of the square rig in an unseen scene, as the pipeline makes it: ERP views rectified to the cylinder."""
     rig = builtin_rig("square")
-    scene = make_scene(424242, "indoor", rig)
+    views = render_rig(make_scene(seed, kind, rig), rig, STEREO_PAIR_SIZE[0] // 2)
     pair = rig.pairs()[0]
-    left, right, disp, valid, _ = render_pair(scene, pair, pair_projection(STEREO_PAIR_SIZE[0]))
-    return left, right, disp, valid
+    left, right, disp = erp_pair_to_projection(views[pair.left.name][0], views[pair.right.name][0],
+                                               views[pair.left.name][1], pair, pair_projection(STEREO_PAIR_SIZE[0]))
+    return left, right, disp, disp > 0
+
+
+@pytest.fixture(scope="module", params=[(424242, "indoor"), (424243, "outdoor")], ids=["indoor", "outdoor"])
+def rendered_pair(request):
+    return _erp_pair(*request.param)
 
 
 def _mae(model: torch.nn.Module, pair) -> float:

@@ -157,3 +157,22 @@ def test_bf16_runs_feature_blocks_in_bf16_and_bf16_3d_does_not():
     assert torch.isfinite(disp).all() and ((disp >= 0) & (disp <= 31)).all()
     with pytest.raises(ValueError):
         prepare_for_inference(copy.deepcopy(model), "fp16")
+
+
+def test_fuse_relu_folds_relu_into_ring_conv3d():
+    from mcpdepth.stereo.inference import fuse_batchnorm, fuse_relu
+    from mcpdepth.stereo.ring import conv_bn3d
+
+    torch.manual_seed(0)
+    seq = torch.nn.Sequential(conv_bn3d(3, 4, circular=True), torch.nn.ReLU(inplace=True),
+                              conv_bn3d(4, 2, circular=True))
+    _random_bn(seq)
+    seq.eval()
+    x = torch.randn(1, 3, 4, 12, 5)
+    with torch.no_grad():
+        ref = seq(x)
+        fused = fuse_relu(fuse_batchnorm(copy.deepcopy(seq)))
+        assert isinstance(fused[1], torch.nn.Identity) and fused[0][0].relu and not fused[2][0].relu
+        out = fused(x)
+        assert (fused[0](x) >= 0).all() and (fused[0](x) == 0).any()  # the ReLU is applied inside the conv
+    torch.testing.assert_close(out, ref, rtol=1e-4, atol=1e-4)

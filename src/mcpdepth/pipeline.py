@@ -10,6 +10,16 @@ and a matcher cannot match it. The pair is therefore matched on a wider cylinder
 extra columns on each side, ``margin`` = the disparity search range, capped) and the disparity cropped
 back to the pair image, whose every column then has its match inside the wide right image.
 
+Search range. Every pair searches down to ``min_depth`` from its baseline (capped at ``max_disparity``
+of the pair height); the SGBM matcher keeps that affordable by searching far disparities at half
+resolution (:mod:`mcpdepth.matching.sgbm`). Each pair thus covers what it can, and drops what it cannot.
+
+Plausibility. A pair without the reference camera sees the scene from elsewhere, e.g. the wall behind an
+object near the reference; splatted, that wall lands where the reference sees the object. Each such
+candidate is checked against the images (:mod:`mcpdepth.matching.consistency`): down-weighted by its
+colour residual, dropped beyond ``photo_max``. The fused map's pinholes are then filled from their
+neighbours (:func:`fill_small_holes`).
+
 Images are numpy ``(H, W, 3)`` uint8 RGB as read by :func:`mcpdepth.io.images.read_image`; the
 :class:`Prediction` holds numpy arrays (float32 range in meters, 0 = unknown; confidence in [0, 1]).
 """
@@ -66,6 +76,9 @@ class PipelineConfig:
         ``photo_max = 0`` turns the check off.
     fill_holes: an unknown output pixel with at least this many known neighbours (of 8) takes their median
         range (the splat's and the fusion's pinholes); 0 = off. Nothing else is filled.
+    fusion_tolerance: relative range difference within which two pairs' candidates agree in the classical
+        fusion (:func:`~mcpdepth.fusion.classical.fuse_classical`'s ``rel_tolerance``); far candidates of
+        short baselines are noisy, and 0.1 lets them support each other (measured in ``benchmarks/pipeline.py``).
     """
 
     height: int | None = None
@@ -79,6 +92,7 @@ class PipelineConfig:
     photo_scale: float = 15.0
     photo_max: float = 20.0
     fill_holes: int = 5
+    fusion_tolerance: float = 0.1
 
 
 @dataclass
@@ -259,7 +273,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     ref_img = _reference_image(images, rig, grid)
     # a pair's range noise at a given range goes as 1 / baseline: weigh the fused median by B^2
     precision = torch.tensor([r.pair.baseline ** 2 for r in results], dtype=ranges.dtype, device=ranges.device)
-    depth, conf = fuse_classical(ranges, confs, precision=precision)
+    depth, conf = fuse_classical(ranges, confs, rel_tolerance=config.fusion_tolerance, precision=precision)
     if config.fusion == "net":
         if fusion_model is None:
             raise InputError("fusion 'net' needs fusion weights (none given or shipped); use --fusion classical")

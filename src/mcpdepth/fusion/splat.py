@@ -129,9 +129,7 @@ def _grid_geometry(grid: Projection) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 @lru_cache(maxsize=16)
 def _grid_tensors(grid: Projection, device: str, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
-    """:func:`_grid_geometry` as tensors, the rays as rows ``(H*W, 3)`` (one row gather per candidate)."""
-    rays, su, sv = (torch.tensor(np.array(a), dtype=dtype, device=device) for a in _grid_geometry(grid))
-    return rays.T.contiguous(), su, sv
+    return tuple(torch.tensor(np.array(a), dtype=dtype, device=device) for a in _grid_geometry(grid))
 
 
 def _roll(x: torch.Tensor, shift: int, dims: int) -> torch.Tensor:
@@ -211,12 +209,12 @@ def _splat_planar(pts: torch.Tensor, confidence: torch.Tensor, grid: Projection,
     dev, dt = pts.device, pts.dtype
     rng = torch.sqrt((pts * pts).sum(1))
     valid = torch.isfinite(rng) & (rng > 0)
-    pts = torch.where(valid[:, None], pts, torch.zeros_like(pts))
-    rays = pts / torch.where(valid, rng, torch.ones_like(rng))[:, None]
+    pts = torch.where(valid[:, None], pts, 0.0)
+    rays = pts / torch.where(valid, rng, 1.0)[:, None]
     rays[:, 2].masked_fill_(~valid, 1.0)  # any unit ray: the pixel is dropped below
     u, v, ok = grid.ray_to_pixel(rays.permute(0, 2, 3, 1))
     valid &= ok
-    rng = torch.where(valid, rng, torch.zeros_like(rng))
+    rng = torch.where(valid, rng, 0.0)
 
     pu = wg if grid.periodic_axis == "u" else None
     pv = hg if grid.periodic_axis == "v" else None
@@ -244,61 +242,50 @@ def _splat_planar(pts: torch.Tensor, confidence: torch.Tensor, grid: Projection,
     empty_u, empty_v = u1 < u0, v1 < v0
     u0 = torch.where(empty_u, torch.round(u), u0)
     v0 = torch.where(empty_v, torch.round(v), v0)
-    nu = torch.where(empty_u, torch.ones_like(u0), u1 - u0 + 1)
-    nv = torch.where(empty_v, torch.ones_like(v0), v1 - v0 + 1)
+    nu = torch.where(empty_u, 1.0, u1 - u0 + 1)
+    nv = torch.where(empty_v, 1.0, v1 - v0 + 1)
     if pu:  # a footprint never wraps onto itself
         nu = nu.clamp(max=wg)
     if pv:
         nv = nv.clamp(max=hg)
-    # only the sources that land somewhere make candidates: their per-source values travel as one row each,
-    # copied out per candidate by one repeat_interleave (a sequential copy, not ``k`` gathers)
-    sel = valid.reshape(-1).nonzero().squeeze(1)
-    n_flat = n_hat.permute(1, 0, 2, 3).reshape(3, -1)
-    plane = (n_hat * pts).sum(1).reshape(-1)
-    batch = torch.div(sel, pts.shape[2] * pts.shape[3], rounding_mode="floor")
-    attrs = torch.stack([u0.index_select(0, sel), v0.index_select(0, sel), nu.index_select(0, sel),
-                         *n_flat.index_select(1, sel), plane.index_select(0, sel), rng.reshape(-1).index_select(0, sel),
-                         confidence.to(dt).reshape(-1).index_select(0, sel)], 1)
-    counts = (nu.index_select(0, sel) * nv.index_select(0, sel)).long()
-    rows = attrs.repeat_interleave(counts, dim=0)  # (M, 9)
-    # k: the candidate's index inside its footprint (row-major, nu per row); footprints are small, so
-    # the float arithmetic below is exact
-    start = torch.cumsum(counts, 0) - counts
-    k = (torch.arange(rows.shape[0], device=dev) - start.repeat_interleave(counts)).to(dt)
-    n_c = rows[:, 2]
-    dv = torch.floor((k + 0.5) / n_c)
-    tu = (rows[:, 0] + (k - dv * n_c)).long()
-    tv = (rows[:, 1] + dv).long()
+    counts = torch.where(valid.reshape(-1), nu * nv, 0.0).long()
+
+    # candidates: one per (source pixel, grid pixel of its footprint); gathers of 1-D planes are fast
+    src = torch.repeat_interleave(torch.arange(counts.numel(), device=dev), counts)
+    k = (torch.arange(src.numel(), device=dev) - (torch.cumsum(counts, 0) - counts).index_select(0, src)).to(dt)
+    n_c = nu.index_select(0, src)
+    dv = torch.floor((k + 0.5) / n_c)  # footprints are small: exact in floating point
+    tu = (u0.index_select(0, src) + (k - dv * n_c)).long()
+    tv = (v0.index_select(0, src) + dv).long()
     tu = torch.remainder(tu, wg) if pu else tu
     tv = torch.remainder(tv, hg) if pv else tv
-    inside = None
+    inside = torch.ones_like(tu, dtype=torch.bool)
     if not pu:
-        inside = (tu >= 0) & (tu < wg)
+        inside &= (tu >= 0) & (tu < wg)
     if not pv:
-        in_v = (tv >= 0) & (tv < hg)
-        inside = in_v if inside is None else inside & in_v
-    pix = tv * wg + tu
-    if inside is not None:
-        pix = torch.where(inside, pix, 0)
+        inside &= (tv >= 0) & (tv < hg)
+    pix = torch.where(inside, tv * wg + tu, 0)
     # range along the grid pixel's ray to the source point's tangent plane, where that is well posed
-    g = g_rays.index_select(0, pix)  # (M, 3)
-    den = rows[:, 3] * g[:, 0] + rows[:, 4] * g[:, 1] + rows[:, 5] * g[:, 2]
-    num, r0 = rows[:, 6], rows[:, 7]
+    n_flat = n_hat.permute(1, 0, 2, 3).reshape(3, -1)
+    den = sum(n_flat[i].index_select(0, src) * g_rays[i].index_select(0, pix) for i in range(3))
+    num = (n_hat * pts).sum(1).reshape(-1).index_select(0, src)
+    r0 = rng.reshape(-1).index_select(0, src)
     r_plane = num / torch.where(den.abs() > 0, den, 1.0)
     posed = (den.abs() > 0.1) & (r_plane > 0.5 * r0) & (r_plane < 2.0 * r0)
     cand = torch.where(posed, r_plane, r0)
 
     n = b * hg * wg
-    flat = pix if b == 1 else batch.repeat_interleave(counts) * (hg * wg) + pix
-    if inside is not None:
-        flat = torch.where(inside, flat, n)  # slot n collects the outside
+    batch = torch.div(src, pts.shape[2] * pts.shape[3], rounding_mode="floor")
+    flat = torch.where(inside, batch * (hg * wg) + pix, n)  # slot n collects the outside
     zbuf = torch.full((n + 1,), math.inf, dtype=dt, device=dev)
     zbuf.scatter_reduce_(0, flat, cand, reduce="amin")
     win = cand == zbuf.index_select(0, flat)
+    c_src = confidence.to(dt).reshape(-1).index_select(0, src)
     conf = torch.zeros(n + 1, dtype=dt, device=dev)
-    conf.scatter_reduce_(0, flat, torch.where(win, rows[:, 8], 0.0), reduce="amax")
+    conf.scatter_reduce_(0, flat, torch.where(win, c_src, 0.0), reduce="amax")
     zbuf, conf = zbuf[:n], conf[:n]
-    return torch.where(torch.isfinite(zbuf), zbuf, 0.0).reshape(b, hg, wg), conf.reshape(b, hg, wg)
+    hit = torch.isfinite(zbuf)
+    return torch.where(hit, zbuf, 0.0).reshape(b, hg, wg), conf.reshape(b, hg, wg)
 
 
 def splat_pair(disparity: torch.Tensor, confidence: torch.Tensor, pair: StereoPair, projection: Projection,

@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from .model import MCPStereo
+from .ring import RingConv3d
 
 PRECISIONS = ("fp32", "bf16", "bf16-3d")
 
@@ -38,6 +39,7 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
     model.eval()
     if fuse:
         fuse_batchnorm(model)
+        fuse_relu(model)
     if device is not None:
         model.to(device)
     if precision in ("bf16", "bf16-3d"):
@@ -78,4 +80,23 @@ def fuse_batchnorm(model: nn.Module) -> nn.Module:
                 bias = shift if conv.bias is None else conv.bias * scale + shift
                 conv.bias = nn.Parameter(bias.to(conv.weight.dtype))
             seq[i + 1] = nn.Identity()
+    return model
+
+
+def fuse_relu(model: nn.Module) -> nn.Module:
+    """Let every :class:`RingConv3d` that is directly followed by a ReLU apply it (a oneDNN post-op).
+
+    Matches ``[conv, ReLU]`` and ``[[conv, Identity], ReLU]`` (a conv-BN after :func:`fuse_batchnorm`)
+    inside ``nn.Sequential``; the ReLU is replaced by ``nn.Identity``. Inference only.
+    """
+    for seq in [m for m in model.modules() if isinstance(m, nn.Sequential)]:
+        for i in range(len(seq) - 1):
+            if not isinstance(seq[i + 1], nn.ReLU):
+                continue
+            conv = seq[i]
+            if isinstance(conv, nn.Sequential) and len(conv) == 2 and isinstance(conv[1], nn.Identity):
+                conv = conv[0]
+            if isinstance(conv, RingConv3d):
+                conv.relu = True
+                seq[i + 1] = nn.Identity()
     return model

@@ -55,21 +55,27 @@ def regress_disparity(score: torch.Tensor, max_disparity: int, height: int, widt
         disparity ``(B, H, W)`` in input pixels (float32) and confidence ``(B, H, W)`` in [0, 1] (or None).
     """
     score = score.float()  # the softmax runs in fp32 whatever the network's precision
-    values = torch.arange(max_disparity, device=score.device, dtype=score.dtype).view(1, 1, 1, -1)
+    values = torch.arange(max_disparity, device=score.device, dtype=score.dtype).view(1, 1, -1)
+    batch = int(score.shape[0])
     disps, confs = [], []
     for r0 in range(0, height, tile_rows):
         r1 = min(r0 + tile_rows, height)
         band = upsample_linear(score, height, 2, align_corners=True, circular=circular, start=r0, stop=r1)
-        # (B, D, t, w) -> (B, t, D, w): bands of rows as channels, bilinear over (disparity, W)
-        band = F.interpolate(band.transpose(1, 2), size=(max_disparity, width), mode="bilinear", align_corners=True)
+        t = r1 - r0
+        # (B, D, t, w) -> (B, t, D, w) in channels-last memory (B, D, w, t): bilinear over (disparity, W) is
+        # fastest there, and its output (B, max_disp, W, t) has the softmax axis outermost (contiguous rows)
+        band = band.permute(0, 1, 3, 2).contiguous().permute(0, 3, 1, 2)
+        band = F.interpolate(band, size=(max_disparity, width), mode="bilinear", align_corners=True)
+        band = band.permute(0, 2, 3, 1)                                  # (B, max_disp, W, t), contiguous
         # softmax by hand: exp once, normalize the sums only; in place on the band (the largest tensor here)
         # unless autograd needs it
-        peak = band.amax(dim=2, keepdim=True)
+        peak = band.amax(dim=1, keepdim=True)
         band = (band - peak).exp() if band.requires_grad else band.sub_(peak).exp_()
-        total = band.sum(dim=2)
-        disp = torch.matmul(values, band).squeeze(2) / total          # expectation as one GEMV per row
-        disps.append(disp)
+        total = band.sum(dim=1)                                          # (B, W, t)
+        # expectation as one GEMV over the disparity axis
+        disp = torch.matmul(values, band.reshape(batch, max_disparity, width * t)).view(batch, width, t) / total
+        disps.append(disp.transpose(1, 2))
         if with_confidence:
-            confs.append(confidence_from_probabilities(band, disp, dim=2) / total)
+            confs.append((confidence_from_probabilities(band, disp, dim=1) / total).transpose(1, 2))
     disparity = torch.cat(disps, dim=1)
     return disparity, (torch.cat(confs, dim=1) if with_confidence else None)

@@ -36,19 +36,24 @@ def ring_pad(x: torch.Tensor, before: int, after: int) -> torch.Tensor:
 
 
 def _onednn_conv3d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: tuple[int, ...],
-                   padding: tuple[int, ...], dilation: tuple[int, ...], groups: int) -> torch.Tensor:
-    """``F.conv3d``, sent to oneDNN on the CPU for inference.
+                   padding: tuple[int, ...], dilation: tuple[int, ...], groups: int,
+                   relu: bool = False) -> torch.Tensor:
+    """``F.conv3d`` (then ReLU when ``relu``), sent to oneDNN on the CPU for inference.
 
     PyTorch's heuristic picks its slow reference kernel when ``C * D * H`` of the input is small (the
-    thin wrapped slabs below, every layer of small-channel models); oneDNN is many times faster there.
-    Autograd, tracing and other devices keep ``F.conv3d``.
+    thin wrapped slabs below, every layer of small-channel models); oneDNN is many times faster there,
+    and applies the ReLU as a post-op (no extra pass over the volume). Autograd, tracing and other
+    devices keep ``F.conv3d``.
     """
+    needs_grad = torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
     fast = (x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
-            and torch.backends.mkldnn.is_available() and not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad))
+            and torch.backends.mkldnn.is_available() and not needs_grad
             and not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()))
     if not fast:
-        return F.conv3d(x, weight, bias, stride, padding, dilation, groups)
-    return torch.mkldnn_convolution(x, weight, bias, list(padding), list(stride), list(dilation), groups)
+        y = F.conv3d(x, weight, bias, stride, padding, dilation, groups)
+        return F.relu(y) if relu else y
+    return torch.ops.mkldnn._convolution_pointwise(x, weight, bias, list(padding), list(stride), list(dilation), groups,
+                                                   "relu" if relu else "none", [], "")
 
 
 def _ring_split(padding: tuple[int, ...]) -> tuple[int, tuple[int, ...]]:
@@ -81,6 +86,8 @@ class RingConv3d(nn.Conv3d):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.ring_padding = self.padding[-2]
+        #: apply ReLU to the output (set by ``prepare_for_inference`` when it folds a following ReLU in)
+        self.relu = False
         if self.padding_mode != "zeros":
             raise ValueError("RingConv3d pads with zeros along D and W")
 
@@ -91,8 +98,8 @@ class RingConv3d(nn.Conv3d):
         slab_padding = self.padding[:-2] + (0,) + self.padding[-1:]
         if n < 2 * (span + s):  # short ring: windows may wrap at both ends, pad the whole input
             return _onednn_conv3d(ring_pad(x, p, p), self.weight, self.bias, self.stride, slab_padding, self.dilation,
-                                  self.groups)
-        y = _onednn_conv3d(x, self.weight, self.bias, self.stride, self.padding, self.dilation, self.groups)
+                                  self.groups, self.relu)
+        y = _onednn_conv3d(x, self.weight, self.bias, self.stride, self.padding, self.dilation, self.groups, self.relu)
         m = int(y.shape[RING_DIM])
         top = -(-p // s)                                           # windows starting above row 0
         first_bottom = max(top, -(-(n + p - span) // s))           # windows ending below row n - 1
@@ -107,7 +114,7 @@ class RingConv3d(nn.Conv3d):
             slab = torch.cat([x.narrow(RING_DIM, start, n - start), x.narrow(RING_DIM, 0, extra)], dim=RING_DIM)
             fixes.append((first_bottom, slab))
         fixed = [(row, _onednn_conv3d(slab, self.weight, self.bias, self.stride, slab_padding, self.dilation,
-                                      self.groups))
+                                      self.groups, self.relu))
                  for row, slab in fixes]
         if not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()):
             for row, rows in fixed:  # in place: no copy of the (large) output
