@@ -109,8 +109,9 @@ def _stages(args) -> dict:
             if model.attention is not None:
                 f = timed("attention", lambda: model.attention(f))
             dtype = model.volume.dres0[0][0].weight.dtype
-            cost = timed("volume", lambda: concat_cost_volume(f[:1].to(dtype), f[1:].to(dtype),
-                                                             cfg.max_disparity // FEATURE_STRIDE, model._volume_format()))
+            levels = cfg.max_disparity // FEATURE_STRIDE
+            cost = timed("volume", lambda: concat_cost_volume(f[:1].to(dtype), f[1:].to(dtype), levels,
+                                                             model._volume_format()))
             cost0 = timed("stem", lambda: model.volume.stem(cost))
             del cost
             scores = timed("hourglasses", lambda: model.volume.head(cost0))

@@ -81,8 +81,9 @@ def test_onednn_conv3d_equals_conv3d_on_thin_inputs(dtype):
     with torch.no_grad():
         ref = F.conv3d(x.float(), w.float(), b.float(), (1, 1, 2), (1, 0, 1))
         out = _onednn_conv3d(x, w, b, (1, 1, 2), (1, 0, 1), (1, 1, 1), 1)
-        out_cl = _onednn_conv3d(x.contiguous(memory_format=torch.channels_last_3d),
-                                w.contiguous(memory_format=torch.channels_last_3d), b, (1, 1, 2), (1, 0, 1), (1, 1, 1), 1)
+        cl = torch.channels_last_3d
+        out_cl = _onednn_conv3d(x.contiguous(memory_format=cl), w.contiguous(memory_format=cl), b, (1, 1, 2),
+                                (1, 0, 1), (1, 1, 1), 1)
     tol = dict(rtol=1e-4, atol=1e-4) if dtype == torch.float32 else dict(rtol=2e-2, atol=0.3)
     assert out.dtype == dtype and out.shape == ref.shape
     torch.testing.assert_close(out.float(), ref, **tol)
