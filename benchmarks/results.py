@@ -215,7 +215,9 @@ def pipeline_rows(matchers: dict, roots: list[str], scenes: int, max_disp: int, 
                 per_pair = [depth_metrics(p.range, gt, MAX_DEPTH) for p in pred.pairs]
                 rows.setdefault((set_name, label, "fused (classical)"), []).append(depth_metrics(pred.depth, gt, MAX_DEPTH))
                 rows.setdefault((set_name, label, "best single pair"), []).append(best_pair(per_pair))
-                if fusion_model is not None and mname != "sgbm":
+                fits = fusion_model is not None and (fusion_model.config.n_pairs, fusion_model.config.n_cameras) == (
+                    len(rig.pairs()), len(rig.cameras))
+                if fits and mname != "sgbm":
                     fused_net = predict(rig, images, m, dataclasses.replace(config, fusion="net"),
                                         fusion_model=fusion_model)
                     rows.setdefault((set_name, label, "fused (learned)"), []).append(

@@ -56,7 +56,6 @@ def regress_disparity(score: torch.Tensor, max_disparity: int, height: int, widt
     """
     score = score.float()  # the softmax runs in fp32 whatever the network's precision
     values = torch.arange(max_disparity, device=score.device, dtype=score.dtype).view(1, 1, -1)
-    batch = int(score.shape[0])
     disps, confs = [], []
     for r0 in range(0, height, tile_rows):
         r1 = min(r0 + tile_rows, height)
@@ -72,8 +71,8 @@ def regress_disparity(score: torch.Tensor, max_disparity: int, height: int, widt
         peak = band.amax(dim=1, keepdim=True)
         band = (band - peak).exp() if band.requires_grad else band.sub_(peak).exp_()
         total = band.sum(dim=1)                                          # (B, W, t)
-        # expectation as one GEMV over the disparity axis
-        disp = torch.matmul(values, band.reshape(batch, max_disparity, width * t)).view(batch, width, t) / total
+        # expectation as one GEMV over the disparity axis (-1: the batch stays dynamic in an exported graph)
+        disp = torch.matmul(values, band.reshape(-1, max_disparity, width * t)).view(-1, width, t) / total
         disps.append(disp.transpose(1, 2))
         if with_confidence:
             confs.append((confidence_from_probabilities(band, disp, dim=1) / total).transpose(1, 2))
