@@ -58,4 +58,6 @@ def test_shipped_configs_load():
     for f in files:
         stage = json.loads(f.read_text())["stage"]
         cfg = load_config(stage, f)
-        assert cfg.optim.lr == (1e-3 if stage == "stereo" else 1e-4)
+        assert cfg.stage == stage and cfg.optim.epochs > 0
+        if f.name.startswith(("deep360_", "3d60_")):  # the paper's recipes; lite_* are the CPU-scale runs
+            assert cfg.optim.lr == (1e-3 if stage == "stereo" else 1e-4)
