@@ -106,3 +106,10 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
     r = subprocess.run([sys.executable, "-m", "mcpdepth", "train", "stereo", f"run.out={tmp_path}", "--resume",
                         f"data.root={tmp_path}"], capture_output=True, text=True)
     assert r.returncode == 2 and "error" in r.stderr
+
+
+def test_overrides_may_follow_options(capsys):
+    from mcpdepth.cli import main
+
+    assert main(["train", "stereo", "--print-config", "optim.lr=0.0007"]) == 0
+    assert "0.0007" in capsys.readouterr().out

@@ -105,11 +105,13 @@ def evaluate_scene(kind: str, rig, seed: int, height: int, matcher, config=None,
 
 
 def _backend(args):
-    from ..matching.factory import create_matcher, shipped_weights
+    from ..matching.factory import create_matcher
 
     name = args.matcher
     if name == "auto":
-        name = "net" if (args.weights or shipped_weights("stereo")) else "sgbm"
+        # The shipped CPU-trained mcp-lite does not beat SGBM yet (docs/results.md), so it is used only when
+        # asked for (--matcher net); weights of your own (--weights) are taken to be the better backend.
+        name = "net" if args.weights else "sgbm"
     return create_matcher(name, args.weights, args.device, args.precision)
 
 
