@@ -8,23 +8,14 @@ import torch
 from mcpdepth.cli import main
 from mcpdepth.errors import InputError
 from mcpdepth.export.onnx import OnnxStereo, check_onnx, export_onnx
-from mcpdepth.stereo import create_model, save_model
+from conftest import calibrated_stereo
+from mcpdepth.stereo import save_model
 
 
 @pytest.fixture(scope="module")
 def lite():
     """mcp-lite (max disparity 32 to keep it quick) with BN statistics set from a shifted random pair."""
-    torch.manual_seed(0)
-    model = create_model("mcp-lite", max_disparity=32)
-    g = torch.Generator().manual_seed(0)
-    left = torch.rand(2, 3, 256, 128, generator=g)
-    right = torch.roll(left, -6, dims=3)
-    for m in model.modules():
-        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
-            m.momentum = None
-    with torch.no_grad():
-        model.train()(left, right)
-    return model.eval(), left, right
+    return calibrated_stereo(height=256, width=128, shift=6)
 
 
 def test_export_parity_with_torch(lite, tmp_path):

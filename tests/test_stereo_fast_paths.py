@@ -6,7 +6,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from mcpdepth.stereo import create_model, prepare_for_inference
+from conftest import calibrated_stereo
+from mcpdepth.stereo import prepare_for_inference
 from mcpdepth.stereo.attention import CircularAttention, relative_offset_index
 from mcpdepth.stereo.cost_volume import concat_cost_volume
 from mcpdepth.stereo.features import BasicBlock, run_in_weight_dtype
@@ -114,22 +115,10 @@ def test_bf16_block_keeps_fp32_residual_stream():
         assert run_in_weight_dtype(low.conv1, x).dtype == torch.float32
 
 
-def _calibrated(name="mcp-lite", **kw):
-    torch.manual_seed(0)
-    model = create_model(name, max_disparity=32, **kw)
-    g = torch.Generator().manual_seed(0)
-    left = torch.rand(1, 3, 64, 48, generator=g)
-    right = torch.roll(left, -3, dims=3)
-    for m in model.modules():
-        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
-            m.momentum = None
-    with torch.no_grad():
-        model.train()(left, right)
-    return model.eval(), left, right
 
 
 def test_batched_views_equal_separate_feature_passes():
-    model, left, right = _calibrated()
+    model, left, right = calibrated_stereo(batch=1)
     with torch.no_grad():
         scores = model.scores(left, right)[-1]
         # the same volume from one feature pass per view
@@ -141,7 +130,7 @@ def test_batched_views_equal_separate_feature_passes():
 
 
 def test_bf16_runs_feature_blocks_in_bf16_and_bf16_3d_does_not():
-    model, left, right = _calibrated()
+    model, left, right = calibrated_stereo(batch=1)
     fast = prepare_for_inference(copy.deepcopy(model), "bf16")
     assert fast.feature_extraction.layer1[0].conv1[0][0].weight.dtype == torch.bfloat16
     assert fast.feature_extraction.firstconv[0][0].weight.dtype == torch.float32

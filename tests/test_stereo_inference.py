@@ -4,26 +4,15 @@ import copy
 
 import torch
 
-from mcpdepth.stereo import create_model, prepare_for_inference
+from mcpdepth.stereo import prepare_for_inference
+from conftest import calibrated_stereo
 from mcpdepth.stereo.inference import fuse_batchnorm
 
 
-def _calibrated_lite():
-    torch.manual_seed(0)
-    model = create_model("mcp-lite", max_disparity=32)
-    g = torch.Generator().manual_seed(0)
-    left = torch.rand(2, 3, 64, 48, generator=g)
-    right = torch.roll(left, -3, dims=3)
-    for m in model.modules():
-        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
-            m.momentum = None
-    with torch.no_grad():
-        model.train()(left, right)
-    return model.eval(), left, right
 
 
 def test_fused_channels_last_fp32_matches_plain_model():
-    model, left, right = _calibrated_lite()
+    model, left, right = calibrated_stereo()
     fast = prepare_for_inference(copy.deepcopy(model), "fp32")
     n_bn = sum(isinstance(m, torch.nn.BatchNorm3d) for m in fast.modules())
     assert n_bn == 0  # every 3D BN follows a convolution and was folded

@@ -86,6 +86,15 @@ def zdepth_to_range(z: Array, rays: Array) -> Array:
     return xp.where(ok, z / xp.where(ok, rz, xp.ones_like(rz)), xp.zeros_like(z))
 
 
+def _take_columns(disp: Array, idx: np.ndarray) -> Array:
+    """``disp[..., idx]`` for numpy or torch (``np.take`` is ~10x faster than fancy indexing on the last axis)."""
+    if isinstance(disp, np.ndarray):
+        return np.take(disp, idx, axis=-1)
+    import torch
+
+    return disp.index_select(-1, torch.as_tensor(idx, device=disp.device))
+
+
 def cylindrical_to_cassini_disparity(disp: Array, cyl: Cylindrical, cas: Cassini) -> Array:
     """Convert a cylindrical disparity map ``(..., H, W_cyl)`` into the Cassini domain ``(..., H, W_cas)``.
 
@@ -104,12 +113,7 @@ def cylindrical_to_cassini_disparity(disp: Array, cyl: Cylindrical, cas: Cassini
     u_cyl = np.floor(cyl.tan_phi_to_column(np.tan(phi_l)) + 0.5)
     inside = (u_cyl >= 0) & (u_cyl <= cyl.width - 1)
     idx = np.clip(u_cyl, 0, cyl.width - 1).astype(np.int64)
-    if xp is np:
-        d = np.take(disp, idx, axis=-1)  # ~10x faster than fancy indexing on the last axis
-    else:
-        import torch
-
-        d = disp.index_select(-1, torch.as_tensor(idx, device=disp.device))
+    d = _take_columns(disp, idx)
     tan_l = np.tan(phi_l)
     tan_l, phi_l_a, inside_a = (as_like(a, d) for a in (tan_l, phi_l, inside.astype(np.float64)))
     phi_r = xp.arctan(tan_l - d / cyl.radius)
@@ -137,12 +141,7 @@ def cassini_to_cylindrical_disparity(disp: Array, cas: Cassini, cyl: Cylindrical
     # every cylinder column lies inside the Cassini image (it spans phi in (-pi/2, pi/2))
     idx = np.clip(np.floor(cas.phi_to_column(np.arctan(tan_cyl)) + 0.5), 0, cas.width - 1).astype(np.int64)
     phi_l = cas.column_to_phi(idx.astype(np.float64))
-    if xp is np:
-        d = np.take(disp, idx, axis=-1)  # ~10x faster than fancy indexing on the last axis
-    else:
-        import torch
-
-        d = disp.index_select(-1, torch.as_tensor(idx, device=disp.device))
+    d = _take_columns(disp, idx)
     phi_l_a = as_like(phi_l, d)
     phi_r = phi_l_a - d * (math.pi / cas.width)
     ok = (d > 0) & (phi_r > -math.pi / 2)  # False for NaN; d = +inf gives phi_r = -inf

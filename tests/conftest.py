@@ -1,0 +1,24 @@
+"""Shared test helpers."""
+
+import torch
+
+from mcpdepth.stereo import create_model
+
+
+def calibrated_stereo(name="mcp-lite", batch=2, height=64, width=48, shift=3, max_disparity=32, **kw):
+    """A seeded stereo model in eval mode whose BatchNorm statistics come from one shifted random pair.
+
+    Returns ``(model, left, right)``: ``left`` is ``(batch, 3, height, width)`` noise and ``right`` the
+    same rolled ``shift`` columns left (a constant disparity), so outputs are not those of raw init.
+    """
+    torch.manual_seed(0)
+    model = create_model(name, max_disparity=max_disparity, **kw)
+    g = torch.Generator().manual_seed(0)
+    left = torch.rand(batch, 3, height, width, generator=g)
+    right = torch.roll(left, -shift, dims=3)
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.momentum = None  # cumulative average: the statistics of this one batch
+    with torch.no_grad():
+        model.train()(left, right)
+    return model.eval(), left, right
