@@ -6,6 +6,11 @@ camera's ERP grid (gt <= 20 m indoors, <= 100 m outdoors: the 1000 m sky is left
 :func:`mcpdepth.metrics.depth_metrics` (errors on the pixels the prediction covers, plus coverage).
 Each case also reports coverage and errors when the fused confidence is thresholded (``--thresholds``):
 the confidence ranks the pixels by reliability, so a user trades coverage for accuracy with it.
+Two ceilings say what the figures can be compared with (both from the renderer's ground truth):
+``observable`` is the fraction of evaluated pixels whose surface point some *other* camera sees (the rest
+are occluded from every partner, e.g. the floor under a camera hidden by a near table: no stereo method
+can measure them, so coverage above it is interpolation), and the errors are split into the near field
+(range below the rig's longest baseline, where two views of a point differ by more than ~53°) and the rest.
 Prints one table row per case, then ONE JSON line with everything.
 
     .venv/bin/python benchmarks/pipeline.py                 # the full matrix, 1 scene per case
@@ -37,6 +42,33 @@ TARGETS = {"indoor": (0.03, 97.0), "outdoor": (0.10, 90.0)}
 MIN_COVERAGE_3PLUS = 0.98
 
 
+def max_baseline(rig) -> float:
+    return max(p.baseline for p in rig.pairs())
+
+
+def observability(kind: str, rig, seed: int, gt: np.ndarray, grid, max_depth: float) -> tuple[np.ndarray, np.ndarray]:
+    """Masks ``(H, W)`` of the reference grid: pixels some other camera sees, and near-field pixels.
+
+    The reference pixel's surface point (from the ground-truth range) is cast toward every other camera's
+    center; it is observable when nothing lies in between for at least one of them.
+    """
+    from mcpdepth.synth import make_scene
+    from mcpdepth.synth.raycast import visible_from
+
+    scene = make_scene(seed, kind, rig)  # the scene evaluate_scene rendered (deterministic by seed)
+    ref = rig.reference_camera
+    rays, _ = grid.rays()
+    ok = np.isfinite(gt) & (gt > 0) & (gt <= max_depth)
+    pts = (rays[ok] @ np.asarray(ref.rotation, np.float64).T) * gt[ok, None] + np.asarray(ref.position, np.float64)
+    seen = np.zeros(len(pts), bool)
+    for cam in rig.cameras:
+        if cam.name != ref.name:
+            seen |= visible_from(scene.primitives, cam.position, pts, rel_tol=1e-3, abs_tol=5e-3)
+    obs = np.zeros(gt.shape, bool)
+    obs[ok] = seen
+    return obs, ok & (gt < max_baseline(rig))
+
+
 def main(argv=None) -> int:
     from mcpdepth.cli.demo import HELD_OUT_SEED, evaluate_scene, max_depth_for
     from mcpdepth.matching import SGBMMatcher
@@ -61,6 +93,7 @@ def main(argv=None) -> int:
         kind, rig_name, baseline, rotate = CASES[name]
         per_scene, seconds, cams = [], [], 0
         gated = {t: [] for t in args.thresholds}
+        observable, on_observable, near_field, far_field = [], [], [], []
         for i in range(args.scenes):
             # the case's place in CASES (not in this run) picks its scenes, so a subset reproduces the full run
             seed = args.seed + 37 * i + list(CASES).index(name)
@@ -68,6 +101,12 @@ def main(argv=None) -> int:
             cams = len(rig.cameras)
             r = evaluate_scene(kind, rig, seed, args.height, matcher, config, pair_metrics=False)
             per_scene.append(r.depth)
+            obs, near = observability(kind, rig, seed, r.gt, r.prediction.grid, max_depth_for(kind))
+            evaluated = np.isfinite(r.gt) & (r.gt > 0) & (r.gt <= max_depth_for(kind))
+            observable.append(float(obs.sum() / max(int(evaluated.sum()), 1)))
+            on_observable.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth_for(kind), mask=obs))
+            near_field.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth_for(kind), mask=near))
+            far_field.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth_for(kind), mask=~near))
             seconds.append(r.seconds)
             for t in args.thresholds:
                 kept = np.where(r.prediction.confidence >= t, r.prediction.depth, 0.0)
@@ -80,11 +119,19 @@ def main(argv=None) -> int:
         results[name] = {"kind": kind, "cameras": cams, "absrel": m["absrel"], "delta1": m["delta1"],
                          "coverage": m["coverage"], "sqrel_paper": m["sqrel_paper"], "rmse": m["rmse"],
                          "predict_seconds": float(np.mean(seconds)), "meets_target": bool(ok),
+                         "observable": float(np.mean(observable)),
+                         "coverage_of_observable": mean_metrics(on_observable)["coverage"],
+                         "near_field": {k: mean_metrics(near_field)[k] for k in ("absrel", "delta1", "coverage", "n")},
+                         "far_field": {k: mean_metrics(far_field)[k] for k in ("absrel", "delta1", "coverage", "n")},
                          "confidence_thresholds": by_threshold}
         print(f"{name}: AbsRel {m['absrel']:.4f}  d1 {m['delta1']:.2f}%  coverage {m['coverage']:.2%}  "
               f"predict {np.mean(seconds):.1f} s  {'OK' if ok else 'below target'}"
               + "".join(f" | conf>={t}: AbsRel {v['absrel']:.4f} d1 {v['delta1']:.2f}% cov {v['coverage']:.2%}"
                         for t, v in by_threshold.items()), flush=True)
+        nf, ff = results[name]["near_field"], results[name]["far_field"]
+        print(f"    observable {results[name]['observable']:.2%} (covered {results[name]['coverage_of_observable']:.2%} of it)"
+              f" | near field (< {max_baseline(rig):.2f} m, {nf['n']} px): AbsRel {nf['absrel']:.4f} d1 {nf['delta1']:.2f}%"
+              f" | far field: AbsRel {ff['absrel']:.4f} d1 {ff['delta1']:.2f}% cov {ff['coverage']:.2%}", flush=True)
     print()
     print(format_metrics_table(rows))
     four = [v["predict_seconds"] for v in results.values() if v["cameras"] == 4]

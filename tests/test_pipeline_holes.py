@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mcpdepth.pipeline import fill_small_holes
+from mcpdepth.pipeline import drop_isolated_outliers, fill_small_holes
 
 
 def test_pinholes_are_filled_with_the_neighbour_median_and_big_holes_stay():
@@ -34,3 +34,38 @@ def test_columns_wrap_and_rows_do_not():
     assert out5[0, 2] == pytest.approx(3.0) and c5[0, 2] == pytest.approx(5 / 8)
     with pytest.raises(ValueError):
         fill_small_holes(depth, depth, min_neighbours=0)
+
+
+def test_isolated_outliers_are_dropped_only_when_unsure():
+    depth = np.full((9, 12), 2.0, np.float32)
+    depth[4, 6] = 30.0  # a lone far match on a wall
+    depth[2, 2] = 0.5  # a lone near one, but confident
+    conf = np.full_like(depth, 0.3)
+    conf[2, 2] = 0.9
+    out, c = drop_isolated_outliers(depth, conf, ratio=2.0, max_confidence=0.5)
+    assert out[4, 6] == 0.0 and c[4, 6] == 0.0
+    assert out[2, 2] == pytest.approx(0.5)
+    untouched = np.ones_like(depth, bool)
+    untouched[4, 6] = False
+    assert np.array_equal(out[untouched], depth[untouched])
+    # a factor just inside the ratio stays
+    depth[4, 6] = 3.9
+    out, _ = drop_isolated_outliers(depth, conf, ratio=2.0)
+    assert out[4, 6] == pytest.approx(3.9)
+
+
+def test_isolated_outliers_ignore_holes_and_wrap_columns():
+    depth = np.zeros((7, 10), np.float32)
+    depth[3, 0], depth[3, 9], depth[2, 9], depth[4, 9] = 9.0, 1.0, 1.0, 1.0
+    depth[2, 1], depth[4, 1], depth[3, 1] = 1.0, 1.0, 1.0
+    conf = np.full_like(depth, 0.1)
+    out, _ = drop_isolated_outliers(depth, conf)  # its wrapped neighbours in column 9 say 1 m
+    assert out[3, 0] == 0.0
+    out_np, _ = drop_isolated_outliers(depth, conf, periodic_columns=False)
+    assert out_np[3, 0] == 0.0  # still three 1 m neighbours in column 1 against itself
+    lone = np.zeros((5, 5), np.float32)
+    lone[2, 2] = 7.0  # nothing known around it: nothing to disagree with
+    out, _ = drop_isolated_outliers(lone, np.zeros_like(lone))
+    assert out[2, 2] == pytest.approx(7.0)
+    with pytest.raises(ValueError):
+        drop_isolated_outliers(lone, lone, ratio=1.0)

@@ -79,6 +79,10 @@ class PipelineConfig:
     fusion_tolerance: relative range difference within which two pairs' candidates agree in the classical
         fusion (:func:`~mcpdepth.fusion.classical.fuse_classical`'s ``rel_tolerance``); far candidates of
         short baselines are noisy, and 0.1 lets them support each other (measured in ``benchmarks/pipeline.py``).
+    outlier_ratio, outlier_confidence: a fused pixel whose range is more than ``outlier_ratio`` times (or
+        less than ``1 / outlier_ratio`` of) the median of its 5x5 neighbourhood, with a fused confidence
+        below ``outlier_confidence``, is dropped (:func:`drop_isolated_outliers`): a lone wrong match, e.g.
+        a near-zero disparity on a weakly textured wall, is otherwise tens of meters off. 0 = off.
     """
 
     height: int | None = None
@@ -93,6 +97,8 @@ class PipelineConfig:
     photo_max: float = 20.0
     fill_holes: int = 5
     fusion_tolerance: float = 0.1
+    outlier_ratio: float = 2.0
+    outlier_confidence: float = 0.5
 
 
 @dataclass
@@ -283,9 +289,43 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     conf = conf[0].float().cpu().numpy()
     depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
     conf = np.clip(np.where(depth > 0, np.nan_to_num(conf), 0.0), 0, 1).astype(np.float32)
+    if config.outlier_ratio > 0:
+        depth, conf = drop_isolated_outliers(depth, conf, config.outlier_ratio, config.outlier_confidence)
     if config.fill_holes:
         depth, conf = fill_small_holes(depth, conf, config.fill_holes)
     return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results)
+
+
+def drop_isolated_outliers(depth: np.ndarray, confidence: np.ndarray, ratio: float = 2.0,
+                           max_confidence: float = 0.5, periodic_columns: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Zero the pixels of a range map ``(H, W)`` (0 = unknown) that disagree with their 5x5 neighbourhood.
+
+    A known pixel is dropped when its range differs from the median of the known ranges around it (5x5,
+    itself included; the lower median for an even count) by more than a factor ``ratio`` and its
+    confidence is below ``max_confidence``.
+    Columns wrap when ``periodic_columns`` (ERP). Returns new float32 arrays.
+    """
+    if ratio <= 1:
+        raise ValueError(f"ratio must be > 1, got {ratio}")
+    known = np.isfinite(depth) & (depth > 0)
+    log_d = np.log(np.where(known, depth, 1.0)).astype(np.float32)
+    pad = 2
+    if periodic_columns:
+        padded = np.concatenate([log_d[:, -pad:], log_d, log_d[:, :pad]], axis=1)
+        k_pad = np.concatenate([known[:, -pad:], known, known[:, :pad]], axis=1)
+    else:
+        padded, k_pad = np.pad(log_d, ((0, 0), (pad, pad)), mode="edge"), np.pad(known, ((0, 0), (pad, pad)))
+    padded = np.pad(padded, ((pad, pad), (0, 0)), mode="edge")
+    k_pad = np.pad(k_pad, ((pad, pad), (0, 0)))
+    h, w = depth.shape
+    window = np.lib.stride_tricks.sliding_window_view(padded, (5, 5))
+    k_window = np.lib.stride_tricks.sliding_window_view(k_pad, (5, 5))
+    # the median over the known pixels of each window: unknown ones sort last (+inf)
+    ordered = np.sort(np.where(k_window, window, np.inf).reshape(h, w, 25), axis=-1)
+    count = k_window.reshape(h, w, 25).sum(-1)
+    median = np.take_along_axis(ordered, np.maximum(count - 1, 0)[..., None] // 2, axis=-1)[..., 0]
+    outlier = known & (np.abs(log_d - median) > np.log(ratio)) & (confidence < max_confidence)
+    return (np.where(outlier, 0.0, depth).astype(np.float32), np.where(outlier, 0.0, confidence).astype(np.float32))
 
 
 def fill_small_holes(depth: np.ndarray, confidence: np.ndarray, min_neighbours: int = 5,

@@ -100,8 +100,20 @@ def pair_to_grid_transform(pair: StereoPair, reference: Camera,
 
 
 def _wrap(d: torch.Tensor, period: int) -> torch.Tensor:
-    """Signed difference on a periodic axis of ``period`` pixels, into [-period/2, period/2)."""
-    return torch.remainder(d + period / 2, period) - period / 2
+    """Signed difference on a periodic axis of ``period`` pixels, into [-period/2, period/2]."""
+    return d - period * torch.round(d / period)
+
+
+# Masks below are float 0/1 tensors built with sign/clamp and combined by multiplication: on CPU, torch's
+# comparison, bool-conversion and ``where`` kernels run 3-10x slower than float arithmetic (benchmarks/fusion.py).
+def _gt(a: torch.Tensor, b) -> torch.Tensor:
+    """``a > b`` as a float 0/1 mask (finite inputs)."""
+    return torch.sign(a - b).clamp_(min=0)
+
+
+def _le(a: torch.Tensor, b) -> torch.Tensor:
+    """``a <= b`` as a float 0/1 mask (finite inputs)."""
+    return 1 - _gt(a, b)
 
 
 @lru_cache(maxsize=16)
@@ -140,38 +152,46 @@ def _roll(x: torch.Tensor, shift: int, dims: int) -> torch.Tensor:
     return torch.cat([x.narrow(dims, 1, n - 1), x.narrow(dims, 0, 1)], dims)
 
 
+def _forward_difference(f: torch.Tensor, dim: int) -> torch.Tensor:
+    """``f[j+1] - f[j]`` along ``dim``, cyclically (the last entry is ``f[0] - f[-1]``), in one pass."""
+    n = f.shape[dim]
+    out = torch.empty_like(f)
+    torch.sub(f.narrow(dim, 1, n - 1), f.narrow(dim, 0, n - 1), out=out.narrow(dim, 0, n - 1))
+    torch.sub(f.narrow(dim, 0, 1), f.narrow(dim, n - 1, 1), out=out.narrow(dim, n - 1, 1))
+    return out
+
+
 def _local_geometry(u: torch.Tensor, v: torch.Tensor, pts: torch.Tensor, rng: torch.Tensor, valid: torch.Tensor,
                     periodic: dict[int, bool], period: tuple[int | None, int | None], edge_tolerance: float):
     """Per source pixel: grid-pixel steps to its same-surface neighbours and the surface tangents.
 
-    For source columns (dim 3) and rows (dim 2) of planar ``(B, C, H, W)`` stacks, a neighbour counts when
-    it exists (the far edge of a non-periodic axis has none) and its range is within ``edge_tolerance``
-    (relative) or its range step matches the next step's within that tolerance: differences across a
-    depth edge are dropped, an evenly receding (grazing) surface is kept. Returns ``steps`` ``{dim: (B, 2, H, W)}``
-    (largest |du|, |dv| to such a neighbour, 0 if none) and ``tangents`` ``{dim: (B, 3, H, W)}`` (central
-    difference of the 3D points, one-sided at edges, 0 if none).
+    For source columns (dim 3) and rows (dim 2) of planar ``(B, C, H, W)`` stacks (all finite; ``valid`` a
+    float 0/1 mask), a neighbour counts when it exists (the far edge of a non-periodic axis has none) and
+    its range is within ``edge_tolerance`` (relative) or its range step matches the next step's within
+    that tolerance: differences across a depth edge are dropped, an evenly receding (grazing) surface is
+    kept. Returns ``steps`` ``{dim: (B, 2, H, W)}`` (largest |du|, |dv| to such a neighbour, 0 if none)
+    and ``tangents`` ``{dim: (B, 3, H, W)}`` (central difference of the 3D points, one-sided at edges, 0 if none).
     """
     f = torch.cat([u[:, None], v[:, None], pts, rng[:, None]], 1)  # (B, 6, H, W)
     ok = valid[:, None]
-    zero = torch.zeros((), dtype=f.dtype, device=f.device)
     steps, tangents = {}, {}
     for dim in (3, 2):
-        fwd = _roll(f, -1, dims=dim) - f  # at j: f[j+1] - f[j]; the backward difference is its roll by +1
+        fwd = _forward_difference(f, dim)
         # a link j -> j+1 is on one surface when its range jump is small, or equals a neighbouring link's
         # jump (a surface seen at a grazing angle steps evenly; a depth edge is one lone jump)
         jump, tol = fwd[:, 5:], edge_tolerance * f[:, 5:]
-        smooth = ((jump - _roll(jump, 1, dims=dim)).abs() <= tol) | ((jump - _roll(jump, -1, dims=dim)).abs() <= tol)
-        same_n = ok & _roll(ok, -1, dims=dim) & ((jump.abs() <= tol) | smooth)
+        evenness = torch.minimum((jump - _roll(jump, 1, dims=dim)).abs(), (jump - _roll(jump, -1, dims=dim)).abs())
+        same_n = ok * _roll(ok, -1, dims=dim) * _le(torch.minimum(jump.abs(), evenness), tol)
         if not periodic[dim]:  # the roll brought in the far edge: no neighbour there
-            same_n.select(dim, -1).fill_(False)
+            same_n.select(dim, -1).fill_(0)
         for i, per in enumerate(period):
             if per is not None:
                 fwd[:, i] = _wrap(fwd[:, i], per)
-        bwd, same_p = _roll(fwd[:, :5], 1, dims=dim), _roll(same_n, 1, dims=dim)
-        d_n, d_p = fwd[:, :2].abs(), bwd[:, :2].abs()
-        steps[dim] = torch.maximum(torch.where(same_n, d_n, zero), torch.where(same_p, d_p, zero))
-        t_n, t_p = fwd[:, 2:5], bwd[:, 2:5]
-        tangents[dim] = torch.where(same_n, t_n, zero) + torch.where(same_p, t_p, zero)
+        # the backward link of j is the forward link of j-1: each term is its forward term plus its roll
+        step_n = fwd[:, :2].abs() * same_n
+        steps[dim] = torch.maximum(step_n, _roll(step_n, 1, dims=dim))
+        tangent_n = fwd[:, 2:5] * same_n
+        tangents[dim] = tangent_n + _roll(tangent_n, 1, dims=dim)
     return steps, tangents
 
 
@@ -207,14 +227,15 @@ def _splat_planar(pts: torch.Tensor, confidence: torch.Tensor, grid: Projection,
         raise ValueError(f"max_footprint must be >= 1, got {max_footprint}")
     b, hg, wg = pts.shape[0], grid.height, grid.width
     dev, dt = pts.device, pts.dtype
+    finite = torch.isfinite(pts.sum(1)).to(dt)
+    pts = torch.nan_to_num(pts, nan=0.0, posinf=0.0, neginf=0.0) * finite[:, None]
     rng = torch.sqrt((pts * pts).sum(1))
-    valid = torch.isfinite(rng) & (rng > 0)
-    pts = torch.where(valid[:, None], pts, 0.0)
-    rays = pts / torch.where(valid, rng, 1.0)[:, None]
-    rays[:, 2].masked_fill_(~valid, 1.0)  # any unit ray: the pixel is dropped below
+    valid = finite * _gt(rng, 0.0)
+    rays = pts / rng.clamp_min(torch.finfo(dt).tiny)[:, None]
+    rays[:, 2] += 1 - valid  # any unit ray where there is no point: the pixel is dropped below
     u, v, ok = grid.ray_to_pixel(rays.permute(0, 2, 3, 1))
-    valid &= ok
-    rng = torch.where(valid, rng, 0.0)
+    valid = valid * ok
+    rng = rng * valid
 
     pu = wg if grid.periodic_axis == "u" else None
     pv = hg if grid.periodic_axis == "v" else None
@@ -229,63 +250,57 @@ def _splat_planar(pts: torch.Tensor, confidence: torch.Tensor, grid: Projection,
 
     # per source pixel: footprint box, and the tangent plane as (unit normal, normal . point)
     g_rays, g_su, g_sv = _grid_tensors(grid, str(dev), dt)
-    iu = torch.remainder(torch.round(u), wg).long() if pu else torch.round(u).long().clamp(0, wg - 1)
-    iv = torch.remainder(torch.round(v), hg).long() if pv else torch.round(v).long().clamp(0, hg - 1)
-    near = (iv * wg + iu).reshape(-1)
+    ru, rv = torch.round(u), torch.round(v)  # the nearest grid pixel (its index wraps or clamps below)
+    iu = (ru - wg * torch.floor(ru / wg)) if pu else ru.clamp(0, wg - 1)
+    iv = (rv - hg * torch.floor(rv / hg)) if pv else rv.clamp(0, hg - 1)
+    near = (iv * wg + iu).reshape(-1).long()
     half = (max_footprint - 1) / 2 + 0.5
     hu = torch.minimum(hu.reshape(-1), half / g_su.index_select(0, near))
     hv = torch.minimum(hv.reshape(-1), half / g_sv.index_select(0, near))
-    u, v = u.reshape(-1), v.reshape(-1)
-    # grid pixel centers k with |k - u| <= hu; a footprint that holds no center takes the nearest pixel
-    u0, u1 = torch.ceil(u - hu), torch.floor(u + hu)
-    v0, v1 = torch.ceil(v - hv), torch.floor(v + hv)
-    empty_u, empty_v = u1 < u0, v1 < v0
-    u0 = torch.where(empty_u, torch.round(u), u0)
-    v0 = torch.where(empty_v, torch.round(v), v0)
-    nu = torch.where(empty_u, 1.0, u1 - u0 + 1)
-    nv = torch.where(empty_v, 1.0, v1 - v0 + 1)
+    u, v, ru, rv = u.reshape(-1), v.reshape(-1), ru.reshape(-1), rv.reshape(-1)
+    # grid pixel centers k with |k - u| <= hu, and always the nearest one: when the box holds any center
+    # it holds the nearest, so min/max with round(u) only fills an empty footprint with that pixel
+    u0, u1 = torch.minimum(torch.ceil(u - hu), ru), torch.maximum(torch.floor(u + hu), ru)
+    v0, v1 = torch.minimum(torch.ceil(v - hv), rv), torch.maximum(torch.floor(v + hv), rv)
+    nu, nv = u1 - u0 + 1, v1 - v0 + 1
     if pu:  # a footprint never wraps onto itself
         nu = nu.clamp(max=wg)
     if pv:
         nv = nv.clamp(max=hg)
-    counts = torch.where(valid.reshape(-1), nu * nv, 0.0).long()
+    counts = (nu * nv * valid.reshape(-1)).long()
 
     # candidates: one per (source pixel, grid pixel of its footprint); gathers of 1-D planes are fast
     src = torch.repeat_interleave(torch.arange(counts.numel(), device=dev), counts)
     k = (torch.arange(src.numel(), device=dev) - (torch.cumsum(counts, 0) - counts).index_select(0, src)).to(dt)
     n_c = nu.index_select(0, src)
     dv = torch.floor((k + 0.5) / n_c)  # footprints are small: exact in floating point
-    tu = (u0.index_select(0, src) + (k - dv * n_c)).long()
-    tv = (v0.index_select(0, src) + dv).long()
-    tu = torch.remainder(tu, wg) if pu else tu
-    tv = torch.remainder(tv, hg) if pv else tv
-    inside = torch.ones_like(tu, dtype=torch.bool)
-    if not pu:
-        inside &= (tu >= 0) & (tu < wg)
-    if not pv:
-        inside &= (tv >= 0) & (tv < hg)
-    pix = torch.where(inside, tv * wg + tu, 0)
+    tu = u0.index_select(0, src) + (k - dv * n_c)
+    tv = v0.index_select(0, src) + dv
+    # periodic axes wrap; on the others a footprint past the edge lands on the edge pixel, which the
+    # footprint covers anyway (same pixel ray, same candidate range)
+    tu = (tu - wg * torch.floor(tu / wg)) if pu else tu.clamp(0, wg - 1)
+    tv = (tv - hg * torch.floor(tv / hg)) if pv else tv.clamp(0, hg - 1)
+    pix = (tv * wg + tu).long()  # exact: grids stay far below 2**24 pixels
     # range along the grid pixel's ray to the source point's tangent plane, where that is well posed
     n_flat = n_hat.permute(1, 0, 2, 3).reshape(3, -1)
     den = sum(n_flat[i].index_select(0, src) * g_rays[i].index_select(0, pix) for i in range(3))
     num = (n_hat * pts).sum(1).reshape(-1).index_select(0, src)
     r0 = rng.reshape(-1).index_select(0, src)
-    r_plane = num / torch.where(den.abs() > 0, den, 1.0)
-    posed = (den.abs() > 0.1) & (r_plane > 0.5 * r0) & (r_plane < 2.0 * r0)
-    cand = torch.where(posed, r_plane, r0)
+    steep = _gt(den.abs(), 0.1)
+    r_plane = num / (den + (1 - steep))  # the denominator is >= 0.9 in magnitude where not steep
+    # posed: 0.5 r0 < r_plane < 2 r0, i.e. (r_plane - r0 / 2) (r0 - r_plane / 2) > 0
+    posed = steep * _gt(torch.sub(r_plane, r0, alpha=0.5) * torch.sub(r0, r_plane, alpha=0.5), 0.0)
+    cand = r0 + posed * (r_plane - r0)
 
     n = b * hg * wg
-    batch = torch.div(src, pts.shape[2] * pts.shape[3], rounding_mode="floor")
-    flat = torch.where(inside, batch * (hg * wg) + pix, n)  # slot n collects the outside
-    zbuf = torch.full((n + 1,), math.inf, dtype=dt, device=dev)
+    flat = pix if b == 1 else pix + torch.div(src, pts.shape[2] * pts.shape[3], rounding_mode="floor") * (hg * wg)
+    zbuf = torch.full((n,), math.inf, dtype=dt, device=dev)
     zbuf.scatter_reduce_(0, flat, cand, reduce="amin")
-    win = cand == zbuf.index_select(0, flat)
+    win = _le(cand, zbuf.index_select(0, flat))  # every candidate is >= its pixel's minimum
     c_src = confidence.to(dt).reshape(-1).index_select(0, src)
-    conf = torch.zeros(n + 1, dtype=dt, device=dev)
-    conf.scatter_reduce_(0, flat, torch.where(win, c_src, 0.0), reduce="amax")
-    zbuf, conf = zbuf[:n], conf[:n]
-    hit = torch.isfinite(zbuf)
-    return torch.where(hit, zbuf, 0.0).reshape(b, hg, wg), conf.reshape(b, hg, wg)
+    conf = torch.zeros(n, dtype=dt, device=dev)
+    conf.scatter_reduce_(0, flat, c_src * win, reduce="amax")
+    return torch.nan_to_num(zbuf, posinf=0.0).reshape(b, hg, wg), conf.reshape(b, hg, wg)
 
 
 def splat_pair(disparity: torch.Tensor, confidence: torch.Tensor, pair: StereoPair, projection: Projection,
@@ -320,8 +335,7 @@ def splat_pair(disparity: torch.Tensor, confidence: torch.Tensor, pair: StereoPa
     # rotate the pixel rays once, then scale by range: planar (B, 3, H, W) points in the grid frame
     rays = torch.einsum("ij,hwj->ihw", torch.as_tensor(rot, dtype=rng.dtype, device=rng.device), pixel_rays(projection, rng))
     t_t = torch.as_tensor(t, dtype=rng.dtype, device=rng.device)[None, :, None, None]
-    pts = rays[None] * rng[:, None] + t_t
-    pts = torch.where((rng > 0)[:, None], pts, torch.full_like(pts, math.nan))
+    pts = (rays[None] * rng[:, None] + t_t) * _gt(rng, 0.0)[:, None]  # no range: (0, 0, 0), dropped
     out_r, out_c = _splat_planar(pts, confidence.to(pts.dtype), grid, projection.periodic_axis, max_footprint,
                                  EDGE_TOLERANCE)
     return (out_r[0], out_c[0]) if squeeze else (out_r, out_c)
