@@ -47,30 +47,34 @@ def fuse_classical(ranges: torch.Tensor, confidences: torch.Tensor, rel_toleranc
         raise ValueError(f"ranges {tuple(ranges.shape)} and confidences {tuple(confidences.shape)} must both be (B, N, H, W)")
     r = ranges if ranges.is_floating_point() else ranges.float()
     valid = torch.isfinite(r) & (r > 0)
-    r = torch.where(valid, r, torch.zeros_like(r))
-    c = torch.where(valid, confidences.to(r.dtype).nan_to_num(0.0).clamp(0, 1), torch.zeros_like(r))
-    w = torch.where(valid, c.clamp_min(MIN_WEIGHT), torch.zeros_like(r))
+    # float 0/1 masks and products instead of ``where``, and ``min``/``max`` with indices instead of
+    # ``argmin``/``argmax`` along the pair axis: both run several times faster on CPU
+    vf = valid.to(r.dtype)
+    r = torch.nan_to_num(r, nan=0.0, posinf=0.0, neginf=0.0) * vf
+    c = confidences.to(r.dtype).nan_to_num(0.0).clamp(0, 1) * vf
+    w = c.clamp_min(MIN_WEIGHT) * vf
 
     ri, rj = r[:, :, None], r[:, None, :]  # (B, N, 1, H, W) against (B, 1, N, H, W)
     agree = valid[:, :, None] & valid[:, None, :] & ((ri - rj).abs() <= rel_tolerance * torch.minimum(ri, rj))
     support = (agree * w[:, None]).sum(2)  # (B, N, H, W)
 
-    inf = torch.full_like(r, float("inf"))
-    nearest_ok = torch.where(valid & (support >= min_support), r, inf).argmin(1, keepdim=True)
-    has_ok = (valid & (support >= min_support)).any(1, keepdim=True)
+    ok = valid & (support >= min_support)
+    nearest_ok = torch.where(ok, r, torch.inf).min(1, keepdim=True).indices
+    has_ok = ok.any(1, keepdim=True)
     # fallback: the best-supported candidate (nearest among ties, via a tiny range penalty)
-    best = torch.where(valid, support - 1e-9 * r, torch.full_like(r, -1.0)).argmax(1, keepdim=True)
+    best = torch.where(valid, support - 1e-9 * r, -1.0).max(1, keepdim=True).indices
     anchor = torch.where(has_ok, nearest_ok, best)  # (B, 1, H, W)
 
     members = agree.gather(1, anchor[:, :, None].expand(-1, 1, r.shape[1], -1, -1))[:, 0]  # (B, N, H, W)
+    mf = members.to(r.dtype)
     w_med = w
     if precision is not None:
         prec = torch.as_tensor(precision, dtype=r.dtype, device=r.device)
         if prec.ndim == 1:
             prec = prec.reshape(1, -1, 1, 1)
         w_med = w * prec.clamp_min(MIN_WEIGHT)
-    w_m = torch.where(members, w_med, torch.zeros_like(w))
-    order = torch.where(members, r, inf).argsort(1)
+    w_m = w_med * mf
+    order = torch.where(members, r, torch.inf).argsort(1)
     r_sorted, w_sorted = r.gather(1, order), w_m.gather(1, order)
     cum = w_sorted.cumsum(1)
     total = cum[:, -1:]
@@ -79,10 +83,8 @@ def fuse_classical(ranges: torch.Tensor, confidences: torch.Tensor, rel_toleranc
 
     r_anchor = r.gather(1, anchor)
     s_anchor = support.gather(1, anchor)[:, 0]
-    w_near = torch.where(valid & ~members & (r < r_anchor), w, torch.zeros_like(w)).sum(1)
+    w_near = (w * (vf - mf) * (r < r_anchor)).sum(1)  # members are valid: vf - mf marks the others
     agreement = s_anchor / (s_anchor + w_near).clamp_min(MIN_WEIGHT)
-    quality = 1 - torch.where(members, 1 - c, torch.ones_like(c)).prod(1)
-    any_valid = valid.any(1)
-    fused = torch.where(any_valid, fused, torch.zeros_like(fused))
-    conf = torch.where(any_valid, (agreement * quality).clamp(0, 1), torch.zeros_like(fused))
-    return fused, conf
+    quality = 1 - (1 - c * mf).prod(1)
+    any_valid = valid.any(1).to(r.dtype)
+    return fused * any_valid, (agreement * quality).clamp(0, 1) * any_valid
