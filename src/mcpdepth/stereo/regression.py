@@ -17,6 +17,9 @@ from torch.nn import functional as F
 
 from .ring import upsample_linear
 
+#: lowest logit (relative to the peak) whose exp is still a normal float32
+EXP_FLOOR = -87.0
+
 
 def confidence_from_probabilities(prob: torch.Tensor, disparity: torch.Tensor, dim: int = 1) -> torch.Tensor:
     """Sum of the probabilities of the three hypotheses nearest to the estimate.
@@ -68,8 +71,10 @@ def regress_disparity(score: torch.Tensor, max_disparity: int, height: int, widt
         band = band.permute(0, 2, 3, 1)                                  # (B, max_disp, W, t), contiguous
         # softmax by hand: exp once, normalize the sums only; in place on the band (the largest tensor here)
         # unless autograd needs it
+        # logits more than 87 below the peak are clamped there: their exp (< 1.2e-38, below float32's
+        # normal range) cannot change a sum that is >= 1, but the CPU's exp takes ~10x longer on them
         peak = band.amax(dim=1, keepdim=True)
-        band = (band - peak).exp() if band.requires_grad else band.sub_(peak).exp_()
+        band = (band - peak).clamp(min=EXP_FLOOR).exp() if band.requires_grad else band.sub_(peak).clamp_(min=EXP_FLOOR).exp_()
         total = band.sum(dim=1)                                          # (B, W, t)
         # expectation as one GEMV over the disparity axis (-1: the batch stays dynamic in an exported graph)
         disp = torch.matmul(values, band.reshape(-1, max_disparity, width * t)).view(-1, width, t) / total
