@@ -12,7 +12,7 @@ from mcpdepth.stereo.attention import CircularAttention, relative_offset_index
 from mcpdepth.stereo.cost_volume import concat_cost_volume
 from mcpdepth.stereo.features import BasicBlock, run_in_weight_dtype
 from mcpdepth.stereo.regression import regress_disparity
-from mcpdepth.stereo.ring import RingConv3d, _onednn_conv3d
+from mcpdepth.stereo.ring import RingConv3d, _onednn_conv
 
 
 def _random_bn(module: torch.nn.Module) -> None:
@@ -73,7 +73,7 @@ def test_regression_matches_full_softmax_and_backpropagates():
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
-def test_onednn_conv3d_equals_conv3d_on_thin_inputs(dtype):
+def test_onednn_conv_equals_conv3d_on_thin_inputs(dtype):
     # C * D * H small: PyTorch's own heuristic would take its slow reference kernel here
     torch.manual_seed(0)
     x = torch.randn(1, 8, 6, 3, 10).to(dtype)
@@ -81,9 +81,9 @@ def test_onednn_conv3d_equals_conv3d_on_thin_inputs(dtype):
     b = torch.randn(4).to(dtype)
     with torch.no_grad():
         ref = F.conv3d(x.float(), w.float(), b.float(), (1, 1, 2), (1, 0, 1))
-        out = _onednn_conv3d(x, w, b, (1, 1, 2), (1, 0, 1), (1, 1, 1), 1)
+        out = _onednn_conv(x, w, b, (1, 1, 2), (1, 0, 1), (1, 1, 1), 1)
         cl = torch.channels_last_3d
-        out_cl = _onednn_conv3d(x.contiguous(memory_format=cl), w.contiguous(memory_format=cl), b, (1, 1, 2),
+        out_cl = _onednn_conv(x.contiguous(memory_format=cl), w.contiguous(memory_format=cl), b, (1, 1, 2),
                                 (1, 0, 1), (1, 1, 1), 1)
     tol = dict(rtol=1e-4, atol=1e-4) if dtype == torch.float32 else dict(rtol=2e-2, atol=0.3)
     assert out.dtype == dtype and out.shape == ref.shape

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from .model import MCPStereo
-from .ring import RingConv3d
+from .ring import RingConv2d, RingConv3d
 
 PRECISIONS = ("fp32", "bf16", "bf16-3d")
 
@@ -84,7 +84,7 @@ def fuse_batchnorm(model: nn.Module) -> nn.Module:
 
 
 def fuse_relu(model: nn.Module) -> nn.Module:
-    """Let every :class:`RingConv3d` that is directly followed by a ReLU apply it (a oneDNN post-op).
+    """Let every :class:`RingConv2d`/:class:`RingConv3d` directly followed by a ReLU apply it (a oneDNN post-op).
 
     Matches ``[conv, ReLU]`` and ``[[conv, Identity], ReLU]`` (a conv-BN after :func:`fuse_batchnorm`)
     inside ``nn.Sequential``; the ReLU is replaced by ``nn.Identity``. Inference only.
@@ -96,7 +96,7 @@ def fuse_relu(model: nn.Module) -> nn.Module:
             conv = seq[i]
             if isinstance(conv, nn.Sequential) and len(conv) == 2 and isinstance(conv[1], nn.Identity):
                 conv = conv[0]
-            if isinstance(conv, RingConv3d):
+            if isinstance(conv, (RingConv2d, RingConv3d)):
                 conv.relu = True
                 seq[i + 1] = nn.Identity()
     return model

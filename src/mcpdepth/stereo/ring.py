@@ -35,22 +35,22 @@ def ring_pad(x: torch.Tensor, before: int, after: int) -> torch.Tensor:
     return torch.cat(parts, dim=RING_DIM)
 
 
-def _onednn_conv3d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: tuple[int, ...],
-                   padding: tuple[int, ...], dilation: tuple[int, ...], groups: int,
-                   relu: bool = False) -> torch.Tensor:
-    """``F.conv3d`` (then ReLU when ``relu``), sent to oneDNN on the CPU for inference.
+def _onednn_conv(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: tuple[int, ...],
+                 padding: tuple[int, ...], dilation: tuple[int, ...], groups: int,
+                 relu: bool = False) -> torch.Tensor:
+    """``F.conv2d`` / ``F.conv3d`` (then ReLU when ``relu``), sent to oneDNN on the CPU for inference.
 
-    PyTorch's heuristic picks its slow reference kernel when ``C * D * H`` of the input is small (the
+    PyTorch's heuristic picks its slow reference kernel when ``C * D * H`` of a 3D input is small (the
     thin wrapped slabs below, every layer of small-channel models); oneDNN is many times faster there,
-    and applies the ReLU as a post-op (no extra pass over the volume). Autograd, tracing and other
-    devices keep ``F.conv3d``.
+    and applies the ReLU as a post-op (no extra pass over the tensor). Autograd, tracing and other
+    devices keep ``F.conv*``.
     """
     needs_grad = torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
     fast = (x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
             and torch.backends.mkldnn.is_available() and not needs_grad
             and not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()))
     if not fast:
-        y = F.conv3d(x, weight, bias, stride, padding, dilation, groups)
+        y = (F.conv3d if x.dim() == 5 else F.conv2d)(x, weight, bias, stride, padding, dilation, groups)
         return F.relu(y) if relu else y
     return torch.ops.mkldnn._convolution_pointwise(x, weight, bias, list(padding), list(stride), list(dilation), groups,
                                                    "relu" if relu else "none", [], "")
@@ -64,23 +64,73 @@ def _ring_split(padding: tuple[int, ...]) -> tuple[int, tuple[int, ...]]:
     return ring, tuple(rest)
 
 
+def _ring_conv(conv: nn.Module, x: torch.Tensor, ring_padding: int, other_padding: tuple[int, ...]) -> torch.Tensor:
+    """``conv``'s convolution of ``x`` with ``ring_padding`` rows wrapped along H, ``other_padding`` zeros elsewhere.
+
+    Instead of a wrap-padded copy of the input this runs the plain zero-padded convolution and recomputes
+    only the few output rows whose window crosses the ring's ends from thin wrapped slabs of the input
+    (same numbers, one input-sized copy less per layer).
+    """
+    p, s = ring_padding, conv.stride[-2]
+    span = conv.dilation[-2] * (conv.kernel_size[-2] - 1)  # rows covered by one window, minus 1
+    n = int(x.shape[RING_DIM])
+    args = (conv.weight, conv.bias, conv.stride)
+    tail = (conv.dilation, conv.groups, conv.relu)
+    full_padding = other_padding[:-2] + (p,) + other_padding[-1:]
+    if n < 2 * (span + s):  # short ring: windows may wrap at both ends, pad the whole input
+        return _onednn_conv(ring_pad(x, p, p), *args, other_padding, *tail)
+    y = _onednn_conv(x, *args, full_padding, *tail)
+    m = int(y.shape[RING_DIM])
+    top = -(-p // s)                                           # windows starting above row 0
+    first_bottom = max(top, -(-(n + p - span) // s))           # windows ending below row n - 1
+    fixes = []
+    if top:
+        rows = (top - 1) * s + span - p + 1
+        slab = torch.cat([x.narrow(RING_DIM, n - p, p), x.narrow(RING_DIM, 0, rows)], dim=RING_DIM)
+        fixes.append((0, slab))
+    if first_bottom < m:
+        start = first_bottom * s - p
+        extra = (m - 1) * s + span - p - (n - 1)  # rows past the end, taken from the ring's start
+        slab = torch.cat([x.narrow(RING_DIM, start, n - start), x.narrow(RING_DIM, 0, extra)], dim=RING_DIM)
+        fixes.append((first_bottom, slab))
+    fixed = [(row, _onednn_conv(slab, *args, other_padding, *tail)) for row, slab in fixes]
+    if not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()):
+        for row, rows in fixed:  # in place: no copy of the (large) output
+            y.narrow(RING_DIM, row, int(rows.shape[RING_DIM])).copy_(rows)
+        return y
+    parts, at = [], 0
+    for row, rows in fixed:
+        if row > at:
+            parts.append(y.narrow(RING_DIM, at, row - at))
+        parts.append(rows)
+        at = row + int(rows.shape[RING_DIM])
+    if at < m:
+        parts.append(y.narrow(RING_DIM, at, m - at))
+    return torch.cat(parts, dim=RING_DIM)
+
+
 class RingConv2d(nn.Conv2d):
     """``nn.Conv2d`` whose padding along H (rows) wraps around; W keeps zero padding."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.ring_padding, self.padding = _ring_split(self.padding)
+        #: apply ReLU to the output (set by ``prepare_for_inference`` when it folds a following ReLU in)
+        self.relu = False
+        if self.padding_mode != "zeros":
+            raise ValueError("RingConv2d pads with zeros along W")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return super().forward(ring_pad(x, self.ring_padding, self.ring_padding))
+        if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export():  # the plain graph: Concat, then Conv
+            y = super().forward(ring_pad(x, self.ring_padding, self.ring_padding))
+            return F.relu(y) if self.relu else y
+        return _ring_conv(self, x, self.ring_padding, self.padding)
 
 
 class RingConv3d(nn.Conv3d):
     """``nn.Conv3d`` on ``(B, C, D, H, W)`` whose padding along H wraps around; D and W keep zeros.
 
-    Cost volumes are large, so instead of a wrap-padded copy of the input this runs the plain
-    zero-padded convolution and recomputes only the few output rows whose window crosses the ring's
-    ends from thin wrapped slabs of the input (same numbers, one input-sized copy less per layer).
+    See :func:`_ring_conv` for how the wrapped rows are computed without a padded copy of the volume.
     """
 
     def __init__(self, *args, **kwargs):
@@ -92,43 +142,7 @@ class RingConv3d(nn.Conv3d):
             raise ValueError("RingConv3d pads with zeros along D and W")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        p, s = self.ring_padding, self.stride[-2]
-        span = self.dilation[-2] * (self.kernel_size[-2] - 1)  # rows covered by one window, minus 1
-        n = int(x.shape[RING_DIM])
-        slab_padding = self.padding[:-2] + (0,) + self.padding[-1:]
-        if n < 2 * (span + s):  # short ring: windows may wrap at both ends, pad the whole input
-            return _onednn_conv3d(ring_pad(x, p, p), self.weight, self.bias, self.stride, slab_padding, self.dilation,
-                                  self.groups, self.relu)
-        y = _onednn_conv3d(x, self.weight, self.bias, self.stride, self.padding, self.dilation, self.groups, self.relu)
-        m = int(y.shape[RING_DIM])
-        top = -(-p // s)                                           # windows starting above row 0
-        first_bottom = max(top, -(-(n + p - span) // s))           # windows ending below row n - 1
-        fixes = []
-        if top:
-            rows = (top - 1) * s + span - p + 1
-            slab = torch.cat([x.narrow(RING_DIM, n - p, p), x.narrow(RING_DIM, 0, rows)], dim=RING_DIM)
-            fixes.append((0, slab))
-        if first_bottom < m:
-            start = first_bottom * s - p
-            extra = (m - 1) * s + span - p - (n - 1)  # rows past the end, taken from the ring's start
-            slab = torch.cat([x.narrow(RING_DIM, start, n - start), x.narrow(RING_DIM, 0, extra)], dim=RING_DIM)
-            fixes.append((first_bottom, slab))
-        fixed = [(row, _onednn_conv3d(slab, self.weight, self.bias, self.stride, slab_padding, self.dilation,
-                                      self.groups, self.relu))
-                 for row, slab in fixes]
-        if not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()):
-            for row, rows in fixed:  # in place: no copy of the (large) output
-                y.narrow(RING_DIM, row, int(rows.shape[RING_DIM])).copy_(rows)
-            return y
-        parts, at = [], 0
-        for row, rows in fixed:
-            if row > at:
-                parts.append(y.narrow(RING_DIM, at, row - at))
-            parts.append(rows)
-            at = row + int(rows.shape[RING_DIM])
-        if at < m:
-            parts.append(y.narrow(RING_DIM, at, m - at))
-        return torch.cat(parts, dim=RING_DIM)
+        return _ring_conv(self, x, self.ring_padding, self.padding[:-2] + (0,) + self.padding[-1:])
 
 
 class RingConvTranspose3d(nn.ConvTranspose3d):
