@@ -64,7 +64,10 @@ class PipelineConfig:
         pairs, ``min_depth`` 0.3 m for baselines up to 1.41 m, the 1 m square's diagonal); a longer baseline
         reaches down to ``R B / cap`` from its line. The matcher bounds its own cost (SGBM searches far
         disparities at half resolution; a network has its fixed range).
-    max_margin: cap on the matching margin (columns on each side), as a fraction of the pair width.
+    max_margin: cap on the matching margin (columns on each side), as a fraction of the pair width. A near
+        object seen obliquely has its match far outside the 115° pair image: with 1.0 (the pair widened to
+        3x) the 1 m rotated square of ``benchmarks/pipeline.py`` went from AbsRel 0.135 to 0.098 (0.5: ~1.5x
+        less matching time).
     fusion: ``"classical"`` (confidence-weighted, no weights) or ``"net"`` (needs a fusion model).
     max_footprint: splat footprint cap (grid pixels), see :mod:`mcpdepth.fusion.splat`.
     min_confidence: matches below this confidence are dropped before splatting; the z-buffer keeps the
@@ -89,7 +92,7 @@ class PipelineConfig:
     pair_height: int | None = None
     min_depth: float = 0.3
     max_disparity: float = 0.75
-    max_margin: float = 0.5
+    max_margin: float = 1.0
     fusion: Literal["classical", "net"] = "classical"
     max_footprint: int = 8
     min_confidence: float = 0.01
@@ -192,7 +195,7 @@ def _to_tensor(image: np.ndarray, device) -> torch.Tensor:
 
 
 def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: StereoPair, pair_height: int,
-               min_depth: float = 0.3, max_margin: float = 0.5, device: str | torch.device = "cpu",
+               min_depth: float = 0.3, max_margin: float = 1.0, device: str | torch.device = "cpu",
                max_disparity: float = 0.75) -> tuple[Cylindrical, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Rectify one pair (on a cylinder widened by the matching margin), match, crop back.
 
