@@ -165,3 +165,6 @@ def test_backend_errors(tmp_path, capsys, rig_dir):
         _one_line_error(code, err, "CUDA")
     code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--height", "2")
     _one_line_error(code, err, "--height")
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--photo-max", "-1")
+    _one_line_error(code, err, "--photo-max")
+    assert not (tmp_path / "o" / "depth.npy").exists()

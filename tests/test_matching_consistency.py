@@ -47,3 +47,22 @@ def test_no_depth_gives_nan_and_the_camera_itself_gives_zero():
     assert np.isnan(res[:, :10]).all()
     # the same camera at any depth samples its own pixel centers: no difference at all
     assert np.nanmax(res) < 1e-3
+
+
+def test_residual_ignores_a_global_exposure_difference():
+    """The same scene seen by a darker, lower-contrast camera: the residual stays that of the equal images."""
+    from mcpdepth.geometry import ERP
+    from mcpdepth.rig import make_rig
+
+    rig = make_rig({"a": (0.0, 0.0, 0.0), "b": (0.05, 0.0, 0.0)})
+    ref, cam = rig.cameras
+    grid = ERP(32, 64)
+    noise = np.random.default_rng(0).uniform(0, 1, grid.shape).astype(np.float32)
+    g = cv2.GaussianBlur(noise, (0, 0), 2.0)
+    g = 20 + 210 * (g - g.min()) / (g.max() - g.min())  # smooth: sub-pixel parallax changes little
+    depth = np.full(grid.shape, 3.0, np.float32)
+    same = reprojection_residual(depth, grid, g, ref, cam, g)
+    darker = reprojection_residual(depth, grid, g, ref, cam, 0.6 * g + 10)
+    assert np.nanmax(np.abs(darker - same)) < 1e-3
+    other = reprojection_residual(depth, grid, g, ref, cam, g[::-1].copy())
+    assert np.nanmean(other) > 5 * np.nanmean(same)

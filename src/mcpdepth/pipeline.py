@@ -76,7 +76,9 @@ class PipelineConfig:
         (:mod:`mcpdepth.matching.consistency`): its confidence is scaled by ``exp(-(e / photo_scale)^2)``,
         ``e`` the reference-vs-pair-camera gray residual at its 3D point, and it is dropped beyond
         ``photo_max`` gray levels (such a pair sees the background behind the reference's near objects).
-        ``photo_max = 0`` turns the check off.
+        ``photo_max = 0`` turns the check off. 12 was chosen on the synthetic scenes of ``benchmarks/pipeline.py``
+        (20 -> 12: the 1 m rotated square's AbsRel 0.098 -> 0.084, its coverage 96.2 -> 95.7 %); noisy real
+        cameras may need more (``predict --photo-max``). Exposure differences are compensated.
     fill_holes: an unknown output pixel with at least this many known neighbours (of 8) takes their median
         range (the splat's and the fusion's pinholes); 0 = off. Nothing else is filled.
     fusion_tolerance: relative range difference within which two pairs' candidates agree in the classical
@@ -97,7 +99,7 @@ class PipelineConfig:
     max_footprint: int = 8
     min_confidence: float = 0.01
     photo_scale: float = 15.0
-    photo_max: float = 20.0
+    photo_max: float = 12.0
     fill_holes: int = 5
     fusion_tolerance: float = 0.1
     outlier_ratio: float = 2.0

@@ -24,6 +24,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="output ERP rows (width = 2x); default the reference ERP image's, else --pair-height / 2")
     p.add_argument("--pair-height", type=int, default=None, help="rows of the cylindrical pair panoramas (default 2 x --height)")
     p.add_argument("--min-depth", type=float, default=0.3, help="nearest distance to a baseline to search for (m)")
+    p.add_argument("--photo-max", type=float, default=None,
+                   help="gray-level residual beyond which a pair without the reference camera is not trusted "
+                        "(default 12; 0 = no photometric check; raise it for noisy cameras)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
     return p
@@ -70,8 +73,11 @@ def run(args) -> int:
     images = load_rig_images(rig, args.images)
     matcher = create_matcher(args.matcher, args.weights, args.device, args.precision)
     fusion_model = load_fusion_model(args.fusion_weights, args.device) if args.fusion == "net" else None
+    if args.photo_max is not None and args.photo_max < 0:
+        raise InputError(f"--photo-max must be >= 0, got {args.photo_max}")
+    extra = {} if args.photo_max is None else {"photo_max": args.photo_max}
     config = PipelineConfig(height=args.height, pair_height=args.pair_height, min_depth=args.min_depth,
-                            fusion=args.fusion)
+                            fusion=args.fusion, **extra)
     pred = predict(rig, images, matcher, config, device=args.device, fusion_model=fusion_model,
                    progress=not args.quiet and sys.stderr.isatty())
     files = write_outputs(pred, out)

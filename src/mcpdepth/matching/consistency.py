@@ -25,6 +25,9 @@ def reprojection_residual(depth: np.ndarray, grid: Projection, reference_gray: n
                           rotation_to_grid: np.ndarray | None = None) -> np.ndarray:
     """Mean absolute gray difference (gray levels) between the reference and ``camera`` at ``depth``'s points.
 
+    ``camera``'s samples are first mapped to the reference's gray mean and standard deviation over the
+    compared pixels, so a global exposure or gain difference between the cameras does not count.
+
     Args:
         depth: ``(H, W)`` range (m, 0 = none) in ``grid`` (reference camera's frame turned by ``rotation_to_grid``).
         reference_gray: ``(H, W)`` float32 gray image of the reference in ``grid`` (0..255).
@@ -54,6 +57,12 @@ def reprojection_residual(depth: np.ndarray, grid: Projection, reference_gray: n
     sample = cv2.remap(np.ascontiguousarray(camera_gray, np.float32), u.astype(np.float32), v.astype(np.float32),
                        cv2.INTER_LINEAR, borderMode=border)
     ok &= seen
+    if ok.sum() > 1:
+        # cameras of a real rig differ in exposure and gain: match the sample's gray mean and spread to the
+        # reference's over the compared pixels (one affine map per image) before comparing
+        mu_s, mu_r = float(sample[ok].mean()), float(reference_gray[ok].mean())
+        sd_s, sd_r = float(sample[ok].std()), float(reference_gray[ok].std())
+        sample = (sample - mu_s) * (sd_r / sd_s if sd_s > 1e-3 else 1.0) + mu_r
     diff = np.where(ok, np.abs(sample - reference_gray), 0.0).astype(np.float32)
     k = (window, window)
     total = cv2.boxFilter(diff, cv2.CV_32F, k, normalize=False, borderType=cv2.BORDER_REFLECT)
