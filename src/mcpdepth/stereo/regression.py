@@ -42,7 +42,7 @@ def confidence_from_probabilities(prob: torch.Tensor, disparity: torch.Tensor, d
 
 
 def regress_disparity(score: torch.Tensor, max_disparity: int, height: int, width: int, circular: bool = False,
-                      tile_rows: int = 64, with_confidence: bool = True
+                      tile_rows: int = 32, with_confidence: bool = True
                       ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Up-sample scores, softmax over disparity, expectation (and confidence), band by band.
 
