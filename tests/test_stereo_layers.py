@@ -71,6 +71,18 @@ def test_ring_conv_transpose3d_is_circular_transpose_of_strided_ring_conv():
         RingConvTranspose3d(3, 2, 4, stride=2, padding=1, output_padding=1)
 
 
+def test_ring_conv_transpose3d_fast_path_matches_the_export_graph():
+    """In place on a contiguous output (eager) vs pad-run-slice (tracing/ONNX): the same numbers."""
+    torch.manual_seed(1)
+    up = RingConvTranspose3d(4, 3, 3, stride=2, padding=1, output_padding=1, bias=True).eval()
+    x = torch.randn(2, 4, 3, 6, 5)
+    with torch.no_grad():
+        y = up(x)
+        ref = torch.nn.ConvTranspose3d.forward(up, ring_pad(x, 0, 1)).narrow(-2, 0, 12)
+    assert y.is_contiguous()
+    torch.testing.assert_close(y, ref)
+
+
 def test_cost_volume_matches_psmnet_loop():
     torch.manual_seed(0)
     left, right = torch.randn(2, 3, 5, 9), torch.randn(2, 3, 5, 9)

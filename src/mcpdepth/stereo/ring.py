@@ -161,8 +161,15 @@ class RingConvTranspose3d(nn.ConvTranspose3d):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n = int(x.shape[RING_DIM])
-        y = super().forward(ring_pad(x, 0, 1))
-        return y.narrow(RING_DIM, 0, 2 * n)
+        if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or n < 2:  # the plain graph: Concat, ConvTranspose, Slice
+            return super().forward(ring_pad(x, 0, 1)).narrow(RING_DIM, 0, 2 * n)
+        # only the last output row misses its wrapped term; it depends on input rows n-1 and 0 alone, so it is
+        # recomputed from that 2-row slab and written in place (a narrowed output would be copied by every
+        # convolution that reads it)
+        y = super().forward(x)
+        slab = torch.cat([x.narrow(RING_DIM, n - 1, 1), x.narrow(RING_DIM, 0, 1)], dim=RING_DIM)
+        y.narrow(RING_DIM, 2 * n - 1, 1).copy_(super().forward(slab).narrow(RING_DIM, 1, 1))
+        return y
 
 
 def conv2d(cin: int, cout: int, kernel_size: int, stride: int = 1, padding: int = 0, dilation: int = 1,
