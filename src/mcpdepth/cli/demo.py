@@ -171,7 +171,7 @@ def run(args) -> int:
     figure = summary_figure(out / "summary.png", list(r.images.items()),
                             [(p.pair.name, p.disparity, p.confidence) for p in pred.pairs], pred.depth, gt_eval,
                             title=f"mcpdepth demo: {what}, {matcher.name}; AbsRel {r.depth['absrel']:.4f}, "
-                                  f"d1 {r.depth['delta1']:.1f}%, coverage {r.depth['coverage']:.1%}")
+                                  f"d1 {r.depth['delta1']:.1f}%, coverage {r.depth['coverage']:.1%} of the scored pixels")
     metrics = {"matcher": matcher.name, "depth": r.depth, "pairs": r.pairs, "predict_seconds": r.seconds}
     write_text_atomic(out / "metrics.json", json.dumps(_json_safe(metrics), indent=1) + "\n")
     print(f"\nwrote {figure.name}, {', '.join(files)}, metrics.json to {out.resolve()} "
