@@ -46,8 +46,9 @@ def max_baseline(rig) -> float:
     return max(p.baseline for p in rig.pairs())
 
 
-def observability(kind: str, rig, seed: int, gt: np.ndarray, grid, max_depth: float) -> tuple[np.ndarray, np.ndarray]:
-    """Masks ``(H, W)`` of the reference grid: pixels some other camera sees, and near-field pixels.
+def observability(kind: str, rig, seed: int, gt: np.ndarray, grid, max_depth: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Masks ``(H, W)`` of the reference grid: the evaluated pixels, those some other camera sees, the near field.
 
     The reference pixel's surface point (from the ground-truth range) is cast toward every other camera's
     center; it is observable when nothing lies in between for at least one of them.
@@ -66,7 +67,7 @@ def observability(kind: str, rig, seed: int, gt: np.ndarray, grid, max_depth: fl
             seen |= visible_from(scene.primitives, cam.position, pts, rel_tol=1e-3, abs_tol=5e-3)
     obs = np.zeros(gt.shape, bool)
     obs[ok] = seen
-    return obs, ok & (gt < max_baseline(rig))
+    return ok, obs, ok & (gt < max_baseline(rig))
 
 
 def main(argv=None) -> int:
@@ -91,6 +92,7 @@ def main(argv=None) -> int:
     rows, results = {}, {}
     for name in args.cases:
         kind, rig_name, baseline, rotate = CASES[name]
+        max_depth = max_depth_for(kind)
         per_scene, seconds, cams = [], [], 0
         gated = {t: [] for t in args.thresholds}
         observable, on_observable, near_field, far_field = [], [], [], []
@@ -101,16 +103,15 @@ def main(argv=None) -> int:
             cams = len(rig.cameras)
             r = evaluate_scene(kind, rig, seed, args.height, matcher, config, pair_metrics=False)
             per_scene.append(r.depth)
-            obs, near = observability(kind, rig, seed, r.gt, r.prediction.grid, max_depth_for(kind))
-            evaluated = np.isfinite(r.gt) & (r.gt > 0) & (r.gt <= max_depth_for(kind))
+            evaluated, obs, near = observability(kind, rig, seed, r.gt, r.prediction.grid, max_depth)
             observable.append(float(obs.sum() / max(int(evaluated.sum()), 1)))
-            on_observable.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth_for(kind), mask=obs))
-            near_field.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth_for(kind), mask=near))
-            far_field.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth_for(kind), mask=~near))
+            on_observable.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=obs))
+            near_field.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=near))
+            far_field.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=~near))
             seconds.append(r.seconds)
             for t in args.thresholds:
                 kept = np.where(r.prediction.confidence >= t, r.prediction.depth, 0.0)
-                gated[t].append(depth_metrics(kept, r.gt, max_depth=max_depth_for(kind)))
+                gated[t].append(depth_metrics(kept, r.gt, max_depth=max_depth))
         m = mean_metrics(per_scene)
         by_threshold = {f"{t:g}": {k: mean_metrics(v)[k] for k in ("absrel", "delta1", "coverage")} for t, v in gated.items()}
         max_absrel, min_d1 = TARGETS[kind]

@@ -265,6 +265,10 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     height, pair_h = output_size(rig, images, config)
     grid = ERP(height, 2 * height)
     ref = rig.reference_camera
+    ref_img = _reference_image(images, rig, grid)
+    # gray images for the photometric check of the pairs without the reference camera (3+ cameras), once each
+    checked = config.photo_max > 0 and len(rig.cameras) > 2
+    grays = {c.name: _gray(ref_img if c.name == ref.name else images[c.name]) for c in rig.cameras} if checked else {}
     results = []
     for pair in tqdm(rig.pairs(), desc="pairs", unit="pair", disable=not progress, leave=False):
         proj, lp, rp, disp, conf = match_pair(matcher, images[pair.left.name], images[pair.right.name], pair,
@@ -276,12 +280,11 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         c_t = torch.from_numpy(conf).to(device)
         rng, rc = splat_pair(d_t, c_t, pair, proj, ref, grid, max_footprint=config.max_footprint)
         rng, rc = rng.float().cpu().numpy(), rc.float().cpu().numpy()
-        if config.photo_max > 0 and ref.name not in (pair.left.name, pair.right.name):
-            rng, rc = _photo_check(rng, rc, pair, images, rig, grid, config)
+        if checked and ref.name not in (pair.left.name, pair.right.name):
+            rng, rc = _photo_check(rng, rc, pair, grays, rig, grid, config)
         results.append(PairResult(pair, proj, lp, rp, disp, conf, rng, rc))
     ranges = torch.from_numpy(np.stack([r.range for r in results]))[None].to(device)
     confs = torch.from_numpy(np.stack([r.range_confidence for r in results]))[None].to(device)
-    ref_img = _reference_image(images, rig, grid)
     # a pair's range noise at a given range goes as 1 / baseline: weigh the fused median by B^2
     precision = torch.tensor([r.pair.baseline ** 2 for r in results], dtype=ranges.dtype, device=ranges.device)
     depth, conf = fuse_classical(ranges, confs, rel_tolerance=config.fusion_tolerance, precision=precision)
@@ -301,6 +304,23 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results)
 
 
+def _windows(x: np.ndarray, radius: int, outside: float, periodic_columns: bool) -> np.ndarray:
+    """The ``(2r+1)^2`` values around every pixel of ``x`` ``(H, W)``: a read-only view ``(H, W, (2r+1)^2)``.
+
+    Rows beyond the image read ``outside``; columns wrap when ``periodic_columns`` (ERP), else read ``outside``.
+    The window's center is entry ``(2r+1)^2 // 2``.
+    """
+    r = radius
+    if periodic_columns:
+        x = np.concatenate([x[:, -r:], x, x[:, :r]], axis=1)
+    else:
+        x = np.pad(x, ((0, 0), (r, r)), constant_values=outside)
+    x = np.pad(x, ((r, r), (0, 0)), constant_values=outside)
+    k = 2 * r + 1
+    h, w = x.shape[0] - 2 * r, x.shape[1] - 2 * r
+    return np.lib.stride_tricks.sliding_window_view(x, (k, k)).reshape(h, w, k * k)
+
+
 def drop_isolated_outliers(depth: np.ndarray, confidence: np.ndarray, ratio: float = 2.0,
                            max_confidence: float = 0.5, periodic_columns: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Zero the pixels of a range map ``(H, W)`` (0 = unknown) that disagree with their 5x5 neighbourhood.
@@ -314,20 +334,9 @@ def drop_isolated_outliers(depth: np.ndarray, confidence: np.ndarray, ratio: flo
         raise ValueError(f"ratio must be > 1, got {ratio}")
     known = np.isfinite(depth) & (depth > 0)
     log_d = np.log(np.where(known, depth, 1.0)).astype(np.float32)
-    pad = 2
-    if periodic_columns:
-        padded = np.concatenate([log_d[:, -pad:], log_d, log_d[:, :pad]], axis=1)
-        k_pad = np.concatenate([known[:, -pad:], known, known[:, :pad]], axis=1)
-    else:
-        padded, k_pad = np.pad(log_d, ((0, 0), (pad, pad)), mode="edge"), np.pad(known, ((0, 0), (pad, pad)))
-    padded = np.pad(padded, ((pad, pad), (0, 0)), mode="edge")
-    k_pad = np.pad(k_pad, ((pad, pad), (0, 0)))
-    h, w = depth.shape
-    window = np.lib.stride_tricks.sliding_window_view(padded, (5, 5))
-    k_window = np.lib.stride_tricks.sliding_window_view(k_pad, (5, 5))
-    # the median over the known pixels of each window: unknown ones sort last (+inf)
-    ordered = np.sort(np.where(k_window, window, np.inf).reshape(h, w, 25), axis=-1)
-    count = k_window.reshape(h, w, 25).sum(-1)
+    # the median over the known pixels of each window: unknown ones (and those off the image) sort last
+    ordered = np.sort(_windows(np.where(known, log_d, np.inf), 2, np.inf, periodic_columns), axis=-1)
+    count = np.isfinite(ordered).sum(-1)
     median = np.take_along_axis(ordered, np.maximum(count - 1, 0)[..., None] // 2, axis=-1)[..., 0]
     outlier = known & (np.abs(log_d - median) > np.log(ratio)) & (confidence < max_confidence)
     return (np.where(outlier, 0.0, depth).astype(np.float32), np.where(outlier, 0.0, confidence).astype(np.float32))
@@ -345,25 +354,18 @@ def fill_small_holes(depth: np.ndarray, confidence: np.ndarray, min_neighbours: 
     if not 1 <= min_neighbours <= 8:
         raise ValueError(f"min_neighbours must be in 1..8, got {min_neighbours}")
     known = np.isfinite(depth) & (depth > 0)
-    d = np.pad(np.where(known, depth, np.nan).astype(np.float32), ((1, 1), (0, 0)), constant_values=np.nan)
-    c = np.pad(np.where(known, confidence, np.nan).astype(np.float32), ((1, 1), (0, 0)), constant_values=np.nan)
-    h, w = depth.shape
+    neighbours = [0, 1, 2, 3, 5, 6, 7, 8]  # the 3x3 window without its center
 
-    def shifted(x, di, dj):
-        x = x[1 + di:1 + di + h]
-        if periodic_columns:
-            return np.roll(x, -dj, axis=1)
-        return np.pad(x, ((0, 0), (1, 1)), constant_values=np.nan)[:, 1 + dj:1 + dj + w]
+    def around(x):
+        return _windows(np.where(known, x, np.nan).astype(np.float32), 1, np.nan, periodic_columns)[..., neighbours]
 
-    offsets = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
-    nd = np.stack([shifted(d, di, dj) for di, dj in offsets])
-    count = np.isfinite(nd).sum(0)
+    nd = around(depth)
+    count = np.isfinite(nd).sum(-1)
     fill = ~known & (count >= min_neighbours)
     if not fill.any():
         return depth.astype(np.float32), confidence.astype(np.float32)
-    nc = np.stack([shifted(c, di, dj) for di, dj in offsets])
-    d_fill = np.nanmedian(nd[:, fill], axis=0)
-    c_fill = np.nanmedian(nc[:, fill], axis=0) * count[fill] / 8.0
+    d_fill = np.nanmedian(nd[fill], axis=-1)
+    c_fill = np.nanmedian(around(confidence)[fill], axis=-1) * count[fill] / 8.0
     out_d, out_c = depth.astype(np.float32).copy(), confidence.astype(np.float32).copy()
     out_d[fill], out_c[fill] = d_fill, c_fill
     return out_d, out_c
@@ -374,12 +376,14 @@ def _gray(image: np.ndarray) -> np.ndarray:
     return cv2.GaussianBlur(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32), (0, 0), 1.0)
 
 
-def _photo_check(rng: np.ndarray, conf: np.ndarray, pair: StereoPair, images: Mapping[str, np.ndarray], rig: Rig,
+def _photo_check(rng: np.ndarray, conf: np.ndarray, pair: StereoPair, grays: Mapping[str, np.ndarray], rig: Rig,
                  grid: ERP, config: PipelineConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Down-weight / drop a non-reference pair's candidates whose colour disagrees with the reference's."""
+    """Down-weight / drop a non-reference pair's candidates whose colour disagrees with the reference's.
+
+    ``grays`` holds :func:`_gray` of every camera's image, the reference's resampled into ``grid``.
+    """
     ref = rig.reference_camera
-    ref_gray = _gray(_reference_image(images, rig, grid))
-    res = np.stack([reprojection_residual(rng, grid, ref_gray, ref, cam, _gray(images[cam.name]))
+    res = np.stack([reprojection_residual(rng, grid, grays[ref.name], ref, cam, grays[cam.name])
                     for cam in (pair.left, pair.right)])
     # the worse of the pair's two views: the background seen past a near object disagrees in both
     e = np.where(np.isnan(res).all(0), 0.0, np.nan_to_num(res, nan=-1.0).max(0))

@@ -144,6 +144,11 @@ def _grid_tensors(grid: Projection, device: str, dtype: torch.dtype) -> tuple[to
     return tuple(torch.tensor(np.array(a), dtype=dtype, device=device) for a in _grid_geometry(grid))
 
 
+def _on_axis(x: torch.Tensor, n: int, periodic: bool) -> torch.Tensor:
+    """Integer-valued pixel positions ``x`` (float) moved onto an axis of ``n`` pixels: wrapped or clamped."""
+    return x - n * torch.floor(x / n) if periodic else x.clamp(0, n - 1)
+
+
 def _roll(x: torch.Tensor, shift: int, dims: int) -> torch.Tensor:
     """``torch.roll`` by +-1 as a concatenation of two slices (several times faster along the last axis on CPU)."""
     n = x.shape[dims]
@@ -250,10 +255,8 @@ def _splat_planar(pts: torch.Tensor, confidence: torch.Tensor, grid: Projection,
 
     # per source pixel: footprint box, and the tangent plane as (unit normal, normal . point)
     g_rays, g_su, g_sv = _grid_tensors(grid, str(dev), dt)
-    ru, rv = torch.round(u), torch.round(v)  # the nearest grid pixel (its index wraps or clamps below)
-    iu = (ru - wg * torch.floor(ru / wg)) if pu else ru.clamp(0, wg - 1)
-    iv = (rv - hg * torch.floor(rv / hg)) if pv else rv.clamp(0, hg - 1)
-    near = (iv * wg + iu).reshape(-1).long()
+    ru, rv = torch.round(u), torch.round(v)  # the nearest grid pixel
+    near = (_on_axis(rv, hg, bool(pv)) * wg + _on_axis(ru, wg, bool(pu))).reshape(-1).long()
     half = (max_footprint - 1) / 2 + 0.5
     hu = torch.minimum(hu.reshape(-1), half / g_su.index_select(0, near))
     hv = torch.minimum(hv.reshape(-1), half / g_sv.index_select(0, near))
@@ -278,9 +281,7 @@ def _splat_planar(pts: torch.Tensor, confidence: torch.Tensor, grid: Projection,
     tv = v0.index_select(0, src) + dv
     # periodic axes wrap; on the others a footprint past the edge lands on the edge pixel, which the
     # footprint covers anyway (same pixel ray, same candidate range)
-    tu = (tu - wg * torch.floor(tu / wg)) if pu else tu.clamp(0, wg - 1)
-    tv = (tv - hg * torch.floor(tv / hg)) if pv else tv.clamp(0, hg - 1)
-    pix = (tv * wg + tu).long()  # exact: grids stay far below 2**24 pixels
+    pix = (_on_axis(tv, hg, bool(pv)) * wg + _on_axis(tu, wg, bool(pu))).long()  # exact: grids stay far below 2**24 pixels
     # range along the grid pixel's ray to the source point's tangent plane, where that is well posed
     n_flat = n_hat.permute(1, 0, 2, 3).reshape(3, -1)
     den = sum(n_flat[i].index_select(0, src) * g_rays[i].index_select(0, pix) for i in range(3))

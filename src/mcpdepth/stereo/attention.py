@@ -25,6 +25,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from .ring import is_exporting
+
 #: logits elements per eval step (8 MB in fp32): a few columns at a time stay near the CPU caches
 LOGITS_PER_STEP = 2**21
 
@@ -143,7 +145,7 @@ class CircularAttention(nn.Module):
 
 def _add_product(x: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """``x + a * b`` (broadcast), in place on ``x`` except while tracing for ONNX (plain Mul/Add there)."""
-    if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export():
+    if is_exporting():
         return x + a * b
     return x.addcmul_(a, b)
 

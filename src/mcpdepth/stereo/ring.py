@@ -35,6 +35,11 @@ def ring_pad(x: torch.Tensor, before: int, after: int) -> torch.Tensor:
     return torch.cat(parts, dim=RING_DIM)
 
 
+def is_exporting() -> bool:
+    """True while tracing or exporting to ONNX: layers then build the plain graph (no in-place fixes)."""
+    return torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()
+
+
 def _onednn_conv(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: tuple[int, ...],
                  padding: tuple[int, ...], dilation: tuple[int, ...], groups: int,
                  relu: bool = False) -> torch.Tensor:
@@ -47,8 +52,7 @@ def _onednn_conv(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | Non
     """
     needs_grad = torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
     fast = (x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
-            and torch.backends.mkldnn.is_available() and not needs_grad
-            and not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()))
+            and torch.backends.mkldnn.is_available() and not needs_grad and not is_exporting())
     if not fast:
         y = (F.conv3d if x.dim() == 5 else F.conv2d)(x, weight, bias, stride, padding, dilation, groups)
         return F.relu(y) if relu else y
@@ -94,7 +98,7 @@ def _ring_conv(conv: nn.Module, x: torch.Tensor, ring_padding: int, other_paddin
         slab = torch.cat([x.narrow(RING_DIM, start, n - start), x.narrow(RING_DIM, 0, extra)], dim=RING_DIM)
         fixes.append((first_bottom, slab))
     fixed = [(row, _onednn_conv(slab, *args, other_padding, *tail)) for row, slab in fixes]
-    if not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()):
+    if not is_exporting():
         for row, rows in fixed:  # in place: no copy of the (large) output
             y.narrow(RING_DIM, row, int(rows.shape[RING_DIM])).copy_(rows)
         return y
@@ -121,7 +125,7 @@ class RingConv2d(nn.Conv2d):
             raise ValueError("RingConv2d pads with zeros along W")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export():  # the plain graph: Concat, then Conv
+        if is_exporting():  # the plain graph: Concat, then Conv
             y = super().forward(ring_pad(x, self.ring_padding, self.ring_padding))
             return F.relu(y) if self.relu else y
         return _ring_conv(self, x, self.ring_padding, self.padding)
@@ -135,14 +139,14 @@ class RingConv3d(nn.Conv3d):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self.ring_padding = self.padding[-2]
+        self.ring_padding, self.padding = _ring_split(self.padding)
         #: apply ReLU to the output (set by ``prepare_for_inference`` when it folds a following ReLU in)
         self.relu = False
         if self.padding_mode != "zeros":
             raise ValueError("RingConv3d pads with zeros along D and W")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return _ring_conv(self, x, self.ring_padding, self.padding[:-2] + (0,) + self.padding[-1:])
+        return _ring_conv(self, x, self.ring_padding, self.padding)
 
 
 class RingConvTranspose3d(nn.ConvTranspose3d):
@@ -161,7 +165,7 @@ class RingConvTranspose3d(nn.ConvTranspose3d):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n = int(x.shape[RING_DIM])
-        if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or n < 2:  # the plain graph: Concat, ConvTranspose, Slice
+        if is_exporting() or n < 2:  # the plain graph: Concat, ConvTranspose, Slice
             return super().forward(ring_pad(x, 0, 1)).narrow(RING_DIM, 0, 2 * n)
         # only the last output row misses its wrapped term; it depends on input rows n-1 and 0 alone, so it is
         # recomputed from that 2-row slab and written in place (a narrowed output would be copied by every
