@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from ..cameras import camera_projection
-from ..geometry.base import Projection
+from ..geometry.base import Projection, cached_rays
 from ..geometry.cassini import Cassini
 from ..geometry.cylindrical import Cylindrical
 from ..geometry.remap import build_map, remap
@@ -54,16 +54,9 @@ def pair_range(disparity: torch.Tensor, pair: StereoPair, projection: Projection
 
 
 @lru_cache(maxsize=16)
-def _pixel_rays(projection: Projection) -> np.ndarray:
-    rays, valid = projection.rays(np.float64)
-    rays = np.where(valid[..., None], rays, np.nan)
-    rays.flags.writeable = False
-    return rays
-
-
-@lru_cache(maxsize=16)
 def _pixel_rays_tensor(projection: Projection, device: str, dtype: torch.dtype) -> torch.Tensor:
-    return torch.tensor(np.array(_pixel_rays(projection)), dtype=dtype, device=device)  # a writable copy
+    rays, valid = cached_rays(projection)
+    return torch.tensor(np.where(valid[..., None], rays, np.nan), dtype=dtype, device=device)
 
 
 def pixel_rays(projection: Projection, like: torch.Tensor) -> torch.Tensor:

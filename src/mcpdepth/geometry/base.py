@@ -10,6 +10,7 @@ Each projection is a frozen, hashable dataclass so that sampling maps built from
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -68,3 +69,12 @@ def inside(xp, u: Array, v: Array, height: int, width: int, periodic_axis: Perio
     if periodic_axis == "v":
         return ok_u & xp.isfinite(v)
     return ok_u & ok_v
+
+
+@lru_cache(maxsize=16)
+def cached_rays(projection: Projection) -> tuple[np.ndarray, np.ndarray]:
+    """``projection.rays(np.float64)`` computed once per projection: read-only ``(H, W, 3)`` rays and validity."""
+    rays, valid = projection.rays(np.float64)
+    for a in (rays, valid):
+        a.flags.writeable = False
+    return rays, valid

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from ..cameras import camera_projection
-from ..geometry.base import Projection
+from ..geometry.base import Projection, cached_rays
 from ..rig import Camera
 
 __all__ = ["reprojection_residual"]
@@ -38,7 +38,7 @@ def reprojection_residual(depth: np.ndarray, grid: Projection, reference_gray: n
     Returns:
         ``(H, W)`` float32 residual, NaN where there is no depth or ``camera`` does not see the point.
     """
-    rays, valid = grid.rays(np.float64)
+    rays, valid = cached_rays(grid)  # the same grid for every pair and camera of a prediction
     pts = rays * np.where(valid & (depth > 0), depth, np.nan)[..., None]
     rg = np.eye(3) if rotation_to_grid is None else np.asarray(rotation_to_grid, np.float64)
     # grid frame -> reference camera -> rig -> this camera
