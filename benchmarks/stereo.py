@@ -4,7 +4,7 @@
     python benchmarks/stereo.py --config mcp-deep360 --stages [--modes fp32,bf16]   # per-stage CPU time
 
 ``--modes`` takes any of fp32, bf16, bf16-3d (the precisions of ``prepare_for_inference``) and onnx.
-``--stages`` instead times each stage of one forward (features, attention, volume build, 3D stem,
+``--stages`` instead times each stage of one forward (features, attention, volume with its first convolution, rest of the 3D stem,
 hourglasses, regression) as CPU seconds on one thread: the figure to compare on a shared machine.
 
 Each precision runs in its own subprocess so its peak RSS is its own. Latency is the best of
@@ -85,7 +85,6 @@ def _stages(args) -> dict:
     """CPU seconds per stage of one forward on one thread (second of two runs: the first builds kernels)."""
     from mcpdepth.stereo import prepare_for_inference
     from mcpdepth.stereo.config import FEATURE_STRIDE
-    from mcpdepth.stereo.cost_volume import concat_cost_volume
     from mcpdepth.stereo.model import IMAGENET_MEAN, IMAGENET_STD
     from mcpdepth.stereo.regression import regress_disparity
 
@@ -110,10 +109,11 @@ def _stages(args) -> dict:
                 f = timed("attention", lambda: model.attention(f))
             dtype = model.volume.dres0[0][0].weight.dtype
             levels = cfg.max_disparity // FEATURE_STRIDE
-            cost = timed("volume", lambda: concat_cost_volume(f[:1].to(dtype), f[1:].to(dtype), levels,
-                                                             model._volume_format()))
-            cost0 = timed("stem", lambda: model.volume.stem(cost))
-            del cost
+            # the volume and its first convolution, computed together (the fast path of stem_from_features)
+            x0 = timed("volume", lambda: model.volume.first_conv_from_features(f[:1].to(dtype), f[1:].to(dtype),
+                                                                               levels))
+            cost0 = timed("stem", lambda: model.volume.stem_after_first_conv(x0))
+            del x0
             scores = timed("hourglasses", lambda: model.volume.head(cost0))
             del cost0
             timed("regression", lambda: regress_disparity(scores[-1], cfg.max_disparity, args.height, args.width,
@@ -123,19 +123,27 @@ def _stages(args) -> dict:
     return {"mode": args.worker, "cpu_s": out}
 
 
-def _flops(args) -> float:
-    """Forward FLOPs (2 x multiply-adds of convolutions and matrix products) counted on the meta device."""
+def _flops(args) -> tuple[float, float]:
+    """Forward FLOPs (2 x multiply-adds of convolutions and matrix products) counted on the meta device.
+
+    Returns ``(network, executed)``: the network's own FLOPs (the plain graph, its first 3D convolution
+    run on the concatenation volume, as PSMNet and the ONNX export compute it) and those the eval fast
+    path executes (that convolution computed from the features, see ``concat_volume_conv``).
+    """
     from torch.utils.flop_counter import FlopCounterMode
 
     from mcpdepth.stereo import create_model
 
     overrides = {"max_disparity": args.max_disparity} if args.max_disparity else {}
+    counts = []
     with torch.device("meta"):
         model = create_model(args.config, **overrides).eval()
         x = torch.empty(1, 3, args.height, args.width)
-        with FlopCounterMode(display=False) as counter, torch.no_grad():
-            model(x, x)
-    return float(counter.get_total_flops())
+        for grad in (True, False):  # with autograd the model takes the plain graph
+            with FlopCounterMode(display=False) as counter, torch.set_grad_enabled(grad):
+                model(x, x)
+            counts.append(float(counter.get_total_flops()))
+    return counts[0], counts[1]
 
 
 def _spawn(args, mode: str, tmp: Path, extra: list[str]) -> dict:
@@ -192,8 +200,9 @@ def main() -> None:
         print(json.dumps({"config": args.config, "height": args.height, "width": args.width, "threads": 1,
                           "load_avg": round(os.getloadavg()[0], 2), "stage_cpu_s": stages}))
         return
-    flops = _flops(args)
-    print(f"{args.config} {args.height}x{args.width}: {flops / 1e9:.0f} GFLOP per pair; torch {torch.__version__}, "
+    flops, executed = _flops(args)
+    print(f"{args.config} {args.height}x{args.width}: {flops / 1e9:.0f} GFLOP per pair ({executed / 1e9:.0f} executed "
+          f"by the eval fast path); torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f}")
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -212,6 +221,7 @@ def main() -> None:
     for m, d in diff.items():
         print(f"{m} vs fp32: mean |d disparity| {d:.4f} px")
     summary = {"config": args.config, "height": args.height, "width": args.width, "gflops": round(flops / 1e9, 1),
+               "gflops_executed": round(executed / 1e9, 1),
                "repeats": args.repeats, "load_avg": round(os.getloadavg()[0], 2)}
     for m in modes:
         summary[f"{m}_s"] = round(results[m]["best_s"], 3)

@@ -166,3 +166,65 @@ def test_fuse_relu_folds_relu_into_ring_conv3d():
         out = fused(x)
         assert (fused[0](x) >= 0).all() and (fused[0](x) == 0).any()  # the ReLU is applied inside the conv
     torch.testing.assert_close(out, ref, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("circular", [True, False])
+@pytest.mark.parametrize("batch,channels,rows,cols,levels", [(1, 4, 8, 12, 5), (2, 3, 6, 7, 3), (1, 3, 5, 4, 6)])
+def test_concat_volume_conv_equals_conv_of_the_volume(circular, batch, channels, rows, cols, levels):
+    # levels > columns (last case): whole levels lie outside PSMNet's mask
+    from mcpdepth.stereo.cost_volume import concat_volume_conv
+    from mcpdepth.stereo.ring import conv3d
+
+    torch.manual_seed(0)
+    conv = conv3d(2 * channels, 3, 3, 1, 1, circular=circular)
+    conv.bias = torch.nn.Parameter(torch.randn(3))
+    left, right = torch.randn(batch, channels, rows, cols), torch.randn(batch, channels, rows, cols)
+    with torch.no_grad():
+        ref = conv(concat_cost_volume(left, right, levels))
+        out = concat_volume_conv(left, right, levels, conv)
+        if circular:  # with the ReLU post-op the fused path applies it once, after the sum
+            conv.relu = True
+            torch.testing.assert_close(concat_volume_conv(left, right, levels, conv), ref.relu(), rtol=1e-5,
+                                       atol=1e-5)
+    assert out.shape == ref.shape and out.is_contiguous(memory_format=torch.channels_last_3d)
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-5)
+    assert ref.abs().max() > 1
+
+
+def test_concat_volume_conv_bf16_is_close_and_rejects_other_convolutions():
+    from mcpdepth.stereo.cost_volume import concat_volume_conv, fusable_first_conv
+    from mcpdepth.stereo.ring import conv3d
+
+    torch.manual_seed(0)
+    conv = conv3d(16, 8, 3, 1, 1, circular=True).to(torch.bfloat16)
+    left, right = torch.randn(1, 8, 16, 20).bfloat16(), torch.randn(1, 8, 16, 20).bfloat16()
+    with torch.no_grad():
+        ref = conv(concat_cost_volume(left, right, 6)).float()
+        out = concat_volume_conv(left, right, 6, conv).float()
+    # each half is rounded to bf16 before the sum: a few bf16 steps (2^-8 relative) at most
+    assert (out - ref).abs().mean() < 4e-3 * ref.abs().mean()
+    strided = conv3d(16, 8, 3, 2, 1, circular=True)
+    assert fusable_first_conv(conv) and not fusable_first_conv(strided)
+    assert not fusable_first_conv(conv3d(16, 8, 1, 1, 0))
+    with pytest.raises(ValueError, match="3x3x3"):
+        concat_volume_conv(left.float(), right.float(), 6, strided)
+    with pytest.raises(ValueError, match="input channels"):
+        concat_volume_conv(left[:, :4], right[:, :4], 6, conv)
+
+
+def test_model_eval_uses_the_fused_first_conv_and_matches_the_volume_path(monkeypatch):
+    from mcpdepth.stereo import cost_volume, hourglass
+
+    model, left, right = calibrated_stereo(batch=1)
+    calls = []
+    fused = cost_volume.concat_volume_conv
+    monkeypatch.setattr(hourglass, "concat_volume_conv", lambda *a: calls.append(1) or fused(*a))
+    with torch.no_grad():
+        disp, conf = model(left, right)
+        assert calls  # the eval forward took the fused path
+        monkeypatch.setattr(hourglass, "fusable_first_conv", lambda conv: False)
+        ref_disp, ref_conf = model(left, right)
+    # float noise only (sums in another order; random weights amplify it, as in the batched-views test)
+    assert (disp - ref_disp).norm() / ref_disp.norm() < 2e-4
+    torch.testing.assert_close(disp, ref_disp, rtol=1e-2, atol=1e-2)
+    torch.testing.assert_close(conf, ref_conf, rtol=1e-3, atol=1e-3)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .ring import conv3d, conv_bn3d, conv_transpose3d_up2
+from .cost_volume import concat_cost_volume, concat_volume_conv, fusable_first_conv
+from .ring import conv3d, conv_bn3d, conv_transpose3d_up2, is_exporting
 
 
 class Hourglass(nn.Module):
@@ -68,8 +69,29 @@ class StackedHourglass(nn.Module):
 
     def stem(self, cost: torch.Tensor) -> torch.Tensor:
         """``dres0`` and the residual ``dres1``: volume ``(B, 2F, D, H, W)`` -> ``(B, C, D, H, W)``."""
-        cost0 = self.dres0(cost)
+        return self.stem_after_first_conv(self.dres0[0](cost))
+
+    def stem_after_first_conv(self, x: torch.Tensor) -> torch.Tensor:
+        """The stem after its first conv-BN: the rest of ``dres0``, then ``dres1`` with its residual."""
+        cost0 = self.dres0[1:](x)
         return self.dres1(cost0).add_(cost0)  # in place on a fresh BN/conv output (see Hourglass.forward)
+
+    def first_conv_from_features(self, left: torch.Tensor, right: torch.Tensor, levels: int) -> torch.Tensor:
+        """The stem's first conv-BN of the concatenation volume, from ``(B, F, H, W)`` features (inference)."""
+        return self.dres0[0][1](concat_volume_conv(left, right, levels, self.dres0[0][0]))  # BN, or Identity
+
+    def stem_from_features(self, left: torch.Tensor, right: torch.Tensor, levels: int,
+                           memory_format: torch.memory_format = torch.contiguous_format) -> torch.Tensor:
+        """The concatenation volume of ``(B, F, H, W)`` features and :meth:`stem` on it -> ``(B, C, D, H, W)``.
+
+        Without autograd (and outside ONNX export) the volume is never built: its first convolution is
+        computed from the features by :func:`concat_volume_conv` (same numbers, a fraction of the time).
+        """
+        first = self.dres0[0][0]
+        needs_grad = torch.is_grad_enabled() and (left.requires_grad or first.weight.requires_grad)
+        if needs_grad or is_exporting() or not fusable_first_conv(first):
+            return self.stem(concat_cost_volume(left, right, levels, memory_format))
+        return self.stem_after_first_conv(self.first_conv_from_features(left, right, levels))
 
     def head(self, cost0: torch.Tensor) -> list[torch.Tensor]:
         """The stacked hourglasses and classifiers on the stem's output."""

@@ -9,7 +9,6 @@ from torch import nn
 
 from .attention import AttentionBlock
 from .config import FEATURE_STRIDE, SIZE_MULTIPLE, StereoConfig
-from .cost_volume import concat_cost_volume
 from .features import FeatureExtraction, run_in_weight_dtype
 from .hourglass import StackedHourglass
 from .regression import regress_disparity
@@ -93,10 +92,9 @@ class MCPStereo(nn.Module):
             fl, fr = self.features(left).to(dtype), self.features(right).to(dtype)
         else:  # one batch of 2B images: larger convolutions and matmuls, same numbers in eval
             fl, fr = self.features(torch.cat([left, right])).to(dtype).chunk(2)
-        cost = concat_cost_volume(fl, fr, self.config.max_disparity // FEATURE_STRIDE, self._volume_format())
+        cost0 = self.volume.stem_from_features(fl, fr, self.config.max_disparity // FEATURE_STRIDE,
+                                               self._volume_format())
         del fl, fr
-        cost0 = self.volume.stem(cost)
-        del cost  # the concatenation volume is the largest tensor: free it before the hourglasses
         return self.volume.head(cost0)
 
     def _volume_format(self) -> torch.memory_format:
