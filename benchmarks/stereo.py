@@ -127,8 +127,8 @@ def _flops(args) -> tuple[float, float]:
     """Forward FLOPs (2 x multiply-adds of convolutions and matrix products) counted on the meta device.
 
     Returns ``(network, executed)``: the network's own FLOPs (the plain graph, its first 3D convolution
-    run on the concatenation volume, as PSMNet and the ONNX export compute it) and those the eval fast
-    path executes (that convolution computed from the features, see ``concat_volume_conv``).
+    run on the concatenation volume, as PSMNet and the ONNX export compute it) and those the model
+    executes (that convolution computed from the features, see ``concat_volume_conv``).
     """
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -139,8 +139,9 @@ def _flops(args) -> tuple[float, float]:
     with torch.device("meta"):
         model = create_model(args.config, **overrides).eval()
         x = torch.empty(1, 3, args.height, args.width)
-        for grad in (True, False):  # with autograd the model takes the plain graph
-            with FlopCounterMode(display=False) as counter, torch.set_grad_enabled(grad):
+        for fused in (False, True):
+            model.volume.fuse_first_conv = fused
+            with FlopCounterMode(display=False) as counter, torch.no_grad():
                 model(x, x)
             counts.append(float(counter.get_total_flops()))
     return counts[0], counts[1]

@@ -222,9 +222,29 @@ def test_model_eval_uses_the_fused_first_conv_and_matches_the_volume_path(monkey
     with torch.no_grad():
         disp, conf = model(left, right)
         assert calls  # the eval forward took the fused path
-        monkeypatch.setattr(hourglass, "fusable_first_conv", lambda conv: False)
+        model.volume.fuse_first_conv = False
+        calls.clear()
         ref_disp, ref_conf = model(left, right)
+        assert not calls
     # float noise only (sums in another order; random weights amplify it, as in the batched-views test)
     assert (disp - ref_disp).norm() / ref_disp.norm() < 2e-4
     torch.testing.assert_close(disp, ref_disp, rtol=1e-2, atol=1e-2)
     torch.testing.assert_close(conf, ref_conf, rtol=1e-3, atol=1e-3)
+
+
+@pytest.mark.parametrize("circular", [True, False])
+def test_concat_volume_conv_gradients_equal_those_of_the_volume_path(circular):
+    from mcpdepth.stereo.cost_volume import concat_volume_conv
+    from mcpdepth.stereo.ring import conv3d
+
+    torch.manual_seed(0)
+    conv = conv3d(8, 3, 3, 1, 1, circular=circular)
+    left = torch.randn(2, 4, 6, 9, requires_grad=True)
+    right = torch.randn(2, 4, 6, 9, requires_grad=True)
+    upstream = torch.randn(2, 3, 5, 6, 9)
+    grads = []
+    for fn in (lambda: conv(concat_cost_volume(left, right, 5)), lambda: concat_volume_conv(left, right, 5, conv)):
+        grads.append(torch.autograd.grad((fn() * upstream).sum(), [left, right, conv.weight]))
+    for ref, got in zip(*grads):
+        assert ref.abs().max() > 0.1
+        torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-5)

@@ -62,7 +62,7 @@ def fusable_first_conv(conv: nn.Module) -> bool:
 
 
 def concat_volume_conv(left: torch.Tensor, right: torch.Tensor, levels: int, conv: nn.Conv3d) -> torch.Tensor:
-    """``conv(concat_cost_volume(left, right, levels))`` without building the volume (inference).
+    """``conv(concat_cost_volume(left, right, levels))`` without building the volume (differentiable).
 
     The volume is linear in the features and each level is the right map shifted, so a 3x3x3 convolution
     of it is a sum of 2D convolutions of ``left`` and ``right`` read at shifted columns. Writing
