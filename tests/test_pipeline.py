@@ -201,3 +201,44 @@ def test_fisheye_cameras_with_an_output_height(tmp_path):
     assert 0.3 < m["coverage"] < 0.9  # the front hemisphere (190° lenses), not the back
     rays, _ = pred.grid.rays()
     assert (pred.depth[rays[..., 2] < -0.3] == 0).mean() > 0.9
+
+
+def test_fusion_defaults_follow_the_matcher_kind():
+    from mcpdepth.pipeline import fusion_settings
+
+    class Dense:
+        dense = True
+
+    assert fusion_settings(PipelineConfig(), SGBMMatcher()) == (1.0, "baseline")
+    assert fusion_settings(PipelineConfig(), Dense()) == (5.0, "disparity")
+    assert fusion_settings(PipelineConfig(fusion_tolerance=0.2, fusion_precision="baseline"), Dense()) == (0.2, "baseline")
+    with pytest.raises(ValueError, match="fusion_precision"):
+        fusion_settings(PipelineConfig(fusion_precision="pixels"), Dense())
+    with pytest.raises(ValueError, match="fusion_tolerance"):
+        fusion_settings(PipelineConfig(fusion_tolerance=0.0), SGBMMatcher())
+
+
+def test_dense_matcher_fuses_with_per_candidate_precision():
+    import torch
+
+    from mcpdepth.fusion.classical import fuse_classical
+    from mcpdepth.fusion.precision import range_precision
+
+    class DenseSGBM(SGBMMatcher):
+        dense = True
+
+    rig = make_rig(TRIANGLE)
+    renders = render_sphere_room(rig, 64)
+    config = PipelineConfig(outlier_ratio=0, fill_holes=0)
+    pred = predict(rig, {n: v[0] for n, v in renders.items()}, DenseSGBM(), config)
+    ranges = torch.from_numpy(np.stack([r.range for r in pred.pairs]))
+    confs = torch.from_numpy(np.stack([r.range_confidence for r in pred.pairs]))
+    # the weighted median does not depend on the per-pixel scale of the weights: raw precisions give the same
+    prec = torch.stack([range_precision(ranges[i], r.pair, rig.reference_camera, pred.grid)
+                        for i, r in enumerate(pred.pairs)])
+    prec = torch.where(prec > 0, prec, torch.ones_like(prec))
+    ref, _ = fuse_classical(ranges[None], confs[None], rel_tolerance=5.0, precision=prec[None])
+    np.testing.assert_allclose(pred.depth, ref[0].numpy(), rtol=1e-5)
+    gt = renders[rig.reference_camera.name][1]
+    m = depth_metrics(pred.depth, gt)
+    assert m["absrel"] < 0.04 and m["coverage"] > 0.95  # SGBM posing as dense: a sanity bound, not a target

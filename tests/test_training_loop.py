@@ -34,6 +34,17 @@ def test_stereo_loss_is_masked_weighted_smooth_l1():
     assert float(total) == pytest.approx(0.5 * 2 * 0.125 + 0.7 * 2 * 1.5 + 0)
 
 
+def test_relative_stereo_loss_weighs_errors_by_floor_over_disparity():
+    gt = torch.tensor([[[0.5, 2.0, 8.0, 20.0]]])  # 20 >= max_disp: not valid
+    outs = [gt + 2.0]  # every term is |e| - 0.5 = 1.5
+    total, count = stereo_loss_terms(outs, gt, 16, [1.0], relative_floor=2.0)
+    assert int(count) == 3
+    # weights 2 / max(gt, 2): 1 (below the floor), 1, 0.25
+    assert float(total) == pytest.approx(1.5 * (1 + 1 + 0.25))
+    plain, _ = stereo_loss_terms(outs, gt, 16, [1.0])
+    assert float(plain) == pytest.approx(1.5 * 3)
+
+
 def test_batches_shard_the_global_batch():
     one = epoch_batches(10, 4, epoch=3, seed=1)
     two = [epoch_batches(10, 4, epoch=3, seed=1, rank=r, world_size=2) for r in range(2)]

@@ -40,6 +40,7 @@ from tqdm import tqdm
 from .cameras import MODELS, camera_projection
 from .errors import InputError
 from .fusion.classical import fuse_classical
+from .fusion.precision import range_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
 from .geometry.cylindrical import Cylindrical
 from .geometry.erp import ERP
@@ -82,8 +83,11 @@ class PipelineConfig:
     fill_holes: an unknown output pixel with at least this many known neighbours (of 8) takes their median
         range (the splat's and the fusion's pinholes); 0 = off. Nothing else is filled.
     fusion_tolerance: relative range difference within which two pairs' candidates agree in the classical
-        fusion (:func:`~mcpdepth.fusion.classical.fuse_classical`'s ``rel_tolerance``); far candidates of
-        short baselines are noisy, and 0.1 lets them support each other (measured in ``benchmarks/pipeline.py``).
+        fusion (:func:`~mcpdepth.fusion.classical.fuse_classical`'s ``rel_tolerance``); None: the matcher's
+        default (:data:`FUSION_DEFAULTS`).
+    fusion_precision: weights of the fused median: ``"baseline"`` (B^2 per pair) or ``"disparity"`` (per
+        candidate, :func:`~mcpdepth.fusion.precision.range_precision`: the relative range error is the
+        relative disparity error); None: the matcher's default.
     outlier_ratio, outlier_confidence: a fused pixel whose range is more than ``outlier_ratio`` times (or
         less than ``1 / outlier_ratio`` of) the median of its 5x5 neighbourhood, with a fused confidence
         below ``outlier_confidence``, is dropped (:func:`drop_isolated_outliers`): a lone wrong match, e.g.
@@ -101,9 +105,31 @@ class PipelineConfig:
     photo_scale: float = 15.0
     photo_max: float = 12.0
     fill_holes: int = 5
-    fusion_tolerance: float = 0.1
+    fusion_tolerance: float | None = None
+    fusion_precision: Literal["baseline", "disparity"] | None = None
     outlier_ratio: float = 2.0
     outlier_confidence: float = 0.5
+
+
+#: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
+#: frames (not the test sets). Sparse (SGBM, whose left-right check leaves holes): tolerance 1.0 instead of 0.1
+#: lowered the 64x128 square-rig validation AbsRel 0.115 -> 0.107 and was neutral at 512x1024
+#: (``benchmarks/pipeline.py --seed 95000``); per-candidate precision raised it (0.106 -> 0.115). Dense (a network
+#: gives every pixel of every pair): candidates of all pairs pool into one median weighted by each candidate's
+#: precision (0.149 -> 0.108): the nearest-supported-candidate rule then picks among noisy far candidates less
+#: well than their precisions do, and near candidates (large disparities) outweigh far ones anyway.
+FUSION_DEFAULTS = {"sparse": (1.0, "baseline"), "dense": (5.0, "disparity")}
+
+
+def fusion_settings(config: PipelineConfig, matcher) -> tuple[float, str]:
+    """``(tolerance, precision)`` of the classical fusion: ``config``'s, else the matcher kind's default."""
+    tolerance, precision = FUSION_DEFAULTS["dense" if getattr(matcher, "dense", False) else "sparse"]
+    tolerance = tolerance if config.fusion_tolerance is None else config.fusion_tolerance
+    precision = precision if config.fusion_precision is None else config.fusion_precision
+    if not tolerance > 0 or precision not in ("baseline", "disparity"):
+        raise ValueError(f"fusion_tolerance must be > 0 and fusion_precision 'baseline' or 'disparity', "
+                         f"got {tolerance!r}, {precision!r}")
+    return tolerance, precision
 
 
 @dataclass
@@ -285,9 +311,15 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         results.append(PairResult(pair, proj, lp, rp, disp, conf, rng, rc))
     ranges = torch.from_numpy(np.stack([r.range for r in results]))[None].to(device)
     confs = torch.from_numpy(np.stack([r.range_confidence for r in results]))[None].to(device)
-    # a pair's range noise at a given range goes as 1 / baseline: weigh the fused median by B^2
-    precision = torch.tensor([r.pair.baseline ** 2 for r in results], dtype=ranges.dtype, device=ranges.device)
-    depth, conf = fuse_classical(ranges, confs, rel_tolerance=config.fusion_tolerance, precision=precision)
+    tolerance, weighting = fusion_settings(config, matcher)
+    if weighting == "disparity":
+        precision = torch.stack([range_precision(ranges[0, i], r.pair, ref, grid) for i, r in enumerate(results)])
+        # relative weights per pixel (the median does not care about scale; keeps them above MIN_WEIGHT)
+        precision = precision / precision.amax(0, keepdim=True).clamp_min(1e-30)
+        precision = torch.where(precision > 0, precision, torch.ones_like(precision))[None]
+    else:  # a pair's range noise at a given range goes as 1 / baseline: weigh the fused median by B^2
+        precision = torch.tensor([r.pair.baseline ** 2 for r in results], dtype=ranges.dtype, device=ranges.device)
+    depth, conf = fuse_classical(ranges, confs, rel_tolerance=tolerance, precision=precision)
     if config.fusion == "net":
         if fusion_model is None:
             raise InputError("fusion 'net' needs fusion weights (none given or shipped); use --fusion classical")

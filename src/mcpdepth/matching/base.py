@@ -21,6 +21,8 @@ class Matcher(Protocol):
     each ``(B, H, W)`` float32 on the inputs' device: disparity in pixels (>= 0; a point at column u
     in L is at u - d in R; 0 = no match) and confidence in [0, 1] (0 where there is no match).
     ``max_disparity`` is the largest disparity the caller cares about; a backend may search further.
+    ``dense`` (optional, default False) says the backend gives a disparity for every pixel, which changes
+    the pipeline's fusion defaults.
     """
 
     name: str

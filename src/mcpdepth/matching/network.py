@@ -17,6 +17,8 @@ class NetworkMatcher:
     """
 
     name = "net"
+    #: a disparity for every pixel (see ``pipeline.FUSION_DEFAULTS``)
+    dense = True
 
     def __init__(self, model: torch.nn.Module):
         self.model = model.eval()
@@ -42,6 +44,7 @@ class OnnxMatcher:
     """An exported stereo graph run by onnxruntime; its input size is fixed (``input_size = (H, W)``)."""
 
     name = "onnx"
+    dense = True
 
     def __init__(self, path: str | Path):
         from ..export.onnx import OnnxStereo

@@ -191,6 +191,8 @@ class SGBMMatcher:
     """
 
     name = "sgbm"
+    #: the left-right check leaves holes (see ``pipeline.FUSION_DEFAULTS``)
+    dense = False
 
     def __init__(self, config: SGBMConfig | None = None):
         self.config = config or SGBMConfig()

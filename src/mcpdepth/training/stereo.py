@@ -42,13 +42,22 @@ def to_cassini(disp: torch.Tensor, projection: str, cas_width: int) -> torch.Ten
 
 
 def stereo_loss_terms(outputs: list[torch.Tensor] | tuple[torch.Tensor, ...], gt: torch.Tensor, max_disp: float,
-                      weights: list[float]) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(sum_k w_k sum smooth_l1(outputs[k], gt), n_valid)`` on ``0 < gt < max_disp``; outputs ``(B, H, W)`` each."""
+                      weights: list[float], relative_floor: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(sum_k w_k sum smooth_l1(outputs[k], gt), n_valid)`` on ``0 < gt < max_disp``; outputs ``(B, H, W)`` each.
+
+    With ``relative_floor > 0`` each pixel's term is scaled by ``relative_floor / max(gt, relative_floor)``
+    (1 for disparities up to the floor, falling as ``1 / gt`` beyond), so the loss follows the relative
+    range error (the depth metrics' AbsRel) rather than the error in pixels.
+    """
     if len(outputs) != len(weights):
         raise ValueError(f"{len(outputs)} outputs but {len(weights)} loss weights")
     mask = torch.isfinite(gt) & (gt > 0) & (gt < max_disp)
-    target = torch.where(mask, gt, torch.zeros_like(gt))
-    total = sum(w * F.smooth_l1_loss(o.float()[mask], target[mask], reduction="sum") for w, o in zip(weights, outputs))
+    target = torch.where(mask, gt, torch.zeros_like(gt))[mask]
+    scale = relative_floor / target.clamp_min(relative_floor) if relative_floor > 0 else None
+    total = 0.0
+    for w, o in zip(weights, outputs):
+        term = F.smooth_l1_loss(o.float()[mask], target, reduction="none" if scale is not None else "sum")
+        total = total + w * (term if scale is None else (term * scale).sum())
     return total, mask.sum()
 
 
@@ -93,7 +102,8 @@ class StereoTask:
         if isinstance(outputs, torch.Tensor):
             outputs = [outputs]
         weights = self.cfg.optim.loss_weights[-len(outputs):]
-        return stereo_loss_terms(outputs, batch["disp"], self.cfg.model.max_disp, weights)
+        return stereo_loss_terms(outputs, batch["disp"], self.cfg.model.max_disp, weights,
+                                 self.cfg.optim.relative_loss_floor)
 
     @torch.no_grad()
     def validate(self, model: torch.nn.Module, dataset: Dataset, device: torch.device) -> dict[str, float]:

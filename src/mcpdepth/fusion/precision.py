@@ -1,0 +1,48 @@
+"""How precisely a pair's disparity fixes a candidate range: per-pixel weights of the fused median.
+
+A pair measures the cylindrical disparity ``d = R B / rho`` of a point (``rho``: its distance from the
+baseline line, ``R``: the pair's cylinder radius) with roughly constant pixel noise ``s_d``, so
+``s_rho = rho^2 s_d / (R B)``. Along the reference ray the candidate range ``r`` changes ``rho`` at the rate
+``|ray . n|`` (``n``: the unit vector from the axis to the point), so ``s_r = rho^2 s_d / (R B |ray . n|)``.
+The precision ``1 / s_r^2`` is ``(B |ray . n| / rho^2)^2`` times ``(R / s_d)^2``, a factor all pairs of one
+prediction share (same pair height) and which cancels in a weighted median. Near points and long
+baselines weigh most, as the relative range error is the relative disparity error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..geometry.base import Projection, cached_rays
+from ..rig import Camera, StereoPair
+
+__all__ = ["range_precision"]
+
+
+def range_precision(ranges: torch.Tensor, pair: StereoPair, reference: Camera, grid: Projection) -> torch.Tensor:
+    """Relative precision ``(B |ray . n| / rho^2)^2`` (m^-2) of ``pair``'s candidate ranges in the reference ``grid``.
+
+    Args:
+        ranges: ``(H, W)`` candidate range (m, 0 = none) along the rays of ``grid`` (the reference
+            camera's frame), e.g. :func:`~mcpdepth.fusion.splat.splat_pair`'s output.
+        pair: the pair that measured them; ``reference``: the camera whose frame ``grid`` is in.
+
+    Returns:
+        ``(H, W)`` precision in ``ranges``' dtype and device; 0 where there is no candidate.
+    """
+    rays, _ = cached_rays(grid)
+    rot = np.asarray(reference.rotation, np.float64)
+    dev, dtype = ranges.device, ranges.dtype
+    ray = torch.from_numpy(np.ascontiguousarray(rays @ rot.T)).to(dev, torch.float64)  # (H, W, 3) rig frame
+    left = torch.as_tensor(np.asarray(pair.left.position, np.float64), device=dev)
+    axis = torch.as_tensor(np.asarray(pair.right.position, np.float64), device=dev) - left
+    baseline = float(np.linalg.norm(np.asarray(pair.right.position) - np.asarray(pair.left.position)))
+    axis = axis / baseline
+    r = ranges.to(torch.float64)
+    v = ray * r[..., None] + (torch.as_tensor(np.asarray(reference.position, np.float64), device=dev) - left)
+    radial = v - (v @ axis)[..., None] * axis
+    rho = radial.norm(dim=-1).clamp_min(1e-9)
+    rate = (ray * radial).sum(-1).abs() / rho
+    precision = (baseline * rate / rho.square()).square()
+    return torch.where(r > 0, precision, torch.zeros_like(precision)).to(dtype)
