@@ -51,6 +51,18 @@ def test_predict_writes_the_spec_outputs(tmp_path, capsys, rig_dir):
     assert "wrote" in out and "coverage" in out
 
 
+def test_fusion_options_reach_the_pipeline(tmp_path, capsys, rig_dir):
+    rig, renders = rig_dir
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "a", "--quiet")
+    assert code == 0, err
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "b", "--quiet", "--fusion-precision", "disparity",
+                        "--fusion-tolerance", "5")
+    assert code == 0, err
+    a, b = np.load(tmp_path / "a" / "depth.npy"), np.load(tmp_path / "b" / "depth.npy")
+    assert (a != b).mean() > 0.01  # another weighting of the same candidates
+    assert depth_metrics(b, renders["a"][1])["absrel"] < 0.05
+
+
 def test_images_on_the_command_line_in_rig_order(tmp_path, capsys, rig_dir):
     rig, _ = rig_dir
     # strip the rig's image paths: the images must then come from the command line
@@ -167,4 +179,6 @@ def test_backend_errors(tmp_path, capsys, rig_dir):
     _one_line_error(code, err, "--height")
     code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--photo-max", "-1")
     _one_line_error(code, err, "--photo-max")
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--fusion-tolerance", "0")
+    _one_line_error(code, err, "--fusion-tolerance")
     assert not (tmp_path / "o" / "depth.npy").exists()

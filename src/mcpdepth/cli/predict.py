@@ -27,6 +27,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--photo-max", type=float, default=None,
                    help="gray-level residual beyond which a pair without the reference camera is not trusted "
                         "(default 12; 0 = no photometric check; raise it for noisy cameras)")
+    p.add_argument("--fusion-tolerance", type=float, default=None,
+                   help="relative range difference within which pairs agree in the classical fusion "
+                        "(default: 1.0 for sgbm, 5.0 for the net, see pipeline.FUSION_DEFAULTS)")
+    p.add_argument("--fusion-precision", choices=["baseline", "disparity"], default=None,
+                   help="weights of the fused median: B^2 per pair, or each candidate's precision "
+                        "(default: baseline for sgbm, disparity for the net)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
     return p
@@ -75,7 +81,10 @@ def run(args) -> int:
     fusion_model = load_fusion_model(args.fusion_weights, args.device) if args.fusion == "net" else None
     if args.photo_max is not None and args.photo_max < 0:
         raise InputError(f"--photo-max must be >= 0, got {args.photo_max}")
+    if args.fusion_tolerance is not None and not args.fusion_tolerance > 0:
+        raise InputError(f"--fusion-tolerance must be > 0, got {args.fusion_tolerance}")
     extra = {} if args.photo_max is None else {"photo_max": args.photo_max}
+    extra.update(fusion_tolerance=args.fusion_tolerance, fusion_precision=args.fusion_precision)
     config = PipelineConfig(height=args.height, pair_height=args.pair_height, min_depth=args.min_depth,
                             fusion=args.fusion, **extra)
     pred = predict(rig, images, matcher, config, device=args.device, fusion_model=fusion_model,
