@@ -234,8 +234,7 @@ def test_dense_matcher_fuses_with_per_candidate_precision():
     ranges = torch.from_numpy(np.stack([r.range for r in pred.pairs]))
     confs = torch.from_numpy(np.stack([r.range_confidence for r in pred.pairs]))
     # the weighted median does not depend on the per-pixel scale of the weights: raw precisions give the same
-    prec = torch.stack([range_precision(ranges[i], r.pair, rig.reference_camera, pred.grid)
-                        for i, r in enumerate(pred.pairs)])
+    prec = range_precision(ranges, [r.pair for r in pred.pairs], rig.reference_camera, pred.grid)
     prec = torch.where(prec > 0, prec, torch.ones_like(prec))
     ref, _ = fuse_classical(ranges[None], confs[None], rel_tolerance=5.0, precision=prec[None])
     np.testing.assert_allclose(pred.depth, ref[0].numpy(), rtol=1e-5)

@@ -313,7 +313,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     confs = torch.from_numpy(np.stack([r.range_confidence for r in results]))[None].to(device)
     tolerance, weighting = fusion_settings(config, matcher)
     if weighting == "disparity":
-        precision = torch.stack([range_precision(ranges[0, i], r.pair, ref, grid) for i, r in enumerate(results)])
+        precision = range_precision(ranges[0], [r.pair for r in results], ref, grid)
         # relative weights per pixel (the median does not care about scale; keeps them above MIN_WEIGHT)
         precision = precision / precision.amax(0, keepdim=True).clamp_min(1e-30)
         precision = torch.where(precision > 0, precision, torch.ones_like(precision))[None]

@@ -11,6 +11,8 @@ baselines weigh most, as the relative range error is the relative disparity erro
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 import torch
 
@@ -20,29 +22,33 @@ from ..rig import Camera, StereoPair
 __all__ = ["range_precision"]
 
 
-def range_precision(ranges: torch.Tensor, pair: StereoPair, reference: Camera, grid: Projection) -> torch.Tensor:
-    """Relative precision ``(B |ray . n| / rho^2)^2`` (m^-2) of ``pair``'s candidate ranges in the reference ``grid``.
+def range_precision(ranges: torch.Tensor, pairs: Sequence[StereoPair], reference: Camera,
+                    grid: Projection) -> torch.Tensor:
+    """Relative precision ``(B |ray . n| / rho^2)^2`` (m^-2) of each pair's candidate ranges in the reference ``grid``.
 
     Args:
-        ranges: ``(H, W)`` candidate range (m, 0 = none) along the rays of ``grid`` (the reference
-            camera's frame), e.g. :func:`~mcpdepth.fusion.splat.splat_pair`'s output.
-        pair: the pair that measured them; ``reference``: the camera whose frame ``grid`` is in.
+        ranges: ``(N, H, W)`` candidate ranges (m, 0 = none) along the rays of ``grid`` (the reference
+            camera's frame), one map per pair, e.g. :func:`~mcpdepth.fusion.splat.splat_pair`'s outputs.
+        pairs: the ``N`` pairs that measured them; ``reference``: the camera whose frame ``grid`` is in.
 
     Returns:
-        ``(H, W)`` precision in ``ranges``' dtype and device; 0 where there is no candidate.
+        ``(N, H, W)`` precision in ``ranges``' dtype and device; 0 where there is no candidate.
     """
-    rays, _ = cached_rays(grid)
-    rot = np.asarray(reference.rotation, np.float64)
+    if ranges.dim() != 3 or ranges.shape[0] != len(pairs):
+        raise ValueError(f"ranges {tuple(ranges.shape)} must be (N, H, W) with one map per pair ({len(pairs)})")
     dev, dtype = ranges.device, ranges.dtype
-    ray = torch.from_numpy(np.ascontiguousarray(rays @ rot.T)).to(dev, torch.float64)  # (H, W, 3) rig frame
-    left = torch.as_tensor(np.asarray(pair.left.position, np.float64), device=dev)
-    axis = torch.as_tensor(np.asarray(pair.right.position, np.float64), device=dev) - left
-    baseline = float(np.linalg.norm(np.asarray(pair.right.position) - np.asarray(pair.left.position)))
-    axis = axis / baseline
-    r = ranges.to(torch.float64)
-    v = ray * r[..., None] + (torch.as_tensor(np.asarray(reference.position, np.float64), device=dev) - left)
-    radial = v - (v @ axis)[..., None] * axis
-    rho = radial.norm(dim=-1).clamp_min(1e-9)
-    rate = (ray * radial).sum(-1).abs() / rho
-    precision = (baseline * rate / rho.square()).square()
-    return torch.where(r > 0, precision, torch.zeros_like(precision)).to(dtype)
+    rays, _ = cached_rays(grid)
+    # the grid's rays in the rig frame, shared by every pair
+    ray = torch.from_numpy(np.ascontiguousarray(rays @ np.asarray(reference.rotation, np.float64).T)).to(dev)
+    center = torch.as_tensor(np.asarray(reference.position, np.float64), device=dev)
+    out = []
+    for pair, r in zip(pairs, ranges.to(torch.float64)):
+        left = torch.as_tensor(np.asarray(pair.left.position, np.float64), device=dev)
+        axis = (torch.as_tensor(np.asarray(pair.right.position, np.float64), device=dev) - left) / pair.baseline
+        v = ray * r[..., None] + (center - left)
+        radial = v - (v @ axis)[..., None] * axis
+        rho = radial.norm(dim=-1).clamp_min(1e-9)
+        rate = (ray * radial).sum(-1).abs() / rho
+        precision = (pair.baseline * rate / rho.square()).square()
+        out.append(torch.where(r > 0, precision, torch.zeros_like(precision)))
+    return torch.stack(out).to(dtype)
