@@ -40,11 +40,11 @@ def range_precision(ranges: torch.Tensor, pairs: Sequence[StereoPair], reference
     rays, _ = cached_rays(grid)
     # the grid's rays in the rig frame, shared by every pair
     ray = torch.from_numpy(np.ascontiguousarray(rays @ np.asarray(reference.rotation, np.float64).T)).to(dev)
-    center = torch.as_tensor(np.asarray(reference.position, np.float64), device=dev)
+    center = torch.tensor(np.asarray(reference.position, np.float64), device=dev)
     out = []
     for pair, r in zip(pairs, ranges.to(torch.float64)):
-        left = torch.as_tensor(np.asarray(pair.left.position, np.float64), device=dev)
-        axis = (torch.as_tensor(np.asarray(pair.right.position, np.float64), device=dev) - left) / pair.baseline
+        left = torch.tensor(np.asarray(pair.left.position, np.float64), device=dev)
+        axis = (torch.tensor(np.asarray(pair.right.position, np.float64), device=dev) - left) / pair.baseline
         v = ray * r[..., None] + (center - left)
         radial = v - (v @ axis)[..., None] * axis
         rho = radial.norm(dim=-1).clamp_min(1e-9)
