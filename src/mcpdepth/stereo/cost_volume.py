@@ -148,6 +148,4 @@ def _gather_index(batch: int, levels: int, h: int, w: int, device: str) -> torch
     per_batch = h * 6 * w + h * (w + 3)
     rows = np.stack(np.broadcast_arrays(left_rows, right_rows), axis=-1).reshape(1, -1, 2)
     rows = rows + (np.arange(batch) * per_batch).reshape(-1, 1, 1)
-    index = torch.as_tensor(rows.reshape(-1, 2), device=device)
-    index.requires_grad_(False)
-    return index
+    return torch.as_tensor(rows.reshape(-1, 2), device=device)

@@ -52,12 +52,13 @@ def stereo_loss_terms(outputs: list[torch.Tensor] | tuple[torch.Tensor, ...], gt
     if len(outputs) != len(weights):
         raise ValueError(f"{len(outputs)} outputs but {len(weights)} loss weights")
     mask = torch.isfinite(gt) & (gt > 0) & (gt < max_disp)
-    target = torch.where(mask, gt, torch.zeros_like(gt))[mask]
-    scale = relative_floor / target.clamp_min(relative_floor) if relative_floor > 0 else None
-    total = 0.0
-    for w, o in zip(weights, outputs):
-        term = F.smooth_l1_loss(o.float()[mask], target, reduction="none" if scale is not None else "sum")
-        total = total + w * (term if scale is None else (term * scale).sum())
+    target = gt[mask]
+    if relative_floor > 0:
+        scale = relative_floor / target.clamp_min(relative_floor)
+        total = sum(w * (F.smooth_l1_loss(o.float()[mask], target, reduction="none") * scale).sum()
+                    for w, o in zip(weights, outputs))
+    else:
+        total = sum(w * F.smooth_l1_loss(o.float()[mask], target, reduction="sum") for w, o in zip(weights, outputs))
     return total, mask.sum()
 
 
