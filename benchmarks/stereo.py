@@ -109,7 +109,7 @@ def _stages(args) -> dict:
                 f = timed("attention", lambda: model.attention(f))
             dtype = model.volume.dres0[0][0].weight.dtype
             levels = cfg.max_disparity // FEATURE_STRIDE
-            # the volume and its first convolution, computed together (the fast path of stem_from_features)
+            # the volume and its first convolution, computed together (as stem_from_features does)
             x0 = timed("volume", lambda: model.volume.first_conv_from_features(f[:1].to(dtype), f[1:].to(dtype),
                                                                                levels))
             cost0 = timed("stem", lambda: model.volume.stem_after_first_conv(x0))
@@ -203,7 +203,7 @@ def main() -> None:
         return
     flops, executed = _flops(args)
     print(f"{args.config} {args.height}x{args.width}: {flops / 1e9:.0f} GFLOP per pair ({executed / 1e9:.0f} executed "
-          f"by the eval fast path); torch {torch.__version__}, "
+          f"by the model); torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f}")
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
