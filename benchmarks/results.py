@@ -189,11 +189,11 @@ def projection_rows(nets: dict, roots: list[str], scenes: int, max_disp: int) ->
 
 
 def pipeline_rows(matchers: dict, roots: list[str], scenes: int, max_disp: int, timings: dict,
-                  min_confidence: float | None = None, fusion_model=None) -> dict:
+                  min_confidence: float | None = None, fusion_models=()) -> dict:
     """Table (d): fused range vs the single best pair, per test set and matcher; fills ``timings``.
 
-    ``min_confidence`` adds rows of the nets with that confidence floor; ``fusion_model`` adds learned
-    fusion rows (only for rigs of the fusion net's camera count).
+    ``min_confidence`` adds rows of the nets with that confidence floor; ``fusion_models`` (a list) adds
+    learned fusion rows, each test set with the first network of its rig's camera and pair count.
     """
     from mcpdepth.pipeline import PipelineConfig, predict
 
@@ -215,9 +215,9 @@ def pipeline_rows(matchers: dict, roots: list[str], scenes: int, max_disp: int, 
                 per_pair = [depth_metrics(p.range, gt, MAX_DEPTH) for p in pred.pairs]
                 rows.setdefault((set_name, label, "fused (classical)"), []).append(depth_metrics(pred.depth, gt, MAX_DEPTH))
                 rows.setdefault((set_name, label, "best single pair"), []).append(best_pair(per_pair))
-                fits = fusion_model is not None and (fusion_model.config.n_pairs, fusion_model.config.n_cameras) == (
-                    len(rig.pairs()), len(rig.cameras))
-                if fits and mname != "sgbm":
+                layout = (len(rig.pairs()), len(rig.cameras))
+                fusion_model = next((f for f in fusion_models if (f.config.n_pairs, f.config.n_cameras) == layout), None)
+                if fusion_model is not None and mname != "sgbm":
                     fused_net = predict(rig, images, m, dataclasses.replace(config, fusion="net"),
                                         fusion_model=fusion_model)
                     rows.setdefault((set_name, label, "fused (learned)"), []).append(
@@ -300,7 +300,8 @@ def main() -> None:
     p.add_argument("--pipeline", default="sgbm,cyl", help="matchers of the pipeline table")
     p.add_argument("--projection", default="cyl=cylindrical,cas=cassini", help="NAME=PROJECTION nets of table (b)")
     p.add_argument("--min-confidence", type=float, help="also run the nets with this pipeline min_confidence")
-    p.add_argument("--fusion-weights", help="a fusion net: adds learned-fusion rows (its rig's test sets only)")
+    p.add_argument("--fusion-weights", nargs="+", default=[],
+                   help="fusion nets: add learned-fusion rows (each test set with the net that fits its rig)")
     p.add_argument("--scenes", type=int, default=6, help="frames per test root")
     p.add_argument("--max-disp", type=int, default=48)
     p.add_argument("--face", type=int, default=64, help="cube face size (90° FoV)")
@@ -331,11 +332,9 @@ def main() -> None:
         result["ablation"] = rows
     timings: dict = {}
     if "pipeline" in tables:
-        fusion = None
-        if args.fusion_weights:
-            from mcpdepth.fusion import load_fusion_net
+        from mcpdepth.fusion import load_fusion_net
 
-            fusion = load_fusion_net(args.fusion_weights).eval()
+        fusion = [load_fusion_net(w).eval() for w in args.fusion_weights]
         rows = pipeline_rows(pick(args.pipeline), args.test, args.scenes, args.max_disp, timings,
                              args.min_confidence, fusion)
         print("\n(d) pipeline, range in the reference ERP (sky excluded)\n")

@@ -1,17 +1,20 @@
 """Build the training/test sets of the shipped mcp-lite model (issue 8) from ``mcpdepth synth`` native folders.
 
-Three products, all in the ``data.kind=prepared`` layout (:mod:`mcpdepth.datasets.prepare`):
+Three products, the first two in the ``data.kind=prepared`` layout (:mod:`mcpdepth.datasets.prepare`):
 
 - ``panoramic``: every native dataset given is converted to pair images (cylindrical or Cassini) and the
   items of all of them are linked into one folder, so one training run sees several rigs;
 - ``perspective``: rectified pinhole pairs (:func:`mcpdepth.synth.render_perspective_pair`) of a rig's pairs,
   several view directions about each baseline, for the perspective-only (zero-shot) model. Their
   ``disp_cassini.npy`` is the pinhole disparity itself (they are never evaluated in the Cassini domain).
+- ``frames``: the scene folders of several native datasets (rigs of one camera count, each scene with its own
+  ``rig.json``) linked into one native dataset, for training a fusion network on several rigs.
 
 Usage::
 
     python scripts/lite_data.py panoramic OUT --projection cylindrical --split train NATIVE_ROOT ...
     python scripts/lite_data.py perspective OUT --rig square --scenes 80 --seed 11 --size 64 --fov 90
+    python scripts/lite_data.py frames OUT --split train NATIVE_ROOT[:SPLIT] ...
 """
 
 from __future__ import annotations
@@ -47,6 +50,21 @@ def panoramic(args: argparse.Namespace) -> None:
         prepare_split("native", root, stage, args.split, args.processes, args.projection, progress=False)
         n = link_prepared(stage / args.split, out / args.split, root.name)
         print(f"{root}: {n} {args.projection} items")
+
+
+def frames(args: argparse.Namespace) -> None:
+    """Symlink ``ROOT/SPLIT/<scene>`` (SPLIT defaults to ``--split``) as ``OUT/<split>/<root name>_<scene>``."""
+    out = Path(args.out) / args.split
+    out.mkdir(parents=True, exist_ok=True)
+    for spec in args.roots:
+        root, _, split = spec.partition(":")
+        n = 0
+        for rig in sorted((Path(root) / (split or args.split)).glob("*/rig.json")):
+            dst = out / f"{Path(root).name}_{rig.parent.name}"
+            if not dst.exists():
+                os.symlink(rig.parent.resolve(), dst)
+            n += 1
+        print(f"{root}: {n} frames")
 
 
 def perspective(args: argparse.Namespace) -> None:
@@ -94,8 +112,12 @@ def main() -> None:
     b.add_argument("--size", type=int, default=64)
     b.add_argument("--fov", type=float, default=90.0)
     b.add_argument("--split", default="train")
+    c = sub.add_parser("frames")
+    c.add_argument("out")
+    c.add_argument("roots", nargs="+")
+    c.add_argument("--split", default="train")
     args = p.parse_args()
-    panoramic(args) if args.what == "panoramic" else perspective(args)
+    {"panoramic": panoramic, "perspective": perspective, "frames": frames}[args.what](args)
 
 
 if __name__ == "__main__":

@@ -110,3 +110,113 @@ def test_onnx_export_matches_onnxruntime(tmp_path):
     with torch.no_grad():
         ref = net(*ins).numpy()
     np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-3)
+
+
+def _select(n_pairs=3, n_cameras=3, **kw):
+    torch.manual_seed(0)
+    return FusionNet(n_pairs=n_pairs, n_cameras=n_cameras, max_depth=100.0, channels=SMALL, head="select", **kw)
+
+
+def _select_inputs(net, h=16, w=32, batch=1):
+    d, c, img, prec, prior, prior_c = net.example_inputs(h, w, batch)
+    d = d * 0.05 + 0.5  # 0.5..5.5 m, where a sigmoid over 0..100 m would be coarse
+    return d, c, img, prec, d.median(dim=1).values, prior_c
+
+
+def test_select_head_starts_at_the_classical_fusion():
+    from mcpdepth.fusion.network import PRIOR_LOGIT
+
+    net = _select().eval()
+    assert net.config.depth_in == 12 and net.config.head_out == 5  # 3 x (3 pairs + prior); 4 logits + correction
+    d, c, img, prec, prior, prior_c = _select_inputs(net)
+    net.check_inputs(d, c, img, prec, prior, prior_c)
+    with torch.no_grad():
+        out = net(d, c, img, precision=prec, prior=prior, prior_confidence=prior_c)
+    # weights e^6 : 1 : 1 : 1 on (prior, pairs) in the log domain, correction tanh(0) = 0
+    w_prior = np.exp(PRIOR_LOGIT) / (np.exp(PRIOR_LOGIT) + 3)
+    expected = torch.exp(w_prior * prior.log() + (1 - w_prior) / 3 * d.log().sum(1))
+    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_select_head_ignores_missing_candidates_and_stays_in_their_range():
+    net = _select()
+    torch.nn.init.normal_(net.head.weight, std=0.5)  # a "trained" head: any weights, any correction
+    d, c, img, prec, prior, prior_c = _select_inputs(net)
+    d[:, 0, :, :8] = 0.0  # pair 0 has no candidate in these columns
+    prior[:, :2] = 0.0  # no candidate at all in the first two rows
+    d[:, :, :2] = 0.0
+    with torch.no_grad():
+        out = net(d, c, img, precision=prec, prior=prior, prior_confidence=prior_c)
+        # a missing candidate's stored value does not matter (only r > 0 counts)
+        d2 = d.clone()
+        d2[:, 0, :, :8] = -5.0
+        torch.testing.assert_close(net(d2, c, img, precision=prec, prior=prior, prior_confidence=prior_c), out)
+    assert (out[:, :2] == 0).all()
+    r = torch.cat([d, prior[:, None]], 1)[:, :, 2:]
+    lo = torch.where(r > 0, r, torch.inf).amin(1) * np.exp(-net.config.residual)
+    hi = r.amax(1) * np.exp(net.config.residual)
+    body = out[:, 2:]
+    assert (body >= lo * (1 - 1e-5)).all() and (body <= hi * (1 + 1e-5)).all()
+
+
+def test_select_head_gradients_and_input_checks():
+    from mcpdepth.training.fusion import log_l1_loss
+
+    net = _select()
+    d, c, img, prec, prior, prior_c = _select_inputs(net, batch=2)
+    out = net(d, c, img, precision=prec, prior=prior, prior_confidence=prior_c)
+    loss = log_l1_loss(out, prior * 1.3)
+    assert float(loss) == pytest.approx(float((out.log() - (prior * 1.3).log()).abs().mean()), rel=1e-6)
+    loss.backward()
+    # the zero-initialised head gets a gradient at once, and through it the encoders at the next step
+    assert net.head.weight.grad.abs().sum() > 0 and net.head.bias.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="select"):
+        net(d, c, img)
+    with pytest.raises(ValueError, match="precision"):
+        net.check_inputs(d, c, img, prec[:, :2], prior, prior_c)
+    with pytest.raises(ValueError, match="prior"):
+        net.check_inputs(d, c, img, prec, prior[..., :8], prior_c)
+    with pytest.raises(ValueError, match="head"):
+        FusionNet(3, 3, 100.0, head="median")
+
+
+def test_select_head_save_load_round_trip(tmp_path):
+    net = _select(residual=0.1).eval()
+    torch.nn.init.normal_(net.head.weight, std=0.1)
+    path = save_fusion_net(net, tmp_path / "fusion.safetensors")
+    cfg = json.loads((tmp_path / "fusion.json").read_text())
+    assert cfg["head"] == "select" and cfg["residual"] == 0.1
+    back = load_fusion_net(path).eval()
+    ins = _select_inputs(net)
+    kw = dict(precision=ins[3], prior=ins[4], prior_confidence=ins[5])
+    with torch.no_grad():
+        torch.testing.assert_close(back(*ins[:3], **kw), net(*ins[:3], **kw))
+
+
+def test_select_head_onnx_export_matches_onnxruntime(tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    onnx = pytest.importorskip("onnx")
+
+    class Positional(torch.nn.Module):  # torch.onnx passes positional inputs
+        def __init__(self, net):
+            super().__init__()
+            self.net = net
+
+        def forward(self, d, c, img, prec, prior, prior_c):
+            return self.net(d, c, img, precision=prec, prior=prior, prior_confidence=prior_c)
+
+    net = _select()
+    torch.nn.init.normal_(net.head.weight, std=0.3)
+    wrapped = Positional(net).eval()
+    ins = _select_inputs(net)
+    ins[0][:, 1, :, :4] = 0.0  # some missing candidates go through the mask
+    names = ["depth", "confidence", "panoramas", "precision", "prior", "prior_confidence"]
+    path = tmp_path / "fusion_select.onnx"
+    torch.onnx.export(wrapped, ins, str(path), input_names=names, output_names=["range"], opset_version=17,
+                      dynamo=False)
+    assert {n.domain for n in onnx.load(str(path)).graph.node} <= {""}
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    out = sess.run(None, {k: v.numpy() for k, v in zip(names, ins)})[0]
+    with torch.no_grad():
+        ref = wrapped(*ins).numpy()
+    np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4)

@@ -7,6 +7,7 @@ views agree exactly. Other test files import :func:`render_sphere_room` and :fun
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -241,3 +242,27 @@ def test_dense_matcher_fuses_with_per_candidate_precision():
     gt = renders[rig.reference_camera.name][1]
     m = depth_metrics(pred.depth, gt)
     assert m["absrel"] < 0.04 and m["coverage"] > 0.95  # SGBM posing as dense: a sanity bound, not a target
+
+
+def test_learned_select_fusion_starts_at_the_classical_and_checks_the_rig():
+    import torch
+
+    from mcpdepth.fusion import FusionNet
+    from mcpdepth.fusion.network import PRIOR_LOGIT
+
+    rig = make_rig(TRIANGLE)
+    images = {n: v[0] for n, v in render_sphere_room(rig, 32).items()}
+    config = PipelineConfig(outlier_ratio=0, fill_holes=0)
+    classical = predict(rig, images, SGBMMatcher(), config)
+    torch.manual_seed(0)
+    net = FusionNet(3, 3, 20.0, channels=(8, 16), head="select").eval()
+    learned = predict(rig, images, SGBMMatcher(), dataclasses.replace(config, fusion="net"), fusion_model=net)
+    # an untrained select head puts weight 1 / (1 + 3 e^-6) on the classical fusion, the rest on the pairs
+    ok = classical.depth > 0
+    assert ok.mean() > 0.9 and ((learned.depth > 0) == ok).all()
+    np.testing.assert_array_equal(learned.confidence, classical.confidence)
+    w = np.exp(PRIOR_LOGIT) / (np.exp(PRIOR_LOGIT) + 3)
+    assert np.abs(np.log(learned.depth[ok] / classical.depth[ok])).max() < 2 * (1 - w)
+    with pytest.raises(InputError, match="4 cameras and 6 pairs"):
+        predict(rig, images, SGBMMatcher(), dataclasses.replace(config, fusion="net"),
+                fusion_model=FusionNet(6, 4, 20.0, channels=(8, 16), head="select"))

@@ -109,3 +109,49 @@ def test_fusion_stage_with_sgbm_cache(tree, tmp_path):
     from mcpdepth.fusion import load_fusion_net
 
     assert load_fusion_net(result.weights).config.n_pairs == 6
+
+
+def test_fusion_stage_native_select_head_caches_the_pipeline_per_frame_rig(tmp_path):
+    from mcpdepth.fusion import load_fusion_net
+    from mcpdepth.rig import load_rig
+    from mcpdepth.synth import builtin_rig, make_scene
+    from mcpdepth.synth.writers import write_native, write_split
+    from mcpdepth.training.fusion import FusionTask
+
+    root = tmp_path / "data"
+    for split, seeds in (("train", (1, 2)), ("val", (3,))):
+        lines = []
+        for s in seeds:  # every frame its own random camera orientations
+            rig = builtin_rig("triangle", rotate=True, seed=s)
+            lines.append(write_native(root, f"s{s}", make_scene(s, "indoor", rig), rig, height=32, split=split))
+        write_split(root, split, lines)
+    rigs = [load_rig(p) for p in sorted((root / "train").glob("*/rig.json"))]
+    assert not np.allclose(rigs[0].cameras[1].rotation, rigs[1].cameras[1].rotation)
+    cfg = load_config("fusion", None, ["data.kind=native", f"data.root={root}", f"run.out={tmp_path / 'run'}",
+                                        "data.workers=0", "data.train_split=train",
+                                        "data.val_split=val", "data.ring_shift=true", "model.matcher=sgbm",
+                                        "model.max_disp=32", "model.max_depth=20", "model.fusion_head=select",
+                                        "model.fusion_channels=[8,16,32]", "model.fusion_loss=log_l1",
+                                        "optim.epochs=1", "optim.batch_size=1", "run.progress=false",
+                                        "run.device=cpu", "run.val_every=1"])
+    result = fit(cfg, FusionTask(cfg, DistContext()), DistContext())
+    cached = sorted((tmp_path / "run" / "cache" / "train").glob("*.npz"))
+    assert [p.stem for p in cached] == ["s1", "s2"]
+    from mcpdepth.datasets.base import read_rgb
+    from mcpdepth.matching import SGBMMatcher
+    from mcpdepth.pipeline import PipelineConfig, predict
+
+    # the cache holds what predict gives for that frame with its own rig (not the first frame's)
+    frame_dir = root / "train" / "s2"
+    rig = load_rig(frame_dir / "rig.json")
+    images = {c.name: read_rgb(frame_dir / c.image) for c in rig.cameras}
+    pred = predict(rig, images, SGBMMatcher(), PipelineConfig(max_disparity=32 / 64))
+    with np.load(cached[1]) as z:
+        assert z["range"].shape == (3, 32, 64) and z["precision"].shape == (3, 32, 64)
+        assert z["panoramas"].shape == (3, 3, 32, 64) and z["prior"].shape == (32, 64)
+        np.testing.assert_allclose(z["prior"], pred.depth)
+        np.testing.assert_allclose(z["range"][1], pred.pairs[1].range)
+        assert ((z["precision"] >= 0) & (z["precision"] <= 1)).all() and (z["precision"][z["range"] == 0] == 0).all()
+    net = load_fusion_net(result.weights)
+    assert net.config.head == "select" and net.config.channels == (8, 16, 32) and net.config.n_pairs == 3
+    assert {"absrel", "delta1"} <= set(result.history[-1]) and np.isfinite(result.history[-1]["absrel"])

@@ -312,19 +312,26 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     ranges = torch.from_numpy(np.stack([r.range for r in results]))[None].to(device)
     confs = torch.from_numpy(np.stack([r.range_confidence for r in results]))[None].to(device)
     tolerance, weighting = fusion_settings(config, matcher)
+    relative = None
+    if weighting == "disparity" or config.fusion == "net":
+        relative = relative_precision(ranges[0], [r.pair for r in results], ref, grid)[None]
     if weighting == "disparity":
-        precision = range_precision(ranges[0], [r.pair for r in results], ref, grid)
-        # relative weights per pixel (the median does not care about scale; keeps them above MIN_WEIGHT)
-        precision = precision / precision.amax(0, keepdim=True).clamp_min(1e-30)
-        precision = torch.where(precision > 0, precision, torch.ones_like(precision))[None]
+        # the median does not care about scale; pixels without a candidate keep weight 1 (above MIN_WEIGHT)
+        precision = torch.where(relative > 0, relative, torch.ones_like(relative))
     else:  # a pair's range noise at a given range goes as 1 / baseline: weigh the fused median by B^2
         precision = torch.tensor([r.pair.baseline ** 2 for r in results], dtype=ranges.dtype, device=ranges.device)
     depth, conf = fuse_classical(ranges, confs, rel_tolerance=tolerance, precision=precision)
     if config.fusion == "net":
         if fusion_model is None:
             raise InputError("fusion 'net' needs fusion weights (none given or shipped); use --fusion classical")
+        fits = (fusion_model.config.n_pairs, fusion_model.config.n_cameras) == (len(results), len(rig.cameras))
+        if not fits:
+            raise InputError(f"the fusion network is for rigs of {fusion_model.config.n_cameras} cameras and "
+                             f"{fusion_model.config.n_pairs} pairs, this rig has {len(rig.cameras)} and {len(results)}; "
+                             "use --fusion classical", str(rig.path) if rig.path else None)
         # the network gives range only; the classical agreement stays the confidence, where any pair saw
-        depth = torch.where(conf > 0, _fuse_net(fusion_model, ranges, confs, images, rig, grid, device), 0.0)
+        fused = _fuse_net(fusion_model, ranges, confs, relative, depth, conf, images, rig, grid, device)
+        depth = torch.where(conf > 0, fused, 0.0)
     depth = depth[0].float().cpu().numpy()
     conf = conf[0].float().cpu().numpy()
     depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
@@ -424,13 +431,26 @@ def _photo_check(rng: np.ndarray, conf: np.ndarray, pair: StereoPair, grays: Map
     return np.where(keep, rng, 0.0).astype(np.float32), conf
 
 
-def _fuse_net(model: torch.nn.Module, ranges: torch.Tensor, confs: torch.Tensor, images: Mapping[str, np.ndarray],
-              rig: Rig, grid: ERP, device) -> torch.Tensor:
+def _fuse_net(model: torch.nn.Module, ranges: torch.Tensor, confs: torch.Tensor, relative: torch.Tensor,
+              prior: torch.Tensor, prior_conf: torch.Tensor, images: Mapping[str, np.ndarray], rig: Rig, grid: ERP,
+              device) -> torch.Tensor:
     ref = rig.reference_camera
     pans = [panoramas_in_grid(torch.from_numpy(np.ascontiguousarray(images[c.name])).permute(2, 0, 1).float()
                               .to(device) / 255.0, c, ref, grid) for c in rig.cameras]
+    pans = torch.cat(pans, 0)[None].clamp(0, 1)
     with torch.no_grad():
-        return model(ranges, confs, torch.cat(pans, 0)[None])
+        if model.config.head == "select":
+            return model(ranges, confs, pans, precision=relative, prior=prior, prior_confidence=prior_conf)
+        return model(ranges, confs, pans)
+
+
+def relative_precision(ranges: torch.Tensor, pairs: Sequence[StereoPair], reference: Camera, grid: ERP) -> torch.Tensor:
+    """Each candidate's :func:`~mcpdepth.fusion.precision.range_precision` over the best at its pixel: ``(N, H, W)`` in [0, 1].
+
+    0 where a pair gives no candidate; what the dense matchers' fused median and the "select" fusion head weigh.
+    """
+    precision = range_precision(ranges, list(pairs), reference, grid)
+    return precision / precision.amax(0, keepdim=True).clamp_min(1e-30)
 
 
 def range_to_points(depth: np.ndarray, grid: ERP, image: np.ndarray | None = None, stride: int = 1

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InputError
-from .predict import add_backend_arguments, check_backend_arguments
+from .predict import add_backend_arguments, check_backend_arguments, resolve_fusion
 
 if TYPE_CHECKING:
     from ..pipeline import Prediction
@@ -117,7 +117,6 @@ def _backend(args):
 
 def run(args) -> int:
     from ..io.atomic import check_writable_dir, write_text_atomic
-    from ..matching.factory import load_fusion_model
     from ..metrics import format_metrics_table, mean_metrics
     from ..pipeline import PipelineConfig, write_outputs
     from ..synth import builtin_rig
@@ -133,9 +132,10 @@ def run(args) -> int:
         check_backend_arguments(args)
     out = check_writable_dir(args.out)
     matcher = _backend(args)
-    fusion_model = load_fusion_model(args.fusion_weights, args.device) if args.fusion == "net" else None
-    config = PipelineConfig(fusion=args.fusion)
     rig = builtin_rig(args.rig, baseline=args.baseline, rotate=args.rotate, seed=args.seed)
+    fusion, fusion_model = resolve_fusion(argparse.Namespace(**{**vars(args), "matcher": matcher.name}), rig,
+                                          args.height)
+    config = PipelineConfig(fusion=fusion)
     what = f"{args.kind} scene, {args.rig} rig ({len(rig.cameras)} cameras{', rotated' if args.rotate else ''})"
 
     if args.scenes:
@@ -160,7 +160,7 @@ def run(args) -> int:
     r = evaluate_scene(args.kind, rig, args.seed, args.height, matcher, config, args.device, fusion_model,
                        progress=sys.stderr.isatty())
     pred = r.prediction
-    print(f"predicted with {matcher.name} + {args.fusion} fusion in {r.seconds:.1f} s "
+    print(f"predicted with {matcher.name} + {fusion} fusion in {r.seconds:.1f} s "
           f"({len(pred.pairs)} pairs)\n")
     print(f"depth (range) in {pred.reference.name}'s ERP grid, gt <= {max_depth_for(args.kind):g} m:")
     print(format_metrics_table({matcher.name: r.depth}))

@@ -44,10 +44,30 @@ def add_backend_arguments(p: argparse.ArgumentParser, matchers=("sgbm", "net", "
                    help="stage 1: classical SGBM (no weights), the stereo network, or its ONNX export"
                         f"{' (auto: shipped weights if any, else SGBM)' if 'auto' in matchers else ''}; default {default_matcher}")
     p.add_argument("--weights", type=Path, default=None, help="network weights (.safetensors) or .onnx file")
-    p.add_argument("--fusion", choices=["classical", "net"], default="classical", help="stage 2 (default classical)")
+    p.add_argument("--fusion", choices=["auto", "classical", "net"], default="auto",
+                   help="stage 2; auto (default): the learned fusion with a network matcher when --fusion-weights "
+                        "are given or a shipped fusion network fits the rig, else classical")
     p.add_argument("--fusion-weights", type=Path, default=None, help="fusion network weights (.safetensors)")
     p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
     p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32", help="network precision")
+
+
+def resolve_fusion(args, rig, height: int) -> tuple[str, object]:
+    """``(fusion, model)``: "auto" made concrete for this rig, matcher and output ERP ``height``, and the network.
+
+    "auto" is the learned fusion for a network matcher when ``--fusion-weights`` are given, or when a shipped
+    fusion network fits the rig's cameras and pairs and the output grid is the one it was trained in
+    (:data:`mcpdepth.weights.FUSION_GRID`); otherwise the classical fusion.
+    """
+    from ..matching.factory import load_fusion_model
+    from ..weights import FUSION_GRID, shipped_fusion_weights
+
+    fusion = args.fusion
+    if fusion == "auto":
+        shipped = shipped_fusion_weights(len(rig.cameras), len(rig.pairs())) is not None and height == FUSION_GRID[0]
+        fusion = "net" if args.matcher in ("net", "onnx") and (args.fusion_weights is not None or shipped) else "classical"
+    model = load_fusion_model(args.fusion_weights, args.device, rig) if fusion == "net" else None
+    return fusion, model
 
 
 def check_backend_arguments(args) -> None:
@@ -62,8 +82,8 @@ def check_backend_arguments(args) -> None:
 
 def run(args) -> int:
     from ..io.atomic import check_writable_dir
-    from ..matching.factory import create_matcher, load_fusion_model
-    from ..pipeline import PipelineConfig, load_rig_images, predict, write_outputs
+    from ..matching.factory import create_matcher
+    from ..pipeline import PipelineConfig, load_rig_images, output_size, predict, write_outputs
     from ..rig import load_rig
 
     for name in ("height", "pair_height"):
@@ -78,7 +98,8 @@ def run(args) -> int:
     out = check_writable_dir(args.out)  # before any work: fail fast, write nothing
     images = load_rig_images(rig, args.images)
     matcher = create_matcher(args.matcher, args.weights, args.device, args.precision)
-    fusion_model = load_fusion_model(args.fusion_weights, args.device) if args.fusion == "net" else None
+    fusion, fusion_model = resolve_fusion(args, rig, output_size(rig, images, PipelineConfig(
+        height=args.height, pair_height=args.pair_height))[0])
     if args.photo_max is not None and args.photo_max < 0:
         raise InputError(f"--photo-max must be >= 0, got {args.photo_max}")
     if args.fusion_tolerance is not None and not args.fusion_tolerance > 0:
@@ -86,13 +107,13 @@ def run(args) -> int:
     extra = {} if args.photo_max is None else {"photo_max": args.photo_max}
     extra.update(fusion_tolerance=args.fusion_tolerance, fusion_precision=args.fusion_precision)
     config = PipelineConfig(height=args.height, pair_height=args.pair_height, min_depth=args.min_depth,
-                            fusion=args.fusion, **extra)
+                            fusion=fusion, **extra)
     pred = predict(rig, images, matcher, config, device=args.device, fusion_model=fusion_model,
                    progress=not args.quiet and sys.stderr.isatty())
     files = write_outputs(pred, out)
     if not args.quiet:
         cover = float((pred.depth > 0).mean())
-        print(f"{len(pred.pairs)} pairs, {matcher.name} + {args.fusion} fusion, {pred.grid.width}x{pred.grid.height} "
+        print(f"{len(pred.pairs)} pairs, {matcher.name} + {fusion} fusion, {pred.grid.width}x{pred.grid.height} "
               f"ERP of {pred.reference.name}, coverage {cover:.1%}, {time.perf_counter() - t0:.1f} s")
         print(f"wrote {', '.join(files)} to {out}")
     return 0

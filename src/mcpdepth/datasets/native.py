@@ -7,7 +7,8 @@ Layout (written by :func:`mcpdepth.synth.writers.write_native`; the loader reads
     ROOT[/<split>]/<scene>/<camera>_range.npy   float32 range in meters of that ERP, sky = max range, 0 = no ray
 
 Every pair of the rig (:meth:`mcpdepth.rig.Rig.pairs`, file order) whose left camera has a range map is
-an item. Frames must share one rig geometry (the pairs are taken from the first frame's rig).
+an item. Stage 1 takes the pairs from the first frame's rig, so its frames must share one rig geometry;
+the fusion cache (:mod:`mcpdepth.training.fusion`) reads every frame's own rig (:func:`scan_rig_frames`).
 """
 
 from __future__ import annotations
@@ -26,21 +27,26 @@ def native_pairs(rig: Rig) -> list[StereoPair]:
     return rig.pairs()
 
 
-def scan_frames(root: str | Path, split: str = "") -> tuple[list[ErpFrame], Rig]:
-    """Frames under ``root/split`` (or ``root``) that have a rig file, and the first frame's rig."""
+def scan_rig_frames(root: str | Path, split: str = "") -> list[tuple[ErpFrame, Rig]]:
+    """Frames under ``root/split`` (or ``root``) that have a rig file, each with its own rig."""
     base = require_dir(Path(root) / split if split and (Path(root) / split).is_dir() else Path(root), "native dataset")
     rig_files = sorted(base.glob("*/rig.json")) or sorted(base.glob("rig.json"))
     if not rig_files:
         raise InputError("no <frame>/rig.json in the native dataset", str(base))
-    frames, first = [], None
+    out = []
     for rf in rig_files:
         rig = load_rig(rf)
-        first = first or rig
         images = {c.name: rig.image_path(c) for c in rig.cameras if c.image is not None}
         ranges = {c.name: rf.parent / f"{c.name}_range.npy" for c in rig.cameras}
-        frames.append(ErpFrame(name=rf.parent.name, images=images,
-                               ranges={k: v for k, v in ranges.items() if v.is_file()}))
-    return frames, first
+        out.append((ErpFrame(name=rf.parent.name, images=images,
+                             ranges={k: v for k, v in ranges.items() if v.is_file()}), rig))
+    return out
+
+
+def scan_frames(root: str | Path, split: str = "") -> tuple[list[ErpFrame], Rig]:
+    """Frames under ``root/split`` (or ``root``) that have a rig file, and the first frame's rig."""
+    items = scan_rig_frames(root, split)
+    return [f for f, _ in items], items[0][1]
 
 
 def read_range(path: str | Path, camera: str = "") -> np.ndarray:

@@ -45,9 +45,20 @@ def create_matcher(name: str, weights: str | Path | None = None, device: str = "
     raise InputError(f"unknown matcher {name!r} (sgbm, net, onnx)")
 
 
-def load_fusion_model(weights: str | Path | None, device: str = "cpu") -> torch.nn.Module:
-    """The learned fusion network from ``weights`` (or the shipped ones), in eval mode on ``device``."""
-    path = Path(weights) if weights is not None else shipped_weights("fusion")
+def load_fusion_model(weights: str | Path | None, device: str = "cpu", rig=None) -> torch.nn.Module:
+    """The learned fusion network from ``weights``, or the shipped one that fits ``rig``, in eval mode on ``device``."""
+    from ..weights import shipped_fusion_weights
+
+    if weights is not None:
+        path = Path(weights)
+    elif rig is not None:
+        path = shipped_fusion_weights(len(rig.cameras), len(rig.pairs()))
+        if path is None:
+            raise InputError(f"no shipped fusion network fits a rig of {len(rig.cameras)} cameras and "
+                             f"{len(rig.pairs())} pairs; give --fusion-weights or use --fusion classical",
+                             str(rig.path) if getattr(rig, "path", None) else None)
+    else:
+        path = shipped_weights("fusion")
     if path is None:
         raise InputError(f"--fusion net needs --fusion-weights (no shipped fusion weights in {WEIGHTS_DIR})")
     if not path.is_file():

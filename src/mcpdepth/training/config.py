@@ -61,6 +61,13 @@ class ModelConfig:
     cache_dir: str = ""
     #: stage 2: "net" (stereo_weights) or "sgbm"
     matcher: str = "net"
+    #: stage 2: the fusion network's head, "range" (the paper's sigmoid x max_depth) or "select" (weights over
+    #: the pairs' candidates and the classical fusion; see mcpdepth.fusion.network)
+    fusion_head: str = "range"
+    #: stage 2: channels of the fusion network's scales
+    fusion_channels: list[int] = field(default_factory=lambda: [32, 64, 128, 256])
+    #: stage 2: "silog" (the paper's, MODE's) or "log_l1" (mean |log pred - log gt|, what AbsRel measures)
+    fusion_loss: str = "silog"
 
 
 @dataclass
@@ -238,6 +245,10 @@ def validate_config(cfg: TrainConfig) -> None:
         (cfg.run.batchnorm in ("train", "frozen", "sync"), "run.batchnorm must be train, frozen or sync"),
         (cfg.data.projection in ("cylindrical", "cassini"), "data.projection must be cylindrical or cassini"),
         (cfg.model.matcher in ("net", "sgbm"), "model.matcher must be net or sgbm"),
+        (cfg.model.fusion_head in ("range", "select"), "model.fusion_head must be range or select"),
+        (cfg.model.fusion_loss in ("silog", "log_l1"), "model.fusion_loss must be silog or log_l1"),
+        (len(cfg.model.fusion_channels) >= 2 and all(int(c) > 0 for c in cfg.model.fusion_channels),
+         "model.fusion_channels needs >= 2 positive channel counts"),
     ]
     for ok, message in checks:
         if not ok:

@@ -66,13 +66,13 @@ def evaluate_dataset(kind: str, root: str | Path, weights: str | Path, split: st
 def _evaluate_fusion(cfg, split: str, weights, fusion_weights, dev: torch.device, max_depth: float,
                      cache_dir) -> dict[str, float]:
     from ..fusion import load_fusion_net
-    from .fusion import FusionCache, FusionTask, build_cache
+    from .fusion import FusionCache, FusionTask, build_fusion_cache
 
     cfg.stage = "fusion"
     cfg.model.stereo_weights, cfg.model.max_depth = str(weights), max_depth
     ctx = DistContext(device=dev)
     net = load_fusion_net(fusion_weights, dev).eval()
     with tempfile.TemporaryDirectory(prefix="mcpdepth-eval-") as tmp:
-        folder = build_cache(cfg, split, ctx, Path(cache_dir) if cache_dir else Path(tmp))
+        folder = build_fusion_cache(cfg, split, ctx, Path(cache_dir) if cache_dir else Path(tmp))
         cfg.data.train_split = split
         return FusionTask(cfg, ctx).validate(net, FusionCache(folder), dev)

@@ -8,6 +8,12 @@ camera's colors in the grid's orientation) and ``gt`` ``(Hg, Wg)`` float32 range
 are written atomically and existing ones are skipped, so an interrupted cache step resumes; under DDP
 each process caches its shard of the frames.
 
+Native datasets are cached by the pipeline itself (:func:`build_pipeline_cache`): every frame with its own
+rig, through :func:`mcpdepth.pipeline.predict` with the classical fusion, so the network trains on exactly
+what ``predict --fusion net`` feeds it. Those files also hold ``precision`` ``(P, H, W)`` (the relative
+precision of each candidate) and the classical fusion's ``prior`` and ``prior_confidence`` ``(H, W)``, the
+inputs of the "select" head.
+
 The reference grid (:class:`FusionLayout`): Deep360 fuses in pair 12's Cassini image, where its depth
 maps live (as MODE and the paper do); ERP-view datasets (3D60, native) fuse in the reference camera's
 ERP. Validation resamples both prediction and truth to the reference camera's ERP (nearest) and uses
@@ -184,6 +190,60 @@ def build_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_dir: str |
     return out
 
 
+def build_pipeline_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_dir: str | Path) -> Path:
+    """The fusion inputs of every native frame of ``split``, made by :func:`mcpdepth.pipeline.predict` (resumable).
+
+    Each frame uses its own ``rig.json``; all must have the first frame's number of cameras and pairs.
+    The pipeline runs with its defaults, ``max_disparity = model.max_disp / ERP width``.
+    """
+    from ..datasets.native import read_range, scan_rig_frames
+    from ..datasets.base import read_rgb
+    from ..fusion import panoramas_in_grid
+    from ..matching.factory import create_matcher
+    from ..pipeline import PipelineConfig, predict, relative_precision
+
+    items = scan_rig_frames(cfg.data.root, split)
+    if cfg.data.limit:
+        items = items[: cfg.data.limit]
+    out = Path(cache_dir) / _safe_name(split or "all")
+    shape = (len(items[0][1].cameras), len(items[0][1].pairs()))
+    todo = [i for i in shard_indices(len(items), ctx) if not (out / f"{_safe_name(items[i][0].name)}.npz").is_file()]
+    matcher = None
+    if todo:
+        weights = cfg.model.stereo_weights or None
+        if cfg.model.matcher == "net" and weights is None:
+            raise InputError("model.stereo_weights is not set (the stage-1 weights, or model.matcher=sgbm)")
+        matcher = create_matcher(cfg.model.matcher, weights, str(ctx.device), "fp32")
+    for i in todo:
+        frame, rig = items[i]
+        if (len(rig.cameras), len(rig.pairs())) != shape:
+            raise InputError(f"frame has {len(rig.cameras)} cameras / {len(rig.pairs())} pairs, the first frame "
+                             f"{shape[0]} / {shape[1]}: one fusion network fits one layout", str(frame.name))
+        ref = rig.reference_camera
+        if ref.name not in frame.ranges:
+            raise InputError("fusion needs the reference camera's ground-truth range", str(frame.name))
+        images = {c: read_rgb(p) for c, p in frame.images.items()}
+        gt = read_range(frame.ranges[ref.name])
+        pred = predict(rig, images, matcher, PipelineConfig(max_disparity=cfg.model.max_disp / gt.shape[1]),
+                       device=ctx.device)
+        ranges = np.stack([p.range for p in pred.pairs]).astype(np.float32)
+        precision = relative_precision(torch.from_numpy(ranges), [p.pair for p in pred.pairs], ref, pred.grid)
+        pano = np.stack([_to_uint8(panoramas_in_grid(_erp_image(frame, cam), cam, ref, pred.grid)) for cam in rig.cameras])
+        write_npz(out / f"{_safe_name(frame.name)}.npz", range=ranges,
+                  confidence=np.stack([p.range_confidence for p in pred.pairs]).astype(np.float32),
+                  precision=precision.numpy().astype(np.float32), prior=pred.depth.astype(np.float32),
+                  prior_confidence=pred.confidence.astype(np.float32), panoramas=pano.astype(np.uint8),
+                  gt=np.where(np.isfinite(gt) & (gt > 0), gt, 0).astype(np.float32))
+    barrier(ctx)
+    return out
+
+
+def build_fusion_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_dir: str | Path) -> Path:
+    """:func:`build_pipeline_cache` for native data (each frame its own rig), else :func:`build_cache`."""
+    build = build_pipeline_cache if cfg.data.kind == "native" else build_cache
+    return build(cfg, split, ctx, cache_dir)
+
+
 def _unlimited(data):
     from dataclasses import replace
 
@@ -221,9 +281,40 @@ class FusionCache(Dataset):
     def __getitem__(self, index: int) -> dict:
         path = self.files[index]
         with np.load(path, allow_pickle=False) as z:
-            return {"range": torch.from_numpy(z["range"]), "confidence": torch.from_numpy(z["confidence"]),
+            item = {"range": torch.from_numpy(z["range"]), "confidence": torch.from_numpy(z["confidence"]),
                     "panoramas": torch.from_numpy(z["panoramas"]).flatten(0, 1).float() / 255.0,
                     "gt": torch.from_numpy(z["gt"]), "name": path.stem}
+            for key in SELECT_INPUTS:
+                if key in z.files:
+                    item[key] = torch.from_numpy(z[key])
+        return item
+
+
+#: the extra cached inputs of the "select" head (:func:`build_pipeline_cache` writes them)
+SELECT_INPUTS = ("precision", "prior", "prior_confidence")
+
+
+def fusion_forward(model: torch.nn.Module, batch: dict) -> torch.Tensor:
+    """The fusion network's range ``(B, H, W)`` on a batch of :class:`FusionCache` items."""
+    head = getattr(getattr(model, "module", model), "config").head
+    if head == "select":
+        missing = [k for k in SELECT_INPUTS if k not in batch]
+        if missing:
+            raise InputError(f"the 'select' fusion head needs {', '.join(missing)} in the cache (native data, "
+                             "built by the pipeline); delete the cache folder to rebuild it")
+        return model(batch["range"], batch["confidence"], batch["panoramas"], precision=batch["precision"],
+                     prior=batch["prior"], prior_confidence=batch["prior_confidence"])
+    return model(batch["range"], batch["confidence"], batch["panoramas"])
+
+
+def log_l1_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """``mean |log pred - log target|`` over the valid pixels (target and pred > 0, finite, ``mask``); ~AbsRel."""
+    valid = torch.isfinite(target) & (target > 0) & torch.isfinite(pred) & (pred > 0)
+    if mask is not None:
+        valid = valid & mask.bool()
+    if not bool(valid.any()):
+        return pred.sum() * 0.0
+    return (torch.log(pred[valid]) - torch.log(target[valid])).abs().mean()
 
 
 class FusionTask:
@@ -243,28 +334,40 @@ class FusionTask:
     def build_model(self) -> torch.nn.Module:
         from ..fusion import FusionNet
 
-        lay = self.layout()
-        return FusionNet(len(lay.pairs), len(lay.cameras), self.cfg.model.max_depth, periodic_axis=lay.periodic_axis)
+        lay, m = self.layout(), self.cfg.model
+        return FusionNet(len(lay.pairs), len(lay.cameras), m.max_depth, tuple(m.fusion_channels),
+                         periodic_axis=lay.periodic_axis, head=m.fusion_head)
+
+    def _cache(self, split: str) -> Path:
+        return build_fusion_cache(self.cfg, split, self.ctx, self.cache)
 
     def train_dataset(self) -> Dataset:
-        return FusionCache(build_cache(self.cfg, self.cfg.data.train_split, self.ctx, self.cache))
+        return FusionCache(self._cache(self.cfg.data.train_split))
 
     def val_dataset(self) -> Dataset | None:
         if not self.cfg.data.val_split:
             return None
-        return FusionCache(build_cache(self.cfg, self.cfg.data.val_split, self.ctx, self.cache))
+        return FusionCache(self._cache(self.cfg.data.val_split))
 
     def augment(self, sample: dict, generator: torch.Generator) -> dict:
-        return sample
+        """A random roll of every map along the grid's 360° axis (a rotation about it), when ``data.ring_shift``."""
+        if not self.cfg.data.ring_shift:
+            return sample
+        dim = -1 if self.layout().periodic_axis == "u" else -2
+        k = int(torch.randint(0, sample["gt"].shape[dim], (1,), generator=generator))
+        return {key: torch.roll(v, k, dims=dim) if torch.is_tensor(v) else v for key, v in sample.items()}
 
     def loss_terms(self, model: torch.nn.Module, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
         from ..fusion import silog_loss
 
-        pred = model(batch["range"], batch["confidence"], batch["panoramas"]).float()
+        pred = fusion_forward(model, batch).float()
         gt = batch["gt"]
         mask = gt <= self.cfg.model.max_depth
-        total = sum(silog_loss(pred[i], gt[i], mask[i]) for i in range(pred.shape[0]))
-        return total, torch.tensor(float(pred.shape[0]), device=pred.device)
+        if self.cfg.model.fusion_loss == "log_l1":
+            terms = [log_l1_loss(pred[i], gt[i], mask[i]) for i in range(pred.shape[0])]
+        else:
+            terms = [silog_loss(pred[i], gt[i], mask[i]) for i in range(pred.shape[0])]
+        return sum(terms), torch.tensor(float(pred.shape[0]), device=pred.device)
 
     @torch.no_grad()
     def validate(self, model: torch.nn.Module, dataset: Dataset, device: torch.device) -> dict[str, float]:
@@ -274,7 +377,7 @@ class FusionTask:
         rows = []
         for i in range(len(dataset)):
             s = dataset[i]
-            pred = model(s["range"][None].to(device), s["confidence"][None].to(device), s["panoramas"][None].to(device))
+            pred = fusion_forward(model, {k: v[None].to(device) for k, v in s.items() if torch.is_tensor(v)})
             p, t = lay.to_erp(pred[0].float().cpu()), lay.to_erp(s["gt"])
             rows.append(depth_metrics(p, t, max_depth=self.cfg.model.max_depth))
         model.train(was)
