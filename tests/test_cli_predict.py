@@ -182,3 +182,34 @@ def test_backend_errors(tmp_path, capsys, rig_dir):
     code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--fusion-tolerance", "0")
     _one_line_error(code, err, "--fusion-tolerance")
     assert not (tmp_path / "o" / "depth.npy").exists()
+
+
+def test_fusion_auto_takes_the_shipped_fusion_net_that_fits(tmp_path, capsys, rig_dir):
+    from mcpdepth.weights import FUSION_GRID, shipped_fusion_weights
+
+    if shipped_fusion_weights(3, 3) is None:
+        pytest.skip("no shipped fusion network for 3-camera rigs")
+    rig, _ = rig_dir
+    assert FUSION_GRID[0] == 64  # the rig's 64 x 128 ERP images are the shipped nets' grid
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "auto", "--matcher", "net")
+    assert code == 0, err
+    assert "net + net fusion" in out
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "classical", "--matcher", "net", "--fusion",
+                          "classical")
+    assert code == 0 and "net + classical fusion" in out, err
+    a, b = np.load(tmp_path / "auto" / "depth.npy"), np.load(tmp_path / "classical" / "depth.npy")
+    assert ((a > 0) == (b > 0)).all() and (a != b).mean() > 0.5  # same coverage, another estimate
+    # SGBM, or another output grid than the one the nets were trained in: classical
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "sgbm")
+    assert code == 0 and "sgbm + classical fusion" in out, err
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "h32", "--matcher", "net", "--height", "32")
+    assert code == 0 and "net + classical fusion" in out, err
+
+
+def test_fusion_net_without_a_fitting_network_is_one_line(tmp_path, capsys):
+    folder = tmp_path / "pair"
+    folder.mkdir()
+    rig, _ = write_rig(folder, {"a": (0.0, 0.0, 0.0), "b": (0.3, 0.0, 0.0)}, height=32)
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--fusion", "net")
+    _one_line_error(code, err, "2 cameras", "--fusion classical")
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
