@@ -79,14 +79,33 @@ def test_shipped_stereo_commutes_with_ring_rolls(rendered_pair):
     assert torch.allclose(torch.roll(base, shift, 1), rolled, atol=1e-3)
 
 
-def test_shipped_fusion_loads_when_present():
-    path = shipped_weights("fusion")
-    if path is None:
-        pytest.skip("no fusion weights shipped")
+@pytest.mark.parametrize("rig_name", ["square", "triangle"])
+def test_shipped_fusion_beats_the_classical_fusion(rig_name):
+    """On unseen 64 x 128 scenes (one indoor, one outdoor) the shipped fusion net lowers the classical fusion's AbsRel by > 5 %."""
     from mcpdepth.fusion import load_fusion_net
+    from mcpdepth.matching.factory import create_matcher
+    from mcpdepth.metrics import depth_metrics
+    from mcpdepth.pipeline import PipelineConfig, predict
+    from mcpdepth.weights import FUSION_GRID, shipped_fusion_weights
 
-    net = load_fusion_net(path)
-    depth, conf, pans = net.example_inputs(64, 128)
-    with torch.no_grad():
-        out = net(depth, conf, pans)
-    assert out.shape[-2:] == (64, 128) and torch.isfinite(out).all() and (out >= 0).all()
+    rig = builtin_rig(rig_name)
+    path = shipped_fusion_weights(len(rig.cameras), len(rig.pairs()))
+    if path is None:
+        pytest.skip(f"no fusion weights shipped for the {rig_name} rig")
+    net = load_fusion_net(path).eval()
+    assert net.config.head == "select" and (net.config.n_cameras, net.config.n_pairs) == (len(rig.cameras),
+                                                                                           len(rig.pairs()))
+    matcher = create_matcher("net")
+    config = PipelineConfig(max_disparity=48 / FUSION_GRID[1])
+    absrel = {"classical": [], "net": []}
+    for seed, kind in ((424242, "indoor"), (424243, "outdoor")):
+        views = render_rig(make_scene(seed, kind, rig), rig, FUSION_GRID[0])
+        images = {name: v[0] for name, v in views.items()}
+        gt = views[rig.reference_camera.name][1]
+        for fusion in absrel:
+            pred = predict(rig, images, matcher, PipelineConfig(**{**config.__dict__, "fusion": fusion}),
+                           fusion_model=net)
+            assert pred.depth.shape == FUSION_GRID and np.isfinite(pred.depth).all()
+            absrel[fusion].append(depth_metrics(pred.depth, gt, max_depth=100.0)["absrel"])
+    # measured 0.77x (square) and 0.86x (triangle); an untrained select head gives ~1.0x
+    assert np.mean(absrel["net"]) < 0.95 * np.mean(absrel["classical"]), absrel
