@@ -22,8 +22,8 @@ Two heads (``head``):
   channels. The head gives ``n + 1`` logits and a correction ``t``; the range is
   ``exp(Σ_k softmax(logits)_k log r_k + residual · tanh t)``, the softmax over the valid candidates only, and
   0 where there is none. The head starts at zero with the prior's logit at :data:`PRIOR_LOGIT`, so an
-  untrained network returns the classical fusion (to 0.3 %), and the output stays within ``exp(±residual)`` of the
-  candidates' range. Depth regressed through a sigmoid over 0..max_depth has poor relative precision at indoor
+  untrained network returns the classical fusion blended (in log range) with weight 1 / (1 + n e^-6) = 0.985
+  for 6 pairs; the output always stays within ``exp(±residual)`` of the candidates' range. Depth regressed through a sigmoid over 0..max_depth has poor relative precision at indoor
   ranges (1 m is 1 % of the output range at 100 m); this head trains in minutes on CPU and never does worse
   than its candidates allow.
 
