@@ -7,12 +7,16 @@ imported only when asked for, so the classical path works without them.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
 from ..errors import InputError
 from .base import Matcher
 from .sgbm import SGBMMatcher
+
+if TYPE_CHECKING:
+    from ..rig import Rig
 
 #: where the package ships weights (``pyproject.toml`` package data)
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
@@ -45,7 +49,7 @@ def create_matcher(name: str, weights: str | Path | None = None, device: str = "
     raise InputError(f"unknown matcher {name!r} (sgbm, net, onnx)")
 
 
-def load_fusion_model(weights: str | Path | None, device: str = "cpu", rig=None) -> torch.nn.Module:
+def load_fusion_model(weights: str | Path | None, device: str = "cpu", rig: Rig | None = None) -> torch.nn.Module:
     """The learned fusion network from ``weights``, or the shipped one that fits ``rig``, in eval mode on ``device``."""
     from ..weights import shipped_fusion_weights
 
