@@ -107,5 +107,5 @@ def test_shipped_fusion_beats_the_classical_fusion(rig_name):
                            fusion_model=net)
             assert pred.depth.shape == FUSION_GRID and np.isfinite(pred.depth).all()
             absrel[fusion].append(depth_metrics(pred.depth, gt, max_depth=100.0)["absrel"])
-    # measured 0.77x (square) and 0.86x (triangle); an untrained select head gives ~1.0x
+    # measured 0.79x (square) and 0.74x (triangle); an untrained select head gives 1.00x on the same scenes
     assert np.mean(absrel["net"]) < 0.95 * np.mean(absrel["classical"]), absrel
