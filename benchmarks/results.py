@@ -52,11 +52,11 @@ DISP_KEYS = ("mae", "rmse", "px1", "px3", "d1", "absrel", "coverage")
 DEPTH_KEYS = ("mae", "rmse", "absrel", "sqrel", "sqrel_paper", "silog", "delta1", "coverage")
 
 
-def load_net(path: str | Path) -> NetworkMatcher:
-    """A stereo net for inference (BN folded, fp32, CPU)."""
+def load_net(path: str | Path, flip_average: bool = False) -> NetworkMatcher:
+    """A stereo net for inference (BN folded, fp32, CPU); ``flip_average`` as in ``predict --flip-average``."""
     from mcpdepth.stereo import load_model, prepare_for_inference
 
-    return NetworkMatcher(prepare_for_inference(load_model(path), "fp32", "cpu"))
+    return NetworkMatcher(prepare_for_inference(load_model(path), "fp32", "cpu"), flip_average)
 
 
 def to_tensor(image: np.ndarray) -> torch.Tensor:
@@ -294,6 +294,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--test", nargs="+", required=True, help="native test roots (mcpdepth synth --split test)")
     p.add_argument("--net", action="append", default=[], metavar="NAME=WEIGHTS", help="a stereo net (repeatable)")
+    p.add_argument("--flip-average", action="append", default=[], metavar="NAME=WEIGHTS",
+                   help="a stereo net run with predict's --flip-average (repeatable)")
     p.add_argument("--tables", default="zeroshot,projection,ablation,pipeline,timing")
     p.add_argument("--zeroshot", default="sgbm,persp", help="matchers of the zero-shot table")
     p.add_argument("--ablation", default="", help="nets of the ablation table (default: all cylindrical nets)")
@@ -309,7 +311,10 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     nets = dict(n.split("=", 1) for n in args.net)
-    pool = {"sgbm": SGBMMatcher(), **{k: load_net(v) for k, v in nets.items()}}
+    flipped = dict(n.split("=", 1) for n in args.flip_average)
+    pool = {"sgbm": SGBMMatcher(), **{k: load_net(v) for k, v in nets.items()},
+            **{k: load_net(v, flip_average=True) for k, v in flipped.items()}}
+    nets = {**nets, **{k: f"{v} (flip-average)" for k, v in flipped.items()}}
     pick = lambda names: {n: pool[n] for n in names.split(",") if n}  # noqa: E731
     tables = args.tables.split(",")
     result: dict = {"scenes_per_set": args.scenes, "test": [Path(t).name for t in args.test], "nets": nets}

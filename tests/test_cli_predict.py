@@ -213,3 +213,17 @@ def test_fusion_net_without_a_fitting_network_is_one_line(tmp_path, capsys):
     code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--fusion", "net")
     _one_line_error(code, err, "2 cameras", "--fusion classical")
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_flip_average_needs_the_network_matcher(tmp_path, capsys, rig_dir):
+    rig, _ = rig_dir
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--flip-average")
+    _one_line_error(code, err, "--flip-average")
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "f", "--matcher", "net", "--flip-average",
+                          "--fusion", "classical", "--quiet")
+    assert code == 0, err
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "p", "--matcher", "net", "--fusion", "classical",
+                          "--quiet")
+    assert code == 0, err
+    f, p = np.load(tmp_path / "f" / "depth.npy"), np.load(tmp_path / "p" / "depth.npy")
+    assert ((f > 0) == (p > 0)).all() and 0 < np.abs(f - p)[p > 0].mean() < 0.2 * p[p > 0].mean()

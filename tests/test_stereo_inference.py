@@ -43,3 +43,18 @@ def test_fuse_batchnorm_conv_transpose():
         fused = fuse_batchnorm(copy.deepcopy(seq))
         assert isinstance(fused[1], torch.nn.Identity)
         torch.testing.assert_close(fused(x), ref, rtol=1e-5, atol=1e-5)
+
+
+def test_flip_average_matcher_averages_the_pair_and_its_mirror():
+    from mcpdepth.matching.network import NetworkMatcher
+
+    model, left, right = calibrated_stereo(batch=1)
+    plain, flipped = NetworkMatcher(model), NetworkMatcher(model, flip_average=True)
+    d0, c0 = plain.match(left, right, 32.0)
+    dm, cm = plain.match(left.flip(-2), right.flip(-2), 32.0)  # the pair mirrored about its baseline plane
+    d, c = flipped.match(left, right, 32.0)
+    torch.testing.assert_close(d, 0.5 * (d0 + dm.flip(-2)))
+    torch.testing.assert_close(c, (0.5 * (c0 + cm.flip(-2))).clamp(0, 1))
+    assert (d - d0).abs().max() > 1e-4  # an untrained net is not mirror-symmetric: the average is another estimate
+    # the constant 3-px shift of the calibration pair is kept by both passes
+    assert abs(float(d[..., 8:-8].median()) - float(d0[..., 8:-8].median())) < 0.5

@@ -109,10 +109,13 @@ def _backend(args):
 
     name = args.matcher
     if name == "auto":
-        # The shipped CPU-trained mcp-lite does not beat SGBM yet (docs/results.md), so it is used only when
-        # asked for (--matcher net); weights of your own (--weights) are taken to be the better backend.
+        # The shipped CPU-trained mcp-lite works at 64 x 128 only (the demo renders 512 x 1024) and beats SGBM
+        # there by less than the issue asks (docs/results.md), so it is used only when asked for (--matcher
+        # net); weights of your own (--weights) are taken to be the better backend.
         name = "net" if args.weights else "sgbm"
-    return create_matcher(name, args.weights, args.device, args.precision)
+    if args.flip_average and name != "net":
+        raise InputError("--flip-average is for --matcher net (or --weights)")
+    return create_matcher(name, args.weights, args.device, args.precision, args.flip_average)
 
 
 def run(args) -> int:

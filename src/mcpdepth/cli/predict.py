@@ -50,6 +50,9 @@ def add_backend_arguments(p: argparse.ArgumentParser, matchers=("sgbm", "net", "
     p.add_argument("--fusion-weights", type=Path, default=None, help="fusion network weights (.safetensors)")
     p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
     p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32", help="network precision")
+    p.add_argument("--flip-average", action="store_true",
+                   help="--matcher net: also match every pair mirrored about its baseline plane and average the "
+                        "two disparities (twice the matching time; AbsRel -2 to -3 %% on the validation scenes)")
 
 
 def resolve_fusion(args, rig, height: int) -> tuple[str, object]:
@@ -76,6 +79,8 @@ def check_backend_arguments(args) -> None:
 
         if not torch.cuda.is_available():
             raise InputError("--device cuda: no CUDA device is available here")
+    if args.flip_average and args.matcher != "net":
+        raise InputError("--flip-average is for --matcher net")
     if args.matcher == "sgbm" and args.weights is not None:
         raise InputError("--weights is for --matcher net or onnx; SGBM needs none", str(args.weights))
 
@@ -97,7 +102,7 @@ def run(args) -> int:
     rig = load_rig(args.rig)
     out = check_writable_dir(args.out)  # before any work: fail fast, write nothing
     images = load_rig_images(rig, args.images)
-    matcher = create_matcher(args.matcher, args.weights, args.device, args.precision)
+    matcher = create_matcher(args.matcher, args.weights, args.device, args.precision, args.flip_average)
     fusion, fusion_model = resolve_fusion(args, rig, output_size(rig, images, PipelineConfig(
         height=args.height, pair_height=args.pair_height))[0])
     if args.photo_max is not None and args.photo_max < 0:

@@ -31,8 +31,11 @@ def shipped_weights(kind: str = "stereo") -> Path | None:
 
 
 def create_matcher(name: str, weights: str | Path | None = None, device: str = "cpu",
-                   precision: str = "fp32") -> Matcher:
-    """A :class:`Matcher` for ``name`` in ``sgbm | net | onnx``; raises InputError when its weights are missing."""
+                   precision: str = "fp32", flip_average: bool = False) -> Matcher:
+    """A :class:`Matcher` for ``name`` in ``sgbm | net | onnx``; raises InputError when its weights are missing.
+
+    ``flip_average`` (``net`` only): see :class:`~mcpdepth.matching.network.NetworkMatcher`.
+    """
     if name == "sgbm":
         return SGBMMatcher()
     if name in ("net", "onnx"):
@@ -44,7 +47,7 @@ def create_matcher(name: str, weights: str | Path | None = None, device: str = "
         if not path.is_file():
             raise InputError("weights file not found", str(path))
         if name == "net":
-            return NetworkMatcher.from_file(path, torch.device(device), precision)
+            return NetworkMatcher.from_file(path, torch.device(device), precision, flip_average)
         return OnnxMatcher(path)
     raise InputError(f"unknown matcher {name!r} (sgbm, net, onnx)")
 

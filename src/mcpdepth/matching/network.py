@@ -20,14 +20,22 @@ class NetworkMatcher:
     #: a disparity for every pixel (see ``pipeline.FUSION_DEFAULTS``)
     dense = True
 
-    def __init__(self, model: torch.nn.Module):
+    def __init__(self, model: torch.nn.Module, flip_average: bool = False):
+        """``flip_average``: also match the pair mirrored about its baseline plane and average (2x the time).
+
+        Reversing the rows (the 360° axis, theta -> -theta) mirrors the scene about the plane through the
+        baseline; the mirrored pair is rectified the same way and has the mirrored disparity, so the two
+        estimates of each pixel differ only by the network's own errors.
+        """
         self.model = model.eval()
+        self.flip_average = bool(flip_average)
 
     @classmethod
-    def from_file(cls, path: str | Path, device: torch.device, precision: str = "fp32") -> "NetworkMatcher":
+    def from_file(cls, path: str | Path, device: torch.device, precision: str = "fp32",
+                  flip_average: bool = False) -> "NetworkMatcher":
         from ..stereo import load_model, prepare_for_inference
 
-        return cls(prepare_for_inference(load_model(path, device), precision, device))
+        return cls(prepare_for_inference(load_model(path, device), precision, device), flip_average)
 
     @property
     def max_disparity(self) -> int:
@@ -35,8 +43,12 @@ class NetworkMatcher:
 
     def match(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float) -> tuple[torch.Tensor, torch.Tensor]:
         param = next(self.model.parameters())
+        left_d, right_d = left.to(param.device), right.to(param.device)
         with torch.no_grad():
-            disp, conf = self.model(left.to(param.device), right.to(param.device))
+            disp, conf = self.model(left_d, right_d)
+            if self.flip_average:
+                d2, c2 = self.model(left_d.flip(-2), right_d.flip(-2))
+                disp, conf = 0.5 * (disp + d2.flip(-2)), 0.5 * (conf + c2.flip(-2))
         return disp.float().to(left.device), conf.float().clamp(0, 1).to(left.device)
 
 
