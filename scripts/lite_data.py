@@ -28,14 +28,17 @@ from pathlib import Path
 import numpy as np
 
 
-def link_prepared(prepared: Path, combined: Path, prefix: str) -> int:
-    """Symlink every finished item folder of ``prepared`` into ``combined`` as ``<prefix>_<item>``."""
+def link_items(source: Path, combined: Path, prefix: str, marker: str = "meta.json") -> int:
+    """Symlink every folder of ``source`` holding ``marker`` into ``combined`` as ``<prefix>_<folder>``.
+
+    ``meta.json`` marks a finished prepared item, ``rig.json`` a native frame.
+    """
     combined.mkdir(parents=True, exist_ok=True)
     n = 0
-    for meta in sorted(prepared.glob("*/meta.json")):
-        dst = combined / f"{prefix}_{meta.parent.name}"
+    for found in sorted(source.glob(f"*/{marker}")):
+        dst = combined / f"{prefix}_{found.parent.name}"
         if not dst.exists():
-            os.symlink(meta.parent.resolve(), dst)
+            os.symlink(found.parent.resolve(), dst)
         n += 1
     return n
 
@@ -48,22 +51,15 @@ def panoramic(args: argparse.Namespace) -> None:
         root = Path(root)
         stage = out / "parts" / f"{root.name}_{args.projection}"
         prepare_split("native", root, stage, args.split, args.processes, args.projection, progress=False)
-        n = link_prepared(stage / args.split, out / args.split, root.name)
+        n = link_items(stage / args.split, out / args.split, root.name)
         print(f"{root}: {n} {args.projection} items")
 
 
 def frames(args: argparse.Namespace) -> None:
     """Symlink ``ROOT/SPLIT/<scene>`` (SPLIT defaults to ``--split``) as ``OUT/<split>/<root name>_<scene>``."""
-    out = Path(args.out) / args.split
-    out.mkdir(parents=True, exist_ok=True)
     for spec in args.roots:
         root, _, split = spec.partition(":")
-        n = 0
-        for rig in sorted((Path(root) / (split or args.split)).glob("*/rig.json")):
-            dst = out / f"{Path(root).name}_{rig.parent.name}"
-            if not dst.exists():
-                os.symlink(rig.parent.resolve(), dst)
-            n += 1
+        n = link_items(Path(root) / (split or args.split), Path(args.out) / args.split, Path(root).name, "rig.json")
         print(f"{root}: {n} frames")
 
 

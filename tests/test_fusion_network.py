@@ -160,7 +160,7 @@ def test_select_head_ignores_missing_candidates_and_stays_in_their_range():
 
 
 def test_select_head_gradients_and_input_checks():
-    from mcpdepth.training.fusion import log_l1_loss
+    from mcpdepth.fusion import log_l1_loss
 
     net = _select()
     d, c, img, prec, prior, prior_c = _select_inputs(net, batch=2)

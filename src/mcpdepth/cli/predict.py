@@ -65,11 +65,13 @@ def resolve_fusion(args, rig, height: int) -> tuple[str, object]:
     from ..matching.factory import load_fusion_model
     from ..weights import FUSION_GRID, shipped_fusion_weights
 
-    fusion = args.fusion
+    weights, fusion = args.fusion_weights, args.fusion
     if fusion == "auto":
-        shipped = shipped_fusion_weights(len(rig.cameras), len(rig.pairs())) is not None and height == FUSION_GRID[0]
-        fusion = "net" if args.matcher in ("net", "onnx") and (args.fusion_weights is not None or shipped) else "classical"
-    model = load_fusion_model(args.fusion_weights, args.device, rig) if fusion == "net" else None
+        if weights is None and height == FUSION_GRID[0]:
+            weights = shipped_fusion_weights(len(rig.cameras), len(rig.pairs()))
+        fusion = "net" if args.matcher in ("net", "onnx") and weights is not None else "classical"
+    # weights None: load_fusion_model looks up the shipped network for the rig (a one-line error if none fits)
+    model = load_fusion_model(weights, args.device, rig) if fusion == "net" else None
     return fusion, model
 
 

@@ -2,15 +2,15 @@
 
 :mod:`.splat` aligns each pair with the reference grid (range, 3D points, z-buffered forward splat);
 :mod:`.classical` fuses any number of aligned maps without training; :mod:`.network` is the learned
-MODE-style fusion network and :mod:`.loss` its training loss.
+MODE-style fusion network and :mod:`.loss` its training losses.
 """
 
 from .classical import fuse_classical
-from .loss import silog_loss
+from .loss import log_l1_loss, silog_loss
 from .network import FusionConfig, FusionNet, load_fusion_net, save_fusion_net
 from .splat import (pair_grid_rotation, pair_points, pair_range, pair_to_grid_transform, panoramas_in_grid,
                     splat_pair, splat_points)
 
 __all__ = ["pair_range", "pair_points", "pair_grid_rotation", "pair_to_grid_transform", "splat_points", "splat_pair",
            "panoramas_in_grid", "fuse_classical", "FusionNet", "FusionConfig", "save_fusion_net", "load_fusion_net",
-           "silog_loss"]
+           "silog_loss", "log_l1_loss"]

@@ -1,4 +1,4 @@
-"""The fusion stage's training loss (MODE's, reused by the paper): a scale-invariant log loss."""
+"""The fusion stage's training losses: MODE's scale-invariant log loss (the paper's), and a log-L1 loss (~AbsRel)."""
 
 from __future__ import annotations
 
@@ -21,10 +21,25 @@ def silog_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | No
     """
     if pred.shape != target.shape:
         raise ValueError(f"pred {tuple(pred.shape)} and target {tuple(target.shape)} differ in shape")
+    g = _log_ratio(pred, target, mask)
+    if g is None:
+        return pred.sum() * 0.0
+    return (g * g).mean() - variance_focus * g.mean() ** 2
+
+
+def log_l1_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """``mean |log pred - log target|`` over the valid pixels (as :func:`silog_loss`); ~AbsRel for small errors."""
+    g = _log_ratio(pred, target, mask)
+    if g is None:
+        return pred.sum() * 0.0
+    return g.abs().mean()
+
+
+def _log_ratio(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor | None:
+    """``log pred - log target`` on the pixels where both are finite and > 0 (and ``mask``); None if there is none."""
     valid = torch.isfinite(target) & (target > 0) & torch.isfinite(pred) & (pred > 0)
     if mask is not None:
         valid = valid & mask.bool()
     if not bool(valid.any()):
-        return pred.sum() * 0.0
-    g = torch.log(pred[valid]) - torch.log(target[valid])
-    return (g * g).mean() - variance_focus * g.mean() ** 2
+        return None
+    return torch.log(pred[valid]) - torch.log(target[valid])

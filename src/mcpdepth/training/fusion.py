@@ -307,16 +307,6 @@ def fusion_forward(model: torch.nn.Module, batch: dict) -> torch.Tensor:
     return model(batch["range"], batch["confidence"], batch["panoramas"])
 
 
-def log_l1_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """``mean |log pred - log target|`` over the valid pixels (target and pred > 0, finite, ``mask``); ~AbsRel."""
-    valid = torch.isfinite(target) & (target > 0) & torch.isfinite(pred) & (pred > 0)
-    if mask is not None:
-        valid = valid & mask.bool()
-    if not bool(valid.any()):
-        return pred.sum() * 0.0
-    return (torch.log(pred[valid]) - torch.log(target[valid])).abs().mean()
-
-
 class FusionTask:
     """The :class:`~mcpdepth.training.loop.Task` of stage 2 (SILog loss, per sample, averaged over the batch)."""
 
@@ -358,16 +348,14 @@ class FusionTask:
         return {key: torch.roll(v, k, dims=dim) if torch.is_tensor(v) else v for key, v in sample.items()}
 
     def loss_terms(self, model: torch.nn.Module, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        from ..fusion import silog_loss
+        from ..fusion import log_l1_loss, silog_loss
 
+        loss = log_l1_loss if self.cfg.model.fusion_loss == "log_l1" else silog_loss
         pred = fusion_forward(model, batch).float()
         gt = batch["gt"]
         mask = gt <= self.cfg.model.max_depth
-        if self.cfg.model.fusion_loss == "log_l1":
-            terms = [log_l1_loss(pred[i], gt[i], mask[i]) for i in range(pred.shape[0])]
-        else:
-            terms = [silog_loss(pred[i], gt[i], mask[i]) for i in range(pred.shape[0])]
-        return sum(terms), torch.tensor(float(pred.shape[0]), device=pred.device)
+        total = sum(loss(pred[i], gt[i], mask[i]) for i in range(pred.shape[0]))
+        return total, torch.tensor(float(pred.shape[0]), device=pred.device)
 
     @torch.no_grad()
     def validate(self, model: torch.nn.Module, dataset: Dataset, device: torch.device) -> dict[str, float]:
