@@ -30,7 +30,8 @@ def test_file_then_overrides(tmp_path):
 
 @pytest.mark.parametrize("override, match", [
     ("optim.lrr=1", "unknown config key"), ("optim.lr=abc", "must be a float"), ("optim.epochs=1.5", "must be a int"),
-    ("nokey", "key=value"), ("run.batchnorm=magic", "batchnorm"), ("optim.batch_size=0", "batch_size")])
+    ("nokey", "key=value"), ("run.batchnorm=magic", "batchnorm"), ("optim.batch_size=0", "batch_size"),
+    ("model.fusion_residual=-1", "fusion_residual")])
 def test_bad_overrides(override, match):
     with pytest.raises(InputError, match=match):
         load_config("stereo", None, [override])
@@ -61,3 +62,9 @@ def test_shipped_configs_load():
         assert cfg.stage == stage and cfg.optim.epochs > 0
         if f.name.startswith(("deep360_", "3d60_")):  # the paper's recipes; lite_* are the CPU-scale runs
             assert cfg.optim.lr == (1e-3 if stage == "stereo" else 1e-4)
+
+
+def test_flip_average_needs_the_network():
+    assert load_config("fusion", None, ["model.flip_average=true"]).model.flip_average is True
+    with pytest.raises(InputError, match="flip_average needs model.matcher=net"):
+        load_config("fusion", None, ["model.matcher=sgbm", "model.flip_average=true"])

@@ -127,15 +127,25 @@ def test_fusion_stage_native_select_head_caches_the_pipeline_per_frame_rig(tmp_p
         write_split(root, split, lines)
     rigs = [load_rig(p) for p in sorted((root / "train").glob("*/rig.json"))]
     assert not np.allclose(rigs[0].cameras[1].rotation, rigs[1].cameras[1].rotation)
-    cfg = load_config("fusion", None, ["data.kind=native", f"data.root={root}", f"run.out={tmp_path / 'run'}",
-                                        "data.workers=0", "data.train_split=train",
-                                        "data.val_split=val", "data.ring_shift=true", "model.matcher=sgbm",
-                                        "model.max_disp=32", "model.max_depth=20", "model.fusion_head=select",
-                                        "model.fusion_channels=[8,16,32]", "model.fusion_loss=log_l1",
-                                        "optim.epochs=1", "optim.batch_size=1", "run.progress=false",
-                                        "run.device=cpu", "run.val_every=1"])
+    overrides = ["data.kind=native", f"data.root={root}", f"run.out={tmp_path / 'run'}", "data.workers=0",
+                 "data.train_split=train", "data.val_split=val", "data.ring_shift=true", "model.matcher=sgbm",
+                 "model.max_disp=32", "model.max_depth=20", "model.fusion_head=select",
+                 "model.fusion_channels=[8,16,32]", "model.fusion_loss=log_l1", "model.fusion_residual=0.5",
+                 "optim.epochs=1", "optim.batch_size=1", "run.progress=false", "run.device=cpu", "run.val_every=1"]
+    cfg = load_config("fusion", None, overrides)
     result = fit(cfg, FusionTask(cfg, DistContext()), DistContext())
     cached = sorted((tmp_path / "run" / "cache" / "train").glob("*.npz"))
+    # the cache remembers how it was made and refuses other stage-1 settings
+    from mcpdepth.errors import InputError
+    from mcpdepth.training.fusion import check_cache_settings
+
+    settings = json.loads((tmp_path / "run" / "cache" / "settings.json").read_text())
+    assert settings["matcher"] == "sgbm" and settings["max_disp"] == 32 and settings["flip_average"] is False
+    check_cache_settings(cfg, tmp_path / "run" / "cache", DistContext())  # the same settings pass
+    with pytest.raises(InputError, match="max_disp 32 -> 48") as e:
+        check_cache_settings(load_config("fusion", None, overrides + ["model.max_disp=48"]), tmp_path / "run" / "cache",
+                             DistContext())
+    assert "settings.json" in str(e.value)
     assert [p.stem for p in cached] == ["s1", "s2"]
     from mcpdepth.datasets.base import read_rgb
     from mcpdepth.matching import SGBMMatcher
@@ -154,4 +164,29 @@ def test_fusion_stage_native_select_head_caches_the_pipeline_per_frame_rig(tmp_p
         assert ((z["precision"] >= 0) & (z["precision"] <= 1)).all() and (z["precision"][z["range"] == 0] == 0).all()
     net = load_fusion_net(result.weights)
     assert net.config.head == "select" and net.config.channels == (8, 16, 32) and net.config.n_pairs == 3
+    assert net.config.residual == 0.5
     assert {"absrel", "delta1"} <= set(result.history[-1]) and np.isfinite(result.history[-1]["absrel"])
+
+
+def test_fusion_cache_matcher_flip_average(tmp_path):
+    """model.flip_average: the cache's stereo predictions average the pair and its mirror, as predict's flag."""
+    from mcpdepth.matching.network import NetworkMatcher
+    from mcpdepth.stereo import create_model, save_model
+    from mcpdepth.training.fusion import Matcher
+
+    torch.manual_seed(0)
+    model = create_model("mcp-lite", max_disparity=16, stem_channels=8, layer_channels=[8, 8, 16, 16],
+                         layer_blocks=[1, 1, 1, 1], spp_channels=4, feature_channels=16, volume_channels=4,
+                         attention_heads=2)
+    weights, _ = save_model(model, tmp_path / "micro.safetensors")
+    left, right = torch.rand(3, 32, 16), torch.rand(3, 32, 16)
+    outs = {}
+    for flip in (False, True):
+        cfg = load_config("fusion", None, [f"model.stereo_weights={weights}", "model.max_disp=16",
+                                           f"model.flip_average={str(flip).lower()}"])
+        outs[flip] = Matcher(cfg, torch.device("cpu"))(left, right)
+    direct = NetworkMatcher(model.eval()).match(left[None], right[None], 16)
+    mirrored = NetworkMatcher(model.eval()).match(left[None].flip(-2), right[None].flip(-2), 16)
+    torch.testing.assert_close(outs[False][0], direct[0][0])
+    torch.testing.assert_close(outs[True][0], 0.5 * (direct[0][0] + mirrored[0][0].flip(-2)))
+    assert not torch.allclose(outs[True][0], outs[False][0])

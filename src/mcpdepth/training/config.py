@@ -61,6 +61,8 @@ class ModelConfig:
     cache_dir: str = ""
     #: stage 2: "net" (stereo_weights) or "sgbm"
     matcher: str = "net"
+    #: stage 2: the net also matches each pair mirrored and averages (predict's --flip-average)
+    flip_average: bool = False
     #: stage 2: the fusion network's head, "range" (the paper's sigmoid x max_depth) or "select" (weights over
     #: the pairs' candidates and the classical fusion; see mcpdepth.fusion.network)
     fusion_head: str = "range"
@@ -68,6 +70,8 @@ class ModelConfig:
     fusion_channels: list[int] = field(default_factory=lambda: [32, 64, 128, 256])
     #: stage 2: "silog" (the paper's, MODE's) or "log_l1" (mean |log pred - log gt|, what AbsRel measures)
     fusion_loss: str = "silog"
+    #: stage 2, select head: bound of its log-range correction (the output stays within exp(+-this) of the candidates)
+    fusion_residual: float = 0.2
 
 
 @dataclass
@@ -247,6 +251,8 @@ def validate_config(cfg: TrainConfig) -> None:
         (cfg.model.matcher in ("net", "sgbm"), "model.matcher must be net or sgbm"),
         (cfg.model.fusion_head in ("range", "select"), "model.fusion_head must be range or select"),
         (cfg.model.fusion_loss in ("silog", "log_l1"), "model.fusion_loss must be silog or log_l1"),
+        (cfg.model.fusion_residual >= 0, "model.fusion_residual must be >= 0"),
+        (not cfg.model.flip_average or cfg.model.matcher == "net", "model.flip_average needs model.matcher=net"),
         (len(cfg.model.fusion_channels) >= 2 and all(int(c) > 0 for c in cfg.model.fusion_channels),
          "model.fusion_channels needs >= 2 positive channel counts"),
     ]

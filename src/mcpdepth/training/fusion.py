@@ -127,14 +127,16 @@ class Matcher:
         else:
             if not cfg.model.stereo_weights:
                 raise InputError("model.stereo_weights is not set (the stage-1 weights, or model.matcher=sgbm)")
+            from ..matching.network import NetworkMatcher
             from ..stereo import load_model
 
-            self.sgbm, self.net = None, load_model(cfg.model.stereo_weights, device).eval()
+            self.sgbm = None
+            self.net = NetworkMatcher(load_model(cfg.model.stereo_weights, device), cfg.model.flip_average)
 
     @torch.no_grad()
     def __call__(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         l, r = left[None].to(self.device), right[None].to(self.device)
-        disp, conf = self.net(l, r) if self.net is not None else self.sgbm.match(l, r, self.max_disp)
+        disp, conf = (self.net if self.net is not None else self.sgbm).match(l, r, self.max_disp)
         return disp[0].float(), conf[0].float()
 
 
@@ -213,7 +215,7 @@ def build_pipeline_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_d
         weights = cfg.model.stereo_weights or None
         if cfg.model.matcher == "net" and weights is None:
             raise InputError("model.stereo_weights is not set (the stage-1 weights, or model.matcher=sgbm)")
-        matcher = create_matcher(cfg.model.matcher, weights, str(ctx.device), "fp32")
+        matcher = create_matcher(cfg.model.matcher, weights, str(ctx.device), "fp32", cfg.model.flip_average)
     for i in todo:
         frame, rig = items[i]
         if (len(rig.cameras), len(rig.pairs())) != shape:
@@ -238,8 +240,45 @@ def build_pipeline_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_d
     return out
 
 
+def cache_settings(cfg: TrainConfig) -> dict:
+    """What the cached inputs depend on besides the frames: the stage-1 matcher, its weights and options."""
+    import hashlib
+
+    weights = cfg.model.stereo_weights if cfg.model.matcher == "net" else ""
+    digest = hashlib.sha256(Path(weights).read_bytes()).hexdigest() if weights and Path(weights).is_file() else ""
+    return {"data_kind": cfg.data.kind, "projection": cfg.data.projection, "matcher": cfg.model.matcher,
+            "stereo_weights_sha256": digest, "flip_average": bool(cfg.model.flip_average),
+            "max_disp": int(cfg.model.max_disp)}
+
+
+def check_cache_settings(cfg: TrainConfig, cache_dir: str | Path, ctx: DistContext) -> None:
+    """Refuse a cache built with other stage-1 settings (it would silently train on other inputs).
+
+    The settings live in ``cache_dir/settings.json``, written by the first run that uses the folder.
+    """
+    import json
+
+    path = Path(cache_dir) / "settings.json"
+    want = cache_settings(cfg)
+    if path.is_file():
+        try:
+            have = json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise InputError(f"unreadable cache settings ({e})", str(path)) from None
+        diff = [f"{k} {have.get(k)!r} -> {v!r}" for k, v in want.items() if have.get(k) != v]
+        if diff:
+            raise InputError("the fusion cache was built with other settings (" + ", ".join(diff)
+                             + "): set another model.cache_dir or delete this one", str(path))
+    elif ctx.is_main:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(want, indent=1))
+        tmp.replace(path)
+
+
 def build_fusion_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_dir: str | Path) -> Path:
     """:func:`build_pipeline_cache` for native data (each frame its own rig), else :func:`build_cache`."""
+    check_cache_settings(cfg, cache_dir, ctx)
     build = build_pipeline_cache if cfg.data.kind == "native" else build_cache
     return build(cfg, split, ctx, cache_dir)
 
@@ -326,7 +365,8 @@ class FusionTask:
 
         lay, m = self.layout(), self.cfg.model
         return FusionNet(len(lay.pairs), len(lay.cameras), m.max_depth, tuple(m.fusion_channels),
-                         periodic_axis=lay.periodic_axis, head=m.fusion_head)
+                         periodic_axis=lay.periodic_axis, head=m.fusion_head,
+                         residual=m.fusion_residual)
 
     def _cache(self, split: str) -> Path:
         return build_fusion_cache(self.cfg, split, self.ctx, self.cache)
