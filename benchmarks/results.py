@@ -203,6 +203,7 @@ def pipeline_rows(matchers: dict, roots: list[str], scenes: int, max_disp: int, 
         ref = rig.reference_camera.name
         gt = read_range(frame.ranges[ref])
         h = gt.shape[1]
+        sgbm_depth = None  # SGBM's fused range of this frame, when "sgbm" runs before the nets
         for mname, m in matchers.items():
             for min_conf in ([None, min_confidence] if min_confidence and mname != "sgbm" else [None]):
                 config = PipelineConfig(max_disparity=max_disp / h)
@@ -214,6 +215,8 @@ def pipeline_rows(matchers: dict, roots: list[str], scenes: int, max_disp: int, 
                 timings.setdefault(label, []).append(time.perf_counter() - t0)
                 per_pair = [depth_metrics(p.range, gt, MAX_DEPTH) for p in pred.pairs]
                 rows.setdefault((set_name, label, "fused (classical)"), []).append(depth_metrics(pred.depth, gt, MAX_DEPTH))
+                if mname == "sgbm" and min_conf is None:
+                    sgbm_depth = pred.depth
                 rows.setdefault((set_name, label, "best single pair"), []).append(best_pair(per_pair))
                 layout = (len(rig.pairs()), len(rig.cameras))
                 fusion_model = next((f for f in fusion_models if (f.config.n_pairs, f.config.n_cameras) == layout), None)
@@ -222,6 +225,15 @@ def pipeline_rows(matchers: dict, roots: list[str], scenes: int, max_disp: int, 
                                         fusion_model=fusion_model)
                     rows.setdefault((set_name, label, "fused (learned)"), []).append(
                         depth_metrics(fused_net.depth, gt, MAX_DEPTH))
+                    if sgbm_depth is not None:
+                        # both on the pixels both cover: SGBM leaves its hardest pixels out, a net covers all
+                        both = (sgbm_depth > 0) & (fused_net.depth > 0)
+                        share = depth_metrics(np.where(both, 1.0, 0.0), gt, MAX_DEPTH)["coverage"]
+                        for key, depth in (("fused (learned), common pixels", fused_net.depth),
+                                           ("SGBM on the same pixels", sgbm_depth)):
+                            # coverage: the common pixels' share of all evaluated pixels
+                            row = {**depth_metrics(depth, gt, MAX_DEPTH, mask=both), "coverage": share}
+                            rows.setdefault((set_name, label, key), []).append(row)
     return {f"{s} / {m} / {k}": mean_metrics(r) for (s, m, k), r in rows.items()}
 
 
