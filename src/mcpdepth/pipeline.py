@@ -40,7 +40,7 @@ from tqdm import tqdm
 from .cameras import MODELS, camera_projection
 from .errors import InputError
 from .fusion.classical import fuse_classical
-from .fusion.precision import range_precision
+from .fusion.precision import relative_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
 from .geometry.cylindrical import Cylindrical
 from .geometry.erp import ERP
@@ -442,15 +442,6 @@ def _fuse_net(model: torch.nn.Module, ranges: torch.Tensor, confs: torch.Tensor,
         if model.config.head == "select":
             return model(ranges, confs, pans, precision=relative, prior=prior, prior_confidence=prior_conf)
         return model(ranges, confs, pans)
-
-
-def relative_precision(ranges: torch.Tensor, pairs: Sequence[StereoPair], reference: Camera, grid: ERP) -> torch.Tensor:
-    """Each candidate's :func:`~mcpdepth.fusion.precision.range_precision` over the best at its pixel: ``(N, H, W)`` in [0, 1].
-
-    0 where a pair gives no candidate; what the dense matchers' fused median and the "select" fusion head weigh.
-    """
-    precision = range_precision(ranges, list(pairs), reference, grid)
-    return precision / precision.amax(0, keepdim=True).clamp_min(1e-30)
 
 
 def range_to_points(depth: np.ndarray, grid: ERP, image: np.ndarray | None = None, stride: int = 1

@@ -136,8 +136,7 @@ def run(args) -> int:
     out = check_writable_dir(args.out)
     matcher = _backend(args)
     rig = builtin_rig(args.rig, baseline=args.baseline, rotate=args.rotate, seed=args.seed)
-    fusion, fusion_model = resolve_fusion(argparse.Namespace(**{**vars(args), "matcher": matcher.name}), rig,
-                                          args.height)
+    fusion, fusion_model = resolve_fusion(args, matcher.name, rig, args.height)
     config = PipelineConfig(fusion=fusion)
     what = f"{args.kind} scene, {args.rig} rig ({len(rig.cameras)} cameras{', rotated' if args.rotate else ''})"
 

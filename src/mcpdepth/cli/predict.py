@@ -55,8 +55,8 @@ def add_backend_arguments(p: argparse.ArgumentParser, matchers=("sgbm", "net", "
                         "two disparities (twice the matching time; AbsRel -2 to -3 %% on the validation scenes)")
 
 
-def resolve_fusion(args, rig, height: int) -> tuple[str, object]:
-    """``(fusion, model)``: "auto" made concrete for this rig, matcher and output ERP ``height``, and the network.
+def resolve_fusion(args, matcher: str, rig, height: int) -> tuple[str, object]:
+    """``(fusion, model)``: "auto" made concrete for this rig, ``matcher`` (its name) and output ERP ``height``.
 
     "auto" is the learned fusion for a network matcher when ``--fusion-weights`` are given, or when a shipped
     fusion network fits the rig's cameras and pairs and the output grid is the one it was trained in
@@ -69,7 +69,7 @@ def resolve_fusion(args, rig, height: int) -> tuple[str, object]:
     if fusion == "auto":
         if weights is None and height == FUSION_GRID[0]:
             weights = shipped_fusion_weights(len(rig.cameras), len(rig.pairs()))
-        fusion = "net" if args.matcher in ("net", "onnx") and weights is not None else "classical"
+        fusion = "net" if matcher in ("net", "onnx") and weights is not None else "classical"
     # weights None: load_fusion_model looks up the shipped network for the rig (a one-line error if none fits)
     model = load_fusion_model(weights, args.device, rig) if fusion == "net" else None
     return fusion, model
@@ -105,7 +105,7 @@ def run(args) -> int:
     out = check_writable_dir(args.out)  # before any work: fail fast, write nothing
     images = load_rig_images(rig, args.images)
     matcher = create_matcher(args.matcher, args.weights, args.device, args.precision, args.flip_average)
-    fusion, fusion_model = resolve_fusion(args, rig, output_size(rig, images, PipelineConfig(
+    fusion, fusion_model = resolve_fusion(args, matcher.name, rig, output_size(rig, images, PipelineConfig(
         height=args.height, pair_height=args.pair_height))[0])
     if args.photo_max is not None and args.photo_max < 0:
         raise InputError(f"--photo-max must be >= 0, got {args.photo_max}")

@@ -18,21 +18,20 @@ Two heads (``head``):
 - ``"select"``: the network chooses among the candidates instead of regressing depth. Its depth encoder takes,
   for every pair and for the classical fusion (the *prior*, :func:`~mcpdepth.fusion.classical.fuse_classical`),
   the log range ``log r / log max_depth``, the confidence and the relative precision
-  (:func:`~mcpdepth.fusion.precision.range_precision` over its per-pixel maximum; 1 for the prior): ``3 (n + 1)``
-  channels. The head gives ``n + 1`` logits and a correction ``t``; the range is
+  (:func:`~mcpdepth.fusion.precision.relative_precision`; 1 for the prior): ``3 (n + 1)`` channels. The head gives ``n + 1`` logits and a correction ``t``; the range is
   ``exp(Σ_k softmax(logits)_k log r_k + residual · tanh t)``, the softmax over the valid candidates only, and
   0 where there is none. The head starts at zero with the prior's logit at :data:`PRIOR_LOGIT`, so an
   untrained network returns the classical fusion blended (in log range) with weight 1 / (1 + n e^-6) = 0.985
-  for 6 pairs; the output always stays within ``exp(±residual)`` of the candidates' range. Depth regressed through a sigmoid over 0..max_depth has poor relative precision at indoor
-  ranges (1 m is 1 % of the output range at 100 m); this head trains in minutes on CPU and never does worse
-  than its candidates allow.
+  for 6 pairs; the output always stays within ``exp(±residual)`` of the candidates' range. Depth regressed
+  through a sigmoid over 0..max_depth has poor relative precision at indoor ranges (1 m is 1 % of the output
+  range at 100 m); this head trains in minutes on CPU and never does worse than its candidates allow.
 
 Architecture: two encoders (depth+confidence, panoramas) of ``channels`` = 32/64/128/256 (two 3x3
 conv-BN-ReLU per scale, stride 2 between scales); at each scale the two are fused (concat, 1x1 conv) and
 the fused map feeds the next depth stage and the decoder's skip; a U-Net decoder (bilinear x2, concat
-skip, two 3x3 convs) and a 3x3 head. Convolutions wrap around the grid's 360° axis (``periodic_axis``: "u" for ERP, "v" for Cassini) by
-concatenating slices, which exports to standard ONNX ops. H and W must be multiples of
-``2 ** (len(channels) - 1)``.
+skip, two 3x3 convs) and a 3x3 head. Convolutions wrap around the grid's 360° axis (``periodic_axis``:
+"u" for ERP, "v" for Cassini) by concatenating slices, which exports to standard ONNX ops. H and W must be
+multiples of ``2 ** (len(channels) - 1)``.
 
 Weights are stored as safetensors next to a JSON config (:func:`save_fusion_net`, :func:`load_fusion_net`).
 """

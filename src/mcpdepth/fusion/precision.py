@@ -19,7 +19,7 @@ import torch
 from ..geometry.base import Projection, cached_rays
 from ..rig import Camera, StereoPair
 
-__all__ = ["range_precision"]
+__all__ = ["range_precision", "relative_precision"]
 
 
 def range_precision(ranges: torch.Tensor, pairs: Sequence[StereoPair], reference: Camera,
@@ -52,3 +52,13 @@ def range_precision(ranges: torch.Tensor, pairs: Sequence[StereoPair], reference
         precision = (pair.baseline * rate / rho.square()).square()
         out.append(torch.where(r > 0, precision, torch.zeros_like(precision)))
     return torch.stack(out).to(dtype)
+
+
+def relative_precision(ranges: torch.Tensor, pairs: Sequence[StereoPair], reference: Camera,
+                       grid: Projection) -> torch.Tensor:
+    """Each candidate's :func:`range_precision` over the best at its pixel: ``(N, H, W)`` in [0, 1].
+
+    0 where a pair gives no candidate; what the dense matchers' fused median and the "select" fusion head weigh.
+    """
+    precision = range_precision(ranges, list(pairs), reference, grid)
+    return precision / precision.amax(0, keepdim=True).clamp_min(1e-30)

@@ -115,6 +115,13 @@ def _panorama_deep360(images: dict[str, np.ndarray], layout: FusionLayout) -> np
     return np.stack(out).transpose(0, 3, 1, 2)
 
 
+def stereo_weights(cfg: TrainConfig) -> str:
+    """``model.stereo_weights``, the stage-1 network the cache runs; an InputError when it is not set."""
+    if not cfg.model.stereo_weights:
+        raise InputError("model.stereo_weights is not set (the stage-1 weights, or model.matcher=sgbm)")
+    return cfg.model.stereo_weights
+
+
 class Matcher:
     """Stage-1 predictions for the cache: a trained stereo network or SGBM; ``(disp, conf)`` ``(H, W)`` each."""
 
@@ -125,13 +132,11 @@ class Matcher:
 
             self.sgbm, self.net = SGBMMatcher(), None
         else:
-            if not cfg.model.stereo_weights:
-                raise InputError("model.stereo_weights is not set (the stage-1 weights, or model.matcher=sgbm)")
             from ..matching.network import NetworkMatcher
             from ..stereo import load_model
 
             self.sgbm = None
-            self.net = NetworkMatcher(load_model(cfg.model.stereo_weights, device), cfg.model.flip_average)
+            self.net = NetworkMatcher(load_model(stereo_weights(cfg), device), cfg.model.flip_average)
 
     @torch.no_grad()
     def __call__(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -202,7 +207,8 @@ def build_pipeline_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_d
     from ..datasets.base import read_rgb
     from ..fusion import panoramas_in_grid
     from ..matching.factory import create_matcher
-    from ..pipeline import PipelineConfig, predict, relative_precision
+    from ..fusion.precision import relative_precision
+    from ..pipeline import PipelineConfig, predict
 
     items = scan_rig_frames(cfg.data.root, split)
     if cfg.data.limit:
@@ -212,9 +218,7 @@ def build_pipeline_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_d
     todo = [i for i in shard_indices(len(items), ctx) if not (out / f"{_safe_name(items[i][0].name)}.npz").is_file()]
     matcher = None
     if todo:
-        weights = cfg.model.stereo_weights or None
-        if cfg.model.matcher == "net" and weights is None:
-            raise InputError("model.stereo_weights is not set (the stage-1 weights, or model.matcher=sgbm)")
+        weights = stereo_weights(cfg) if cfg.model.matcher == "net" else None
         matcher = create_matcher(cfg.model.matcher, weights, str(ctx.device), "fp32", cfg.model.flip_average)
     for i in todo:
         frame, rig = items[i]
