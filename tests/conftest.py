@@ -22,3 +22,15 @@ def calibrated_stereo(name="mcp-lite", batch=2, height=64, width=48, shift=3, ma
     with torch.no_grad():
         model.train()(left, right)
     return model.eval(), left, right
+
+
+def _native_bf16() -> bool:
+    from mcpdepth.cpu import bf16_convolution_native
+
+    return bf16_convolution_native()
+
+
+#: for tests of oneDNN's bf16 kernels themselves; the bf16 numerics are tested on every CPU (reference kernels)
+requires_native_bf16 = __import__("pytest").mark.skipif(
+    not _native_bf16(), reason="this CPU's oneDNN has no bf16 convolution (needs AVX512-BF16/AMX, AVX-NE-CONVERT "
+                               "or AVX-512 BW/VL/DQ)")

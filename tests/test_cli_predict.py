@@ -193,17 +193,17 @@ def test_fusion_auto_takes_the_shipped_fusion_net_that_fits(tmp_path, capsys, ri
     assert FUSION_GRID[0] == 64  # the rig's 64 x 128 ERP images are the shipped nets' grid
     code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "auto", "--matcher", "net")
     assert code == 0, err
-    assert "net + net fusion" in out
+    assert "net (fp32) + net fusion" in out or "net (bf16) + net fusion" in out
     code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "classical", "--matcher", "net", "--fusion",
                           "classical")
-    assert code == 0 and "net + classical fusion" in out, err
+    assert code == 0 and " + classical fusion" in out and "net (" in out, err
     a, b = np.load(tmp_path / "auto" / "depth.npy"), np.load(tmp_path / "classical" / "depth.npy")
     assert ((a > 0) == (b > 0)).all() and (a != b).mean() > 0.5  # same coverage, another estimate
     # SGBM, or another output grid than the one the nets were trained in: classical
     code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "sgbm")
     assert code == 0 and "sgbm + classical fusion" in out, err
     code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "h32", "--matcher", "net", "--height", "32")
-    assert code == 0 and "net + classical fusion" in out, err
+    assert code == 0 and " + classical fusion" in out and "net (" in out, err
 
 
 def test_fusion_net_without_a_fitting_network_is_one_line(tmp_path, capsys):

@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from conftest import calibrated_stereo
+from conftest import calibrated_stereo, requires_native_bf16
 from mcpdepth.stereo import prepare_for_inference
 from mcpdepth.stereo.attention import CircularAttention, relative_offset_index
 from mcpdepth.stereo.cost_volume import concat_cost_volume
@@ -72,7 +72,7 @@ def test_regression_matches_full_softmax_and_backpropagates():
     assert score.grad is not None and score.grad.abs().sum() > 0
 
 
-@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("dtype", [torch.float32, pytest.param(torch.bfloat16, marks=requires_native_bf16)])
 def test_onednn_conv_equals_conv3d_on_thin_inputs(dtype):
     # C * D * H small: PyTorch's own heuristic would take its slow reference kernel here
     torch.manual_seed(0)
@@ -89,6 +89,24 @@ def test_onednn_conv_equals_conv3d_on_thin_inputs(dtype):
     assert out.dtype == dtype and out.shape == ref.shape
     torch.testing.assert_close(out.float(), ref, **tol)
     torch.testing.assert_close(out_cl.float(), ref, **tol)
+
+
+def test_bf16_without_native_onednn_takes_the_reference_kernel(monkeypatch):
+    # an AVX2-only CPU: oneDNN's bf16 convolution raises there, so the fast path must not be taken
+    import mcpdepth.stereo.ring as ring
+
+    monkeypatch.setattr(ring, "bf16_convolution_native", lambda: False)
+    calls = []
+    monkeypatch.setattr(torch.ops.mkldnn, "_convolution_pointwise", lambda *a: calls.append(a))
+    torch.manual_seed(0)
+    x, w, b = torch.randn(1, 8, 6, 3, 10).bfloat16(), torch.randn(4, 8, 3, 3, 3).bfloat16(), torch.randn(4).bfloat16()
+    with torch.no_grad():
+        out = _onednn_conv(x, w, b, (1, 1, 2), (1, 0, 1), (1, 1, 1), 1, relu=True)
+        ref = F.relu(F.conv3d(x, w, b, (1, 1, 2), (1, 0, 1)))
+        assert not calls
+        torch.testing.assert_close(out, ref, rtol=0, atol=0)
+        _onednn_conv(x.float(), w.float(), b.float(), (1, 1, 2), (1, 0, 1), (1, 1, 1), 1)  # fp32: oneDNN
+    assert len(calls) == 1
 
 
 def test_ring_conv3d_gradients_still_flow():

@@ -101,12 +101,24 @@ def test_safetensors_round_trip(tmp_path):
 def test_load_model_bad_files_raise_input_error(tmp_path):
     with pytest.raises(InputError, match="not found"):
         load_model(tmp_path / "missing.safetensors")
-    (tmp_path / "bad.safetensors").write_bytes(b"not a safetensors file")
-    (tmp_path / "bad.json").write_text("{not json")
-    with pytest.raises(InputError, match="bad.json"):
-        load_model(tmp_path / "bad.safetensors")
+    # random bytes: the message names the file given and says what it is not (not its config's name)
+    (tmp_path / "junk.safetensors").write_bytes(bytes(range(256)) * 8)
+    (tmp_path / "junk.json").write_text("{not json")
+    with pytest.raises(InputError, match=r"junk\.safetensors: not a safetensors file") as e:
+        load_model(tmp_path / "junk.safetensors")
+    assert "junk.json" not in str(e.value)
+    # a pickle checkpoint is refused by its own name, never unpickled, never renamed to .safetensors
+    (tmp_path / "evil.pth").write_bytes(b"\x80\x04pickle")
+    with pytest.raises(InputError, match=r"evil\.pth: a legacy pickle checkpoint") as e:
+        load_model(tmp_path / "evil.pth")
+    assert "evil.safetensors" not in str(e.value)
+    with pytest.raises(InputError, match=r"x\.onnx: not a weights file"):
+        load_model(tmp_path / "x.onnx")
     model = create_model("mcp-lite", max_disparity=32)
     save_model(model, tmp_path / "m.safetensors")
+    (tmp_path / "m.json").write_text("{not json")  # a readable safetensors file with a broken config
+    with pytest.raises(InputError, match=r"m\.json: cannot read the stereo config"):
+        load_model(tmp_path / "m.safetensors")
     (tmp_path / "m.json").write_text(json.dumps({**model.config.to_dict(), "volume_channels": 16}))
     with pytest.raises(InputError, match="do not match"):
         load_model(tmp_path / "m.safetensors")

@@ -45,7 +45,7 @@ from .fusion.splat import panoramas_in_grid, splat_pair
 from .geometry.cylindrical import Cylindrical
 from .geometry.erp import ERP
 from .io.images import read_image
-from .matching.base import Matcher, disparity_search_range
+from .matching.base import Matcher, disparity_search_range, min_resolvable_disparity
 from .matching.consistency import reprojection_residual
 from .pairs import pair_projection, rectification_map, rectify_pair
 from .rig import Camera, Rig, StereoPair
@@ -88,6 +88,11 @@ class PipelineConfig:
     fusion_precision: weights of the fused median: ``"baseline"`` (B^2 per pair) or ``"disparity"`` (per
         candidate, :func:`~mcpdepth.fusion.precision.range_precision`: the relative range error is the
         relative disparity error); None: the matcher's default.
+    max_range_error: a pair's disparity below ``precision / max_range_error`` (its matcher's sub-pixel
+        precision, :func:`~mcpdepth.matching.base.min_resolvable_disparity`) is left unknown: its range would
+        be off by more than this fraction of itself per precision step (a near-zero disparity is kilometres
+        away). The farthest range a pair keeps is ``R B max_range_error / precision`` from its baseline line;
+        other pairs may still resolve the pixel. 0 = off.
     outlier_ratio, outlier_confidence: a fused pixel whose range is more than ``outlier_ratio`` times (or
         less than ``1 / outlier_ratio`` of) the median of its 5x5 neighbourhood, with a fused confidence
         below ``outlier_confidence``, is dropped (:func:`drop_isolated_outliers`): a lone wrong match, e.g.
@@ -109,6 +114,7 @@ class PipelineConfig:
     fusion_precision: Literal["baseline", "disparity"] | None = None
     outlier_ratio: float = 2.0
     outlier_confidence: float = 0.5
+    max_range_error: float = 0.25
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -300,7 +306,8 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         proj, lp, rp, disp, conf = match_pair(matcher, images[pair.left.name], images[pair.right.name], pair,
                                               pair_h, config.min_depth, config.max_margin, device,
                                               config.max_disparity)
-        disp = np.where(conf >= config.min_confidence, disp, 0.0).astype(np.float32)
+        resolvable = disp >= min_resolvable_disparity(matcher, pair_h, config.max_range_error)
+        disp = np.where((conf >= config.min_confidence) & resolvable, disp, 0.0).astype(np.float32)
         conf = np.where(disp > 0, conf, 0.0).astype(np.float32)
         d_t = torch.from_numpy(disp).to(device)
         c_t = torch.from_numpy(conf).to(device)

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InputError
-from .predict import add_backend_arguments, check_backend_arguments, resolve_fusion
+from .predict import add_backend_arguments, check_backend_arguments, check_precision, describe_matcher, resolve_fusion
 
 if TYPE_CHECKING:
     from ..pipeline import Prediction
@@ -115,7 +115,9 @@ def _backend(args):
         name = "net" if args.weights else "sgbm"
     if args.flip_average and name != "net":
         raise InputError("--flip-average is for --matcher net (or --weights)")
-    return create_matcher(name, args.weights, args.device, args.precision, args.flip_average)
+    check_precision(args)
+    # a network matches at the pair height it was trained at, its disparity scaled to the demo's pairs
+    return create_matcher(name, args.weights, args.device, args.precision, args.flip_average, match_height="trained")
 
 
 def run(args) -> int:
@@ -162,7 +164,7 @@ def run(args) -> int:
     r = evaluate_scene(args.kind, rig, args.seed, args.height, matcher, config, args.device, fusion_model,
                        progress=sys.stderr.isatty())
     pred = r.prediction
-    print(f"predicted with {matcher.name} + {fusion} fusion in {r.seconds:.1f} s "
+    print(f"predicted with {describe_matcher(matcher, 2 * args.height)} + {fusion} fusion in {r.seconds:.1f} s "
           f"({len(pred.pairs)} pairs)\n")
     print(f"depth (range) in {pred.reference.name}'s ERP grid, gt <= {max_depth_for(args.kind):g} m:")
     print(format_metrics_table({matcher.name: r.depth}))

@@ -49,7 +49,9 @@ def add_backend_arguments(p: argparse.ArgumentParser, matchers=("sgbm", "net", "
                         "are given or a shipped fusion network fits the rig, else classical")
     p.add_argument("--fusion-weights", type=Path, default=None, help="fusion network weights (.safetensors)")
     p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
-    p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32", help="network precision")
+    p.add_argument("--precision", choices=["auto", "fp32", "bf16"], default="auto",
+                   help="network precision; auto (default): bf16 on a CPU whose oneDNN runs bf16 convolutions "
+                        "natively (AVX512-BF16/AMX), else fp32")
     p.add_argument("--flip-average", action="store_true",
                    help="--matcher net: also match every pair mirrored about its baseline plane and average the "
                         "two disparities (twice the matching time; AbsRel -2 to -3 %% on the validation scenes)")
@@ -75,12 +77,43 @@ def resolve_fusion(args, matcher: str, rig, height: int) -> tuple[str, object]:
     return fusion, model
 
 
+def check_precision(args) -> None:
+    """An explicit ``--precision bf16`` on a CPU without native bf16 convolutions is refused (not run slowly)."""
+    if args.precision == "bf16" and args.device == "cpu":
+        from ..cpu import bf16_convolution_native, cpu_model_name
+
+        if not bf16_convolution_native():
+            raise InputError(f"--precision bf16: this CPU ({cpu_model_name()}) has no native bf16 convolution "
+                             "(oneDNN needs AVX512-BF16/AMX or AVX-NE-CONVERT); use --precision auto or fp32")
+
+
+def describe_matcher(matcher, pair_height: int) -> str:
+    """``net (fp32) at its trained 128-row pairs, disparity x8 to 1024 rows``; the name for other matchers."""
+    if matcher.name != "net":
+        return matcher.name
+    text = f"net ({matcher.precision})"
+    if matcher.match_height is not None and matcher.match_height != pair_height:
+        text += (f" at its trained {matcher.match_height}-row pairs, disparity scaled "
+                 f"x{pair_height / matcher.match_height:g} to {pair_height}-row pairs")
+    return text
+
+
+def warn_pair_height(matcher, pair_height: int | None) -> None:
+    """One line on stderr when ``--pair-height`` runs the network at another size than it was trained at."""
+    trained = getattr(matcher, "trained_pair_height", None)
+    if pair_height is not None and trained is not None and pair_height != trained:
+        print(f"warning: the network was trained on {trained}-row pairs; --pair-height {pair_height} runs it at "
+              f"{pair_height} rows (leave --pair-height out to match at {trained} and scale the disparity)",
+              file=sys.stderr)
+
+
 def check_backend_arguments(args) -> None:
     if args.device == "cuda":
         import torch
 
         if not torch.cuda.is_available():
             raise InputError("--device cuda: no CUDA device is available here")
+    check_precision(args)
     if args.flip_average and args.matcher != "net":
         raise InputError("--flip-average is for --matcher net")
     if args.matcher == "sgbm" and args.weights is not None:
@@ -104,9 +137,12 @@ def run(args) -> int:
     rig = load_rig(args.rig)
     out = check_writable_dir(args.out)  # before any work: fail fast, write nothing
     images = load_rig_images(rig, args.images)
-    matcher = create_matcher(args.matcher, args.weights, args.device, args.precision, args.flip_average)
-    fusion, fusion_model = resolve_fusion(args, matcher.name, rig, output_size(rig, images, PipelineConfig(
-        height=args.height, pair_height=args.pair_height))[0])
+    # the network matches at the pair height it was trained at unless --pair-height says otherwise
+    matcher = create_matcher(args.matcher, args.weights, args.device, args.precision, args.flip_average,
+                             match_height="trained" if args.pair_height is None else None)
+    warn_pair_height(matcher, args.pair_height)
+    height, pair_height = output_size(rig, images, PipelineConfig(height=args.height, pair_height=args.pair_height))
+    fusion, fusion_model = resolve_fusion(args, matcher.name, rig, height)
     if args.photo_max is not None and args.photo_max < 0:
         raise InputError(f"--photo-max must be >= 0, got {args.photo_max}")
     if args.fusion_tolerance is not None and not args.fusion_tolerance > 0:
@@ -120,7 +156,7 @@ def run(args) -> int:
     files = write_outputs(pred, out)
     if not args.quiet:
         cover = float((pred.depth > 0).mean())
-        print(f"{len(pred.pairs)} pairs, {matcher.name} + {fusion} fusion, {pred.grid.width}x{pred.grid.height} "
+        print(f"{len(pred.pairs)} pairs, {describe_matcher(matcher, pair_height)} + {fusion} fusion, {pred.grid.width}x{pred.grid.height} "
               f"ERP of {pred.reference.name}, coverage {cover:.1%}, {time.perf_counter() - t0:.1f} s")
         print(f"wrote {', '.join(files)} to {out}")
     return 0

@@ -22,7 +22,9 @@ class Matcher(Protocol):
     in L is at u - d in R; 0 = no match) and confidence in [0, 1] (0 where there is no match).
     ``max_disparity`` is the largest disparity the caller cares about; a backend may search further.
     ``dense`` (optional, default False) says the backend gives a disparity for every pixel, which changes
-    the pipeline's fusion defaults.
+    the pipeline's fusion defaults. ``disparity_precision(pair_height)`` (optional) is the backend's
+    sub-pixel precision in pixels of ``pair_height``-row pairs (default :data:`DISPARITY_PRECISION`); the
+    pipeline drops disparities too small to be resolved at it (:func:`min_resolvable_disparity`).
     """
 
     name: str
@@ -41,3 +43,23 @@ def disparity_search_range(baseline: float, radius: float, min_depth: float = 0.
         raise ValueError(f"baseline, radius and min_depth must be positive, got {baseline}, {radius}, {min_depth}")
     d = radius * baseline / min_depth
     return max(multiple, int(math.ceil(d / multiple)) * multiple)
+
+
+#: disparity precision (px at the pair size matched) of a backend that states none: SGBM's per-pair Cassini
+#: disparity MAE on the clean demo scenes is 0.25-0.37 px (README), so a quarter pixel is its sub-pixel floor
+DISPARITY_PRECISION = 0.25
+
+
+def min_resolvable_disparity(matcher, pair_height: int, max_range_error: float = 0.25) -> float:
+    """Smallest disparity (px of ``pair_height``-row pairs) whose range ``matcher`` resolves to ``max_range_error``.
+
+    Cylindrical range goes as ``1 / d`` (``rho = R B / d``), so a disparity error ``s`` moves the range by
+    ``s / d`` of itself: ranges of ``d < s / max_range_error`` are not measurements (a near-zero disparity
+    is kilometres away) and the pipeline leaves them unknown. The farthest range kept is then
+    ``R B max_range_error / s`` from the baseline line: set by the baseline and the precision.
+    """
+    if not max_range_error > 0:
+        return 0.0
+    precision = getattr(matcher, "disparity_precision", None)
+    s = float(precision(pair_height)) if callable(precision) else DISPARITY_PRECISION
+    return s / max_range_error

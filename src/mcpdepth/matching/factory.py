@@ -31,10 +31,13 @@ def shipped_weights(kind: str = "stereo") -> Path | None:
 
 
 def create_matcher(name: str, weights: str | Path | None = None, device: str = "cpu",
-                   precision: str = "fp32", flip_average: bool = False) -> Matcher:
+                   precision: str = "fp32", flip_average: bool = False,
+                   match_height: int | str | None = None) -> Matcher:
     """A :class:`Matcher` for ``name`` in ``sgbm | net | onnx``; raises InputError when its weights are missing.
 
-    ``flip_average`` (``net`` only): see :class:`~mcpdepth.matching.network.NetworkMatcher`.
+    ``precision`` (``net``): ``auto`` (:func:`mcpdepth.cpu.resolve_precision`), ``fp32`` or ``bf16``.
+    ``flip_average`` and ``match_height`` (``net`` only): see :class:`~mcpdepth.matching.network.NetworkMatcher`;
+    ``match_height="trained"`` is the pair height the weights were trained at (None when not recorded).
     """
     if name == "sgbm":
         return SGBMMatcher()
@@ -47,7 +50,12 @@ def create_matcher(name: str, weights: str | Path | None = None, device: str = "
         if not path.is_file():
             raise InputError("weights file not found", str(path))
         if name == "net":
-            return NetworkMatcher.from_file(path, torch.device(device), precision, flip_average)
+            from ..cpu import resolve_precision
+
+            matcher = NetworkMatcher.from_file(path, torch.device(device), resolve_precision(precision, device),
+                                               flip_average)
+            matcher.match_height = matcher.trained_pair_height if match_height == "trained" else match_height
+            return matcher
         return OnnxMatcher(path)
     raise InputError(f"unknown matcher {name!r} (sgbm, net, onnx)")
 

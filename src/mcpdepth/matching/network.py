@@ -5,51 +5,110 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+from torch.nn import functional as F
 
 from ..errors import InputError
+
+
+#: the network's disparity precision (px) at the size it matches at, for the range limit of
+#: :func:`~mcpdepth.matching.base.min_resolvable_disparity` (the same quarter pixel as SGBM's)
+NETWORK_DISPARITY_PRECISION = 0.25
 
 
 class NetworkMatcher:
     """The MCPDepth stereo network: ``(B, 3, H, W)`` RGB in [0, 1] -> disparity, confidence ``(B, H, W)``.
 
-    H and W must be multiples of the network's stride (16); its disparity range is fixed by its config,
-    so ``max_disparity`` only documents what the caller wants.
+    H and W must be multiples of the network's stride (16) unless ``match_height`` is set; its disparity
+    range is fixed by its config, so ``max_disparity`` only documents what the caller wants.
     """
 
     name = "net"
     #: a disparity for every pixel (see ``pipeline.FUSION_DEFAULTS``)
     dense = True
 
-    def __init__(self, model: torch.nn.Module, flip_average: bool = False):
+    def __init__(self, model: torch.nn.Module, flip_average: bool = False, match_height: int | None = None,
+                 precision: str = "fp32"):
         """``flip_average``: also match the pair mirrored about its baseline plane and average (2x the time).
 
         Reversing the rows (the 360° axis, theta -> -theta) mirrors the scene about the plane through the
         baseline; the mirrored pair is rectified the same way and has the mirrored disparity, so the two
         estimates of each pixel differ only by the network's own errors.
+
+        ``match_height``: run the network on pairs resized to this many rows (area-averaged, the width to
+        the nearest multiple of 16) and scale its disparity back to the given pairs (bilinear, times the
+        width ratio). A network's fixed disparity range and receptive field tie it to the size it was
+        trained at (``StereoConfig.trained_pair_height``); None matches at the size given.
+        ``precision`` only records what :func:`prepare_for_inference` was given (for summaries).
         """
+        if match_height is not None and (match_height < 16 or match_height % 16):
+            raise ValueError(f"match_height must be a positive multiple of 16, got {match_height}")
         self.model = model.eval()
         self.flip_average = bool(flip_average)
+        self.match_height = match_height
+        self.precision = precision
 
     @classmethod
     def from_file(cls, path: str | Path, device: torch.device, precision: str = "fp32",
-                  flip_average: bool = False) -> "NetworkMatcher":
+                  flip_average: bool = False, match_height: int | None = None) -> "NetworkMatcher":
         from ..stereo import load_model, prepare_for_inference
 
-        return cls(prepare_for_inference(load_model(path, device), precision, device), flip_average)
+        model = prepare_for_inference(load_model(path, device), precision, device)
+        return cls(model, flip_average, match_height, precision)
 
     @property
     def max_disparity(self) -> int:
         return int(self.model.config.max_disparity)
 
+    @property
+    def trained_pair_height(self) -> int | None:
+        """The pair height the weights were trained at (from their config), or None when not recorded."""
+        return getattr(self.model.config, "trained_pair_height", None)
+
+    def scale(self, pair_height: int) -> float:
+        """Pixels of ``pair_height``-row pairs per pixel of the pairs the network sees."""
+        return 1.0 if self.match_height is None else pair_height / self.match_height
+
+    def disparity_precision(self, pair_height: int) -> float:
+        """:data:`NETWORK_DISPARITY_PRECISION` at the matched size, in pixels of ``pair_height``-row pairs."""
+        return NETWORK_DISPARITY_PRECISION * self.scale(pair_height)
+
+    def _run(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        disp, conf = self.model(left, right)
+        if self.flip_average:
+            d2, c2 = self.model(left.flip(-2), right.flip(-2))
+            disp, conf = 0.5 * (disp + d2.flip(-2)), 0.5 * (conf + c2.flip(-2))
+        return disp, conf
+
     def match(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float) -> tuple[torch.Tensor, torch.Tensor]:
         param = next(self.model.parameters())
         left_d, right_d = left.to(param.device), right.to(param.device)
+        h, w = int(left.shape[-2]), int(left.shape[-1])
         with torch.no_grad():
-            disp, conf = self.model(left_d, right_d)
-            if self.flip_average:
-                d2, c2 = self.model(left_d.flip(-2), right_d.flip(-2))
-                disp, conf = 0.5 * (disp + d2.flip(-2)), 0.5 * (conf + c2.flip(-2))
+            if self.match_height is None or self.match_height == h:
+                disp, conf = self._run(left_d, right_d)
+            else:
+                size = (self.match_height, max(16, int(round(w * self.match_height / h / 16)) * 16))
+                mode = "area" if size[0] < h else "bilinear"
+                small = [F.interpolate(x, size=size, mode=mode) for x in (left_d, right_d)]
+                disp, conf = self._run(*small)
+                disp, conf = _upsample_ring(disp, h, w) * (w / size[1]), _upsample_ring(conf, h, w)
         return disp.float().to(left.device), conf.float().clamp(0, 1).to(left.device)
+
+
+def _upsample_ring(x: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """Bilinear ``(B, h0, w0)`` -> ``(B, h, w)``; the ring (rows) wraps when ``h`` is a multiple of ``h0``.
+
+    One wrapped row on each end before an integer-factor upsampling puts the seam's rows between the last
+    and the first row, where a clamped interpolation would repeat the edge rows.
+    """
+    h0 = int(x.shape[-2])
+    x = x[:, None].float()
+    if h % h0 == 0 and h0 > 1:
+        k = h // h0
+        x = torch.cat([x[..., -1:, :], x, x[..., :1, :]], dim=-2)
+        x = F.interpolate(x, size=((h0 + 2) * k, w), mode="bilinear", align_corners=False)
+        return x[:, 0, k:k + h]
+    return F.interpolate(x, size=(h, w), mode="bilinear", align_corners=False)[:, 0]
 
 
 class OnnxMatcher:

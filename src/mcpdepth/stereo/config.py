@@ -42,6 +42,9 @@ class StereoConfig:
         regression_tile_rows: output rows per tile of the full-resolution softmax regression (memory bound;
             32 keeps a Deep360 band, 272 x 512 x 32 floats, near the L2 cache: 0.59 -> 0.38 CPU-s vs 64).
         attention_chunk: columns per chunk of the attention in eval mode (memory bound; 0 = all at once).
+        trained_pair_height: ring rows of the pairs the weights were trained on (None: not recorded).
+            ``predict --matcher net`` matches at this size by default: the disparity range and receptive
+            field are tied to it.
     """
 
     name: str = "custom"
@@ -61,6 +64,7 @@ class StereoConfig:
     num_hourglasses: int = 3
     regression_tile_rows: int = 32
     attention_chunk: int = 16
+    trained_pair_height: int | None = None
 
     def __post_init__(self) -> None:
         self.layer_channels = tuple(int(c) for c in self.layer_channels)
@@ -77,6 +81,10 @@ class StereoConfig:
                              f"({2 * self.attention_heads})")
         if self.num_hourglasses < 1:
             raise ValueError("num_hourglasses must be >= 1")
+        if self.trained_pair_height is not None and (int(self.trained_pair_height) < 16
+                                                     or int(self.trained_pair_height) % SIZE_MULTIPLE):
+            raise ValueError(f"trained_pair_height must be a positive multiple of {SIZE_MULTIPLE}, "
+                             f"got {self.trained_pair_height}")
         if self.regression_tile_rows < 1 or self.attention_span < 1 or self.attention_chunk < 0:
             raise ValueError("regression_tile_rows and attention_span must be >= 1, attention_chunk >= 0")
 

@@ -14,6 +14,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ..cpu import bf16_convolution_native
+
 RING_DIM = -2  # the 360° axis: rows of (B, C, H, W) and (B, C, D, H, W)
 
 
@@ -48,11 +50,13 @@ def _onednn_conv(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | Non
     PyTorch's heuristic picks its slow reference kernel when ``C * D * H`` of a 3D input is small (the
     thin wrapped slabs below, every layer of small-channel models); oneDNN is many times faster there,
     and applies the ReLU as a post-op (no extra pass over the tensor). Autograd, tracing and other
-    devices keep ``F.conv*``.
+    devices keep ``F.conv*``, and so does bf16 on a CPU whose oneDNN has no bf16 convolution
+    (:func:`mcpdepth.cpu.bf16_convolution_native`): PyTorch's reference kernels give the same numbers there.
     """
     needs_grad = torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
-    fast = (x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
-            and torch.backends.mkldnn.is_available() and not needs_grad and not is_exporting())
+    fast = (x.device.type == "cpu" and torch.backends.mkldnn.is_available() and not needs_grad
+            and not is_exporting()
+            and (x.dtype == torch.float32 or (x.dtype == torch.bfloat16 and bf16_convolution_native())))
     if not fast:
         y = (F.conv3d if x.dim() == 5 else F.conv2d)(x, weight, bias, stride, padding, dilation, groups)
         return F.relu(y) if relu else y

@@ -100,6 +100,7 @@ class StereoTask:
 
     def loss_terms(self, model: torch.nn.Module, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
         outputs = model(batch["left"], batch["right"])
+        self.pair_height = int(batch["left"].shape[-2])  # recorded in the exported config
         if isinstance(outputs, torch.Tensor):
             outputs = [outputs]
         weights = self.cfg.optim.loss_weights[-len(outputs):]
@@ -114,6 +115,9 @@ class StereoTask:
         from ..stereo import save_model
 
         path = Path(out) / "stereo.safetensors"
+        config = getattr(model, "module", model).config
+        if getattr(self, "pair_height", None):
+            config.trained_pair_height = self.pair_height
         save_model(model, path)
         return path
 
