@@ -3,12 +3,20 @@
     python benchmarks/stereo.py --config mcp-deep360 [--repeats 3] [--weights W.safetensors]
     python benchmarks/stereo.py --config mcp-deep360 --stages [--modes fp32,bf16]   # per-stage CPU time
 
-``--modes`` takes any of fp32, bf16, bf16-3d (the precisions of ``prepare_for_inference``) and onnx.
+``--modes`` takes any of fp32, bf16, bf16-3d (the precisions of ``prepare_for_inference``), fp32-nchw (fp32
+without the channels-last layouts), onnx and onnx-int8 (onnxruntime's static QDQ quantization, int8
+weights per channel and uint8 activations calibrated on three synthetic pairs); ``MODE@N`` runs a mode on
+N threads (default: torch's). Modes this CPU lacks (bf16 without a native bf16 convolution,
+``mcpdepth.cpu``) are left out of the run and of the JSON, which says why in ``skipped``.
 ``--stages`` instead times each stage of one forward (features, attention, volume with its first convolution, rest of the 3D stem,
 hourglasses, regression) as CPU seconds on one thread: the figure to compare on a shared machine.
 
 Each precision runs in its own subprocess so its peak RSS is its own. Latency is the best of
 ``--repeats`` runs after one warm-up (the CPU is shared: best-of-N is the least noisy figure).
+The JSON names the CPU and its capabilities, and gives fp32's rate as a fraction of the CPU's peak FMA
+rate: ``cores x GHz x FLOP/cycle``, the FLOP/cycle from torch's vector ISA (two FMA pipes: AVX2 8 lanes,
+32 FLOP/cycle; AVX-512 16 lanes, 64; assumed, as no library reports the pipe count) and the clock the OS
+reports; and as a fraction of a measured fp32 GEMM rate (the attainable peak).
 Without ``--weights`` the model is randomly initialized with BN statistics set from the input; random
 weights make the bf16-vs-fp32 difference larger than trained ones would. Ends with one JSON line.
 """
@@ -59,16 +67,20 @@ def _model(args):
 def _worker(args) -> dict:
     from mcpdepth.stereo import prepare_for_inference
 
+    mode, _, threads = args.worker.partition("@")
+    if threads:
+        torch.set_num_threads(int(threads))
     left, right = _pair(args.height, args.width, args.shift)
     times = []
-    if args.worker == "onnx":
+    if mode.startswith("onnx"):
         from mcpdepth.export.onnx import OnnxStereo
 
-        runner = OnnxStereo(args.onnx)
+        runner = OnnxStereo(args.onnx, threads=int(threads or 0))
         ln, rn = left.numpy(), right.numpy()
         run = lambda: runner(ln, rn)[0]  # noqa: E731
     else:
-        model = prepare_for_inference(_model(args), args.worker)
+        precision = "fp32" if mode == "fp32-nchw" else mode
+        model = prepare_for_inference(_model(args), precision, channels_last=mode != "fp32-nchw")
         run = lambda: model(left, right)[0].numpy()  # noqa: E731
     with torch.inference_mode():
         disp = run()  # warm-up (oneDNN primitive creation)
@@ -77,7 +89,7 @@ def _worker(args) -> dict:
             disp = run()
             times.append(time.perf_counter() - t)
     np.save(args.out_disp, disp)
-    return {"mode": args.worker, "best_s": min(times), "times_s": times,
+    return {"mode": args.worker, "threads": torch.get_num_threads(), "best_s": min(times), "times_s": times,
             "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 
 
@@ -89,7 +101,9 @@ def _stages(args) -> dict:
     from mcpdepth.stereo.regression import regress_disparity
 
     torch.set_num_threads(1)
-    model = prepare_for_inference(_model(args), args.worker.split(":")[1])
+    mode = args.worker.split(":")[1].split("@")[0]
+    model = prepare_for_inference(_model(args), "fp32" if mode == "fp32-nchw" else mode,
+                                  channels_last=mode != "fp32-nchw")
     cfg = model.config
     left, right = _pair(args.height, args.width, args.shift)
     x = (torch.cat([left, right]) - torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)) / torch.tensor(IMAGENET_STD).view(
@@ -147,6 +161,44 @@ def _flops(args) -> tuple[float, float]:
     return counts[0], counts[1]
 
 
+def _quantize_int8(fp32_onnx: Path, out: Path, args) -> None:
+    """onnxruntime static quantization (QDQ, per-channel int8 weights, uint8 activations) on 3 synthetic pairs."""
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+
+    class Pairs(CalibrationDataReader):
+        def __init__(self):
+            pairs = [_pair(args.height, args.width, shift, seed=k) for k, shift in enumerate((2, args.shift, 30))]
+            self.items = iter([{"left": a.numpy(), "right": b.numpy()} for a, b in pairs])
+
+        def get_next(self):
+            return next(self.items, None)
+
+    quantize_static(str(fp32_onnx), str(out), Pairs(), quant_format=QuantFormat.QDQ, per_channel=True,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+
+
+def peak_rates(threads: int) -> dict:
+    """The CPU's peak fp32 FMA rate (GFLOP/s; ISA-derived, see the module docstring) and a measured GEMM rate."""
+    from mcpdepth.cpu import cpu_capabilities
+
+    isa = torch.backends.cpu.get_cpu_capability()
+    flop_per_cycle = 64 if "AVX512" in isa else 32 if "AVX2" in isa else 16
+    mhz = 0.0
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        found = [float(line.split(":")[1]) for line in cpuinfo.read_text().splitlines() if line.startswith("cpu MHz")]
+        mhz = max(found) if found else 0.0
+    cores = min(threads, os.cpu_count() or 1)
+    a = torch.randn(2048, 2048)
+    torch.mm(a, a)
+    t = time.perf_counter()
+    for _ in range(5):
+        torch.mm(a, a)
+    gemm = 5 * 2 * 2048 ** 3 / (time.perf_counter() - t) / 1e9
+    return {**cpu_capabilities(), "clock_mhz": mhz, "flop_per_cycle": flop_per_cycle,
+            "peak_gflops": round(cores * mhz / 1e3 * flop_per_cycle, 1), "gemm_gflops": round(gemm, 1)}
+
+
 def _spawn(args, mode: str, tmp: Path, extra: list[str]) -> dict:
     cmd = [sys.executable, __file__, "--config", args.config, "--height", str(args.height), "--width", str(args.width),
            "--repeats", str(args.repeats), "--shift", str(args.shift), "--worker", mode,
@@ -157,8 +209,8 @@ def _spawn(args, mode: str, tmp: Path, extra: list[str]) -> dict:
         cmd += ["--max-disparity", str(args.max_disparity)]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode:
-        sys.stderr.write(res.stderr)
-        raise SystemExit(f"{mode} worker failed")
+        sys.stderr.write(res.stderr[-3000:])
+        return {"error": (res.stderr.strip().splitlines() or ["exit %d" % res.returncode])[-1][:300]}
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
@@ -171,7 +223,7 @@ def main() -> None:
     p.add_argument("--max-disparity", type=int)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--shift", type=int, default=24, help="disparity of the synthetic pair (pixels)")
-    p.add_argument("--modes", default="fp32,bf16,onnx")
+    p.add_argument("--modes", default="fp32,bf16,onnx", help="comma-separated MODE or MODE@THREADS (see above)")
     p.add_argument("--stages", action="store_true", help="per-stage CPU seconds on one thread instead of latency")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     p.add_argument("--out-disp", help=argparse.SUPPRESS)
@@ -191,48 +243,83 @@ def main() -> None:
             print(json.dumps(_stages(args) if args.worker.startswith("stages:") else _worker(args)))
         return
 
-    modes = args.modes.split(",")
+    from mcpdepth.cpu import bf16_convolution_native, describe_cpu
+
+    modes, skipped = [], {}
+    for mode in args.modes.split(","):
+        if mode.split("@")[0].startswith("bf16") and not bf16_convolution_native():
+            skipped[mode] = "this CPU's oneDNN has no native bf16 convolution (AVX512-BF16/AMX, AVX-NE-CONVERT)"
+        else:
+            modes.append(mode)
+    print(describe_cpu())
+    for mode, why in skipped.items():
+        print(f"{mode}: left out: {why}")
     if args.stages:
         stages = {}
         with tempfile.TemporaryDirectory() as tmp:
-            for mode in [m for m in modes if m != "onnx"]:
-                stages[mode] = _spawn(args, f"stages:{mode}", Path(tmp), [])["cpu_s"]
+            for mode in [m for m in modes if not m.startswith("onnx")]:
+                r = _spawn(args, f"stages:{mode}", Path(tmp), [])
+                if "error" in r:
+                    skipped[mode] = r["error"]
+                    continue
+                stages[mode] = r["cpu_s"]
                 print(f"{mode:>7}: " + ", ".join(f"{k} {v:.2f} s" for k, v in stages[mode].items()))
         print(json.dumps({"config": args.config, "height": args.height, "width": args.width, "threads": 1,
-                          "load_avg": round(os.getloadavg()[0], 2), "stage_cpu_s": stages}))
+                          "load_avg": round(os.getloadavg()[0], 2), "stage_cpu_s": stages, "skipped": skipped}))
         return
     flops, executed = _flops(args)
+    peaks = peak_rates(torch.get_num_threads())
     print(f"{args.config} {args.height}x{args.width}: {flops / 1e9:.0f} GFLOP per pair ({executed / 1e9:.0f} executed "
           f"by the model); torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f}")
+    print(f"peak fp32 FMA rate {peaks['peak_gflops']:.0f} GFLOP/s ({peaks['isa']}, {peaks['flop_per_cycle']} FLOP/cycle "
+          f"x {peaks['clock_mhz']:.0f} MHz x {min(torch.get_num_threads(), os.cpu_count() or 1)} cores); "
+          f"measured fp32 GEMM {peaks['gemm_gflops']:.0f} GFLOP/s")
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        onnx_file = tmp / "model.onnx"
         for mode in modes:
             extra = []
-            if mode == "onnx":
-                _spawn(args, "export", tmp, ["--onnx", str(tmp / "model.onnx")])
-                extra = ["--onnx", str(tmp / "model.onnx")]
+            if mode.startswith("onnx"):
+                if not onnx_file.is_file():
+                    _spawn(args, "export", tmp, ["--onnx", str(onnx_file)])
+                graph = onnx_file
+                if mode.split("@")[0] == "onnx-int8":
+                    graph = tmp / "model_int8.onnx"
+                    if not graph.is_file():
+                        _quantize_int8(onnx_file, graph, args)
+                extra = ["--onnx", str(graph)]
             r = _spawn(args, mode, tmp, extra)
+            if "error" in r:
+                skipped[mode] = r["error"]
+                print(f"{mode:>9}: failed: {r['error']}")
+                continue
             results[mode] = r
-            print(f"{mode:>5}: best {r['best_s']:.2f} s of {[round(t, 2) for t in r['times_s']]}, "
+            print(f"{mode:>9}: best {r['best_s']:.2f} s of {[round(t, 2) for t in r['times_s']]}, "
                   f"{flops / r['best_s'] / 1e9:.0f} GFLOP/s, peak RSS {r['peak_rss_gb']:.2f} GB")
-        disp = {m: np.load(tmp / f"{m}.npy") for m in modes}
-    diff = {m: float(np.abs(disp[m] - disp["fp32"]).mean()) for m in modes if m != "fp32" and "fp32" in disp}
+        disp = {m: np.load(tmp / f"{m}.npy") for m in results}
+    ref = next((m for m in results if m.split("@")[0] == "fp32"), None)
+    diff = {m: float(np.abs(disp[m] - disp[ref]).mean()) for m in results if m != ref and ref is not None}
     for m, d in diff.items():
-        print(f"{m} vs fp32: mean |d disparity| {d:.4f} px")
+        print(f"{m} vs {ref}: mean |d disparity| {d:.4f} px")
     summary = {"config": args.config, "height": args.height, "width": args.width, "gflops": round(flops / 1e9, 1),
-               "gflops_executed": round(executed / 1e9, 1),
-               "repeats": args.repeats, "load_avg": round(os.getloadavg()[0], 2)}
-    for m in modes:
+               "gflops_executed": round(executed / 1e9, 1), "repeats": args.repeats,
+               "load_avg": round(os.getloadavg()[0], 2), **peaks}
+    for m in results:
         summary[f"{m}_s"] = round(results[m]["best_s"], 3)
         summary[f"{m}_peak_rss_gb"] = round(results[m]["peak_rss_gb"], 3)
         summary[f"{m}_gflops_per_s"] = round(flops / results[m]["best_s"] / 1e9, 1)
-    summary["peak_rss_gb"] = summary.get("fp32_peak_rss_gb")
-    summary["bf16_mean_abs_diff_px"] = round(diff["bf16"], 5) if "bf16" in diff else None
-    summary["onnx_mean_abs_diff_px"] = round(diff["onnx"], 5) if "onnx" in diff else None
-    for m in set(diff) - {"bf16", "onnx"}:
-        summary[f"{m}_mean_abs_diff_px"] = round(diff[m], 5)
+    if ref is not None:
+        summary["peak_rss_gb"] = summary[f"{ref}_peak_rss_gb"]
+        rate = flops / results[ref]["best_s"] / 1e9
+        summary["fp32_fraction_of_peak"] = round(rate / peaks["peak_gflops"], 3) if peaks["peak_gflops"] else None
+        summary["fp32_fraction_of_gemm"] = round(rate / peaks["gemm_gflops"], 3)
+        print(f"{ref}: {rate:.0f} GFLOP/s = {summary['fp32_fraction_of_peak']} of the peak FMA rate, "
+              f"{summary['fp32_fraction_of_gemm']} of the measured GEMM rate")
+    for m, d in diff.items():
+        summary[f"{m}_mean_abs_diff_px"] = round(d, 5)
+    summary["skipped"] = skipped
     print(json.dumps(summary))
 
 

@@ -227,3 +227,48 @@ def test_flip_average_needs_the_network_matcher(tmp_path, capsys, rig_dir):
     assert code == 0, err
     f, p = np.load(tmp_path / "f" / "depth.npy"), np.load(tmp_path / "p" / "depth.npy")
     assert ((f > 0) == (p > 0)).all() and 0 < np.abs(f - p)[p > 0].mean() < 0.2 * p[p > 0].mean()
+
+
+def test_bf16_on_a_cpu_without_it_is_one_line_and_auto_says_what_it_took(tmp_path, capsys, rig_dir, monkeypatch):
+    import mcpdepth.cpu as cpu
+
+    rig, _ = rig_dir
+    monkeypatch.setattr(cpu, "bf16_convolution_native", lambda: False)  # an AVX2-only CPU
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--matcher", "net", "--precision", "bf16")
+    _one_line_error(code, err, "--precision bf16", "no native bf16 convolution", "auto")
+    assert not (tmp_path / "o").exists()
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "auto", "--matcher", "net")
+    assert code == 0 and "net (fp32)" in out, err
+    monkeypatch.setattr(cpu, "bf16_convolution_native", lambda: True)  # AMX: auto takes bf16 (run here on
+    monkeypatch.setattr("mcpdepth.stereo.ring.bf16_convolution_native", lambda: False)  # reference kernels)
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "amx", "--matcher", "net")
+    assert code == 0 and "net (bf16)" in out, err
+
+
+def test_weights_errors_name_the_file_given(tmp_path, capsys, rig_dir):
+    rig, _ = rig_dir
+    (tmp_path / "evil.pth").write_bytes(b"\x80\x04pickle")
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--matcher", "net", "--weights",
+                        tmp_path / "evil.pth")
+    _one_line_error(code, err, "evil.pth", "legacy pickle checkpoint")
+    assert "evil.safetensors" not in err
+    (tmp_path / "junk.safetensors").write_bytes(bytes(range(256)) * 4)
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--matcher", "net", "--weights",
+                        tmp_path / "junk.safetensors")
+    _one_line_error(code, err, "junk.safetensors", "not a safetensors file")
+    assert "junk.json" not in err and not (tmp_path / "o" / "depth.npy").exists()
+
+
+def test_the_network_matches_at_its_trained_pair_height_unless_told(tmp_path, capsys, rig_dir):
+    rig, _ = rig_dir  # 64 x 128 ERP cameras: 128-row pairs, the shipped net's own size
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "own", "--matcher", "net", "--fusion", "classical")
+    assert code == 0 and "scaled" not in out and "warning" not in err, err
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "big", "--matcher", "net", "--fusion",
+                          "classical", "--height", "128")
+    assert code == 0 and "at its trained 128-row pairs, disparity scaled x2 to 256-row pairs" in out, err
+    assert "warning" not in err
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "told", "--matcher", "net", "--fusion",
+                          "classical", "--pair-height", "256")
+    assert code == 0 and "scaled" not in out, err
+    warnings = [line for line in err.splitlines() if line.startswith("warning")]
+    assert len(warnings) == 1 and "trained on 128-row pairs" in warnings[0] and "256" in warnings[0]

@@ -1,8 +1,10 @@
 """`mcpdepth train` as users run it: SIGKILL mid-epoch then --resume, and 2 gloo processes (torchrun) vs 1.
 
 Both must end with the weights of the uninterrupted single-process run with the same global batch.
-Adam's epsilon is raised to 1e-4 so that gradients that are 0 in exact arithmetic (a bias ahead of a
-softmax) stay small updates instead of +-lr steps of float noise. BatchNorm runs on running statistics (``run.batchnorm=frozen``): PyTorch has no SyncBatchNorm on the CPU,
+Adam's epsilon is raised to 0.1, above the float noise of any gradient: a gradient that is 0 in exact
+arithmetic (a bias ahead of a softmax) and comes out as rounding noise then moves its weight by
+``lr * noise / eps`` instead of being normalized into a +-lr step (with 1e-4 the two runs' weights differed
+by 5 % of the update on an AVX2 CPU, 0.1 % with 0.1); a real gradient still moves its weight by O(lr). BatchNorm runs on running statistics (``run.batchnorm=frozen``): PyTorch has no SyncBatchNorm on the CPU,
 and per-process batch statistics would legitimately differ from the single-process ones.
 """
 
@@ -21,7 +23,7 @@ from test_training_loop import MICRO
 
 ARGS = ["data.workers=0", "model.name=mcp-lite", "model.max_disp=32", "optim.epochs=1", "optim.batch_size=2",
         "data.limit=4", "data.val_split=", "run.progress=false", "run.device=cpu", "run.batchnorm=frozen",
-        "run.checkpoint_every=1", "run.log_every=1", "optim.eps=1e-4", MICRO]
+        "run.checkpoint_every=1", "run.log_every=1", "optim.eps=1e-1", MICRO]
 
 
 def free_port() -> int:
@@ -76,10 +78,19 @@ def test_two_gloo_processes_match_one(baseline, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.count("trained stereo") == 1  # only rank 0 reports
     losses = lambda p: [float(r.split(",")[-1]) for r in (p / "log.csv").read_text().splitlines() if ",loss," in r]  # noqa: E731
-    assert losses(tmp_path) == pytest.approx(losses(baseline_out), rel=1e-5) and len(losses(tmp_path)) == 2
-    # weights: the training update agrees to 5% of its norm. Not exactly: parameters the loss hardly
-    # depends on get float-noise gradients that Adam normalizes into O(lr) steps, differently for any
-    # summation order (one batch of 2 vs two of 1); wrong sharding or averaging moves them all by O(lr)
+    (first, second), (first_1, second_1) = losses(tmp_path), losses(baseline_out)
+    # step 1 runs identical weights on the same two samples; only the order of float32 sums differs (the
+    # batch of 2 vs two of 1, the all-reduce): a random-walk rounding error of eps32 * sqrt(n) over the
+    # n ~ 1e4 terms of the loss's sums is ~1e-5 of the loss
+    eps32 = torch.finfo(torch.float32).eps
+    assert first == pytest.approx(first_1, rel=eps32 * 1e2)
+    # step 2 runs weights that differ by that noise after Adam's normalization (checked below). A wrong
+    # shard or average would change the step itself, i.e. move the loss by the order of |L2 - L1|; float
+    # noise moves it by the weights' relative difference (below) times that
+    assert abs(second - second_1) < 0.01 * abs(second_1 - first_1)
+    # weights: the training update agrees to 1 % of its norm. Float noise in the gradients moves a weight by
+    # lr * noise / eps (eps = 0.1 is far above the noise); a gradient averaged wrongly (x2, x1/2) or taken
+    # from the wrong shard changes every real update by O(lr), tens of percent of the update's norm
     from mcpdepth.stereo import MCPStereo, load_model
 
     model_a, model_b = load_model(baseline_out / "stereo.safetensors"), load_model(tmp_path / "stereo.safetensors")
@@ -88,7 +99,7 @@ def test_two_gloo_processes_match_one(baseline, tmp_path):
     keys = [k for k, v in init.items() if v.is_floating_point() and "running" not in k]
     flat = lambda d: torch.cat([d[k].flatten().float() for k in keys])  # noqa: E731
     wa, wb, w0 = flat(expected), flat(final_weights(tmp_path)), flat(init)
-    assert (wa - w0).norm() > 0.01 and (wa - wb).norm() < 0.05 * (wa - w0).norm()
+    assert (wa - w0).norm() > 0.01 and (wa - wb).norm() < 0.01 * (wa - w0).norm()
     # and the two trained models compute the same disparities
     from mcpdepth.datasets.deep360 import Deep360Pairs
 

@@ -266,3 +266,46 @@ def test_learned_select_fusion_starts_at_the_classical_and_checks_the_rig():
     with pytest.raises(InputError, match="4 cameras and 6 pairs"):
         predict(rig, images, SGBMMatcher(), dataclasses.replace(config, fusion="net"),
                 fusion_model=FusionNet(6, 4, 20.0, channels=(8, 16), head="select"))
+
+
+def test_min_resolvable_disparity_follows_the_precision():
+    from mcpdepth.matching.base import DISPARITY_PRECISION, min_resolvable_disparity
+    from mcpdepth.matching.network import NETWORK_DISPARITY_PRECISION, NetworkMatcher
+    from mcpdepth.stereo import create_model
+
+    assert min_resolvable_disparity(SGBMMatcher(), 512, 0.25) == pytest.approx(DISPARITY_PRECISION / 0.25)
+    assert min_resolvable_disparity(SGBMMatcher(), 512, 0.0) == 0.0
+    net = NetworkMatcher(create_model("mcp-lite", max_disparity=16), match_height=128)
+    # matched at 128 rows, scaled to 1024: its quarter pixel is two pixels of the 1024-row pair
+    assert min_resolvable_disparity(net, 1024, 0.25) == pytest.approx(8 * NETWORK_DISPARITY_PRECISION / 0.25)
+    assert min_resolvable_disparity(net, 128, 0.25) == pytest.approx(NETWORK_DISPARITY_PRECISION / 0.25)
+
+
+class _FarMatcher:
+    """A matcher that claims every pixel at a disparity of 0.05 px (a sky, or a plain wall matched wrongly)."""
+
+    name = "far"
+    dense = True
+
+    def match(self, left, right, max_disparity):
+        import torch
+
+        shape = (left.shape[0],) + tuple(left.shape[-2:])
+        return torch.full(shape, 0.05), torch.ones(shape)
+
+
+@pytest.mark.parametrize("max_range_error", [0.25, 0.0])
+def test_ranges_beyond_what_a_pair_resolves_stay_unknown(max_range_error):
+    from mcpdepth.geometry.cylindrical import Cylindrical
+    from mcpdepth.geometry.stereo import cylindrical_disparity_to_range
+
+    rig = make_rig(TRIANGLE)
+    renders = render_sphere_room(rig, 32)
+    config = PipelineConfig(max_range_error=max_range_error, fill_holes=0, outlier_ratio=0)
+    pred = predict(rig, {n: v[0] for n, v in renders.items()}, _FarMatcher(), config)
+    if max_range_error:
+        # 0.05 px is a fifth of the quarter-pixel precision: ranges of R B / 0.05 (km) are not measurements
+        assert (pred.depth == 0).all() and (pred.confidence == 0).all()
+    else:  # the check off: the same matcher gives ranges tens of times the room
+        far = cylindrical_disparity_to_range(np.full((1, 32), 0.05), Cylindrical(height=64, width=32), 0.3)
+        assert (pred.depth > 0).mean() > 0.5 and pred.depth.max() > 10 * RADIUS and far.min() > 10 * RADIUS

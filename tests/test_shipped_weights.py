@@ -109,3 +109,31 @@ def test_shipped_fusion_beats_the_classical_fusion(rig_name):
             absrel[fusion].append(depth_metrics(pred.depth, gt, max_depth=100.0)["absrel"])
     # measured 0.79x (square) and 0.74x (triangle); an untrained select head gives 1.00x on the same scenes
     assert np.mean(absrel["net"]) < 0.95 * np.mean(absrel["classical"]), absrel
+
+
+@pytest.mark.slow
+def test_default_network_size_does_not_lose_to_its_trained_size():
+    """Pairs of 2x the trained height, six held-out scenes: the default (match at the trained height, the
+    disparity scaled) is on average at least as good as the whole pipeline run at the trained size."""
+    from mcpdepth.matching.factory import create_matcher
+    from mcpdepth.metrics import depth_metrics
+    from mcpdepth.pipeline import predict
+
+    trained = load_model(shipped_weights("stereo")).config.trained_pair_height
+    assert trained == STEREO_PAIR_SIZE[0]
+    default, at_trained = create_matcher("net", match_height="trained"), create_matcher("net")
+    absrel = {"trained size": [], "default": []}
+    for seed in (424250, 424251, 424252):
+        for kind in ("indoor", "outdoor"):
+            rig = builtin_rig("square", rotate=True, seed=seed)
+            scene = make_scene(seed, kind, rig)
+            for name, erp_height, matcher in (("trained size", trained // 2, at_trained),
+                                              ("default", trained, default)):
+                views = render_rig(scene, rig, erp_height)
+                pred = predict(rig, {n: v[0] for n, v in views.items()}, matcher)
+                assert pred.depth.shape == (erp_height, 2 * erp_height)
+                gt = views[rig.reference_camera.name][1]
+                absrel[name].append(depth_metrics(pred.depth, gt, max_depth=20.0 if kind == "indoor" else 100.0)[
+                    "absrel"])
+    # measured: default 0.135, trained size 0.144 (the network run on the 256-row pairs as given: 0.160)
+    assert np.mean(absrel["default"]) <= np.mean(absrel["trained size"]), absrel
