@@ -6,7 +6,9 @@
 ``--modes`` takes any of fp32, bf16, bf16-3d (the precisions of ``prepare_for_inference``), fp32-nchw (fp32
 without the channels-last layouts), onnx and onnx-int8 (onnxruntime's static QDQ quantization, int8
 weights per channel and uint8 activations calibrated on three synthetic pairs); ``MODE@N`` runs a mode on
-N threads (default: torch's). Modes this CPU lacks (bf16 without a native bf16 convolution,
+N threads (default: torch's). The int8 calibration keeps every activation of the graph: for
+mcp-deep360 at 1024 x 512 it needs more than this machine's 24 GB (the worker is killed and the mode left
+out). Modes this CPU lacks (bf16 without a native bf16 convolution,
 ``mcpdepth.cpu``) are left out of the run and of the JSON, which says why in ``skipped``.
 ``--stages`` instead times each stage of one forward (features, attention, volume with its first convolution, rest of the 3D stem,
 hourglasses, regression) as CPU seconds on one thread: the figure to compare on a shared machine.
@@ -16,7 +18,8 @@ Each precision runs in its own subprocess so its peak RSS is its own. Latency is
 The JSON names the CPU and its capabilities, and gives fp32's rate as a fraction of the CPU's peak FMA
 rate: ``cores x GHz x FLOP/cycle``, the FLOP/cycle from torch's vector ISA (two FMA pipes: AVX2 8 lanes,
 32 FLOP/cycle; AVX-512 16 lanes, 64; assumed, as no library reports the pipe count) and the clock the OS
-reports; and as a fraction of a measured fp32 GEMM rate (the attainable peak).
+reports, which in a VM may be the nominal rather than the boost clock); and as a fraction of a measured
+fp32 ``torch.mm`` rate (2048 x 2048). Both use the FLOPs the model executes.
 Without ``--weights`` the model is randomly initialized with BN statistics set from the input; random
 weights make the bf16-vs-fp32 difference larger than trained ones would. Ends with one JSON line.
 """
@@ -191,10 +194,13 @@ def peak_rates(threads: int) -> dict:
     cores = min(threads, os.cpu_count() or 1)
     a = torch.randn(2048, 2048)
     torch.mm(a, a)
-    t = time.perf_counter()
-    for _ in range(5):
-        torch.mm(a, a)
-    gemm = 5 * 2 * 2048 ** 3 / (time.perf_counter() - t) / 1e9
+    best = float("inf")
+    for _ in range(3):  # best of 3 rounds of 5: the least disturbed by the rest of the machine
+        t = time.perf_counter()
+        for _ in range(5):
+            torch.mm(a, a)
+        best = min(best, time.perf_counter() - t)
+    gemm = 5 * 2 * 2048 ** 3 / best / 1e9
     return {**cpu_capabilities(), "clock_mhz": mhz, "flop_per_cycle": flop_per_cycle,
             "peak_gflops": round(cores * mhz / 1e3 * flop_per_cycle, 1), "gemm_gflops": round(gemm, 1)}
 
@@ -239,6 +245,9 @@ def main() -> None:
 
             export_onnx(_model(args), args.onnx, args.height, args.width)
             print(json.dumps({"mode": "export"}))
+        elif args.worker == "quantize":
+            _quantize_int8(Path(args.onnx), Path(args.onnx).with_name("model_int8.onnx"), args)
+            print(json.dumps({"mode": "quantize"}))
         else:
             print(json.dumps(_stages(args) if args.worker.startswith("stages:") else _worker(args)))
         return
@@ -287,8 +296,12 @@ def main() -> None:
                 graph = onnx_file
                 if mode.split("@")[0] == "onnx-int8":
                     graph = tmp / "model_int8.onnx"
-                    if not graph.is_file():
-                        _quantize_int8(onnx_file, graph, args)
+                    if not graph.is_file():  # in a worker: the calibration may run out of memory
+                        q = _spawn(args, "quantize", tmp, ["--onnx", str(onnx_file)])
+                        if "error" in q:
+                            skipped[mode] = f"quantization failed: {q['error']}"
+                            print(f"{mode:>9}: {skipped[mode]}")
+                            continue
                 extra = ["--onnx", str(graph)]
             r = _spawn(args, mode, tmp, extra)
             if "error" in r:
@@ -312,11 +325,12 @@ def main() -> None:
         summary[f"{m}_gflops_per_s"] = round(flops / results[m]["best_s"] / 1e9, 1)
     if ref is not None:
         summary["peak_rss_gb"] = summary[f"{ref}_peak_rss_gb"]
-        rate = flops / results[ref]["best_s"] / 1e9
+        rate = executed / results[ref]["best_s"] / 1e9  # what the model computes (its fused first 3D conv)
+        summary["fp32_executed_gflops_per_s"] = round(rate, 1)
         summary["fp32_fraction_of_peak"] = round(rate / peaks["peak_gflops"], 3) if peaks["peak_gflops"] else None
         summary["fp32_fraction_of_gemm"] = round(rate / peaks["gemm_gflops"], 3)
-        print(f"{ref}: {rate:.0f} GFLOP/s = {summary['fp32_fraction_of_peak']} of the peak FMA rate, "
-              f"{summary['fp32_fraction_of_gemm']} of the measured GEMM rate")
+        print(f"{ref}: {rate:.0f} GFLOP/s executed = {summary['fp32_fraction_of_peak']} of the peak FMA rate at the "
+              f"OS's clock, {summary['fp32_fraction_of_gemm']} of the measured torch.mm rate")
     for m, d in diff.items():
         summary[f"{m}_mean_abs_diff_px"] = round(d, 5)
     summary["skipped"] = skipped

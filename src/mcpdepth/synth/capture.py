@@ -1,0 +1,103 @@
+"""Capture mode: what real cameras do to a synthetic rig's images and calibration (``shared/spec/capture-mode.md``).
+
+Each effect is switched on alone and seeded. The images are rendered with the exact rig and the ground
+truth keeps it; :func:`calibration_error` gives the rig *file* a user would have, whose non-reference
+cameras are rotated by 0.1–0.2° about a random axis and moved 2–4 mm in a random direction.
+:func:`photometric` applies a camera's exposure gain, white balance, gamma, sensor noise and JPEG.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..rig import Camera, Rig
+
+__all__ = ["CaptureEffects", "calibration_error", "photometric", "camera_rng"]
+
+
+@dataclass(frozen=True)
+class CaptureEffects:
+    """Which effects to apply, with the spec's ranges (per camera, drawn uniformly)."""
+
+    exposure: tuple[float, float] | None = (0.75, 1.25)
+    white_balance: tuple[float, float] | None = (0.93, 1.07)
+    gamma: tuple[float, float] | None = (0.9, 1.1)
+    noise_sigma: float = 2.5
+    jpeg_quality: int | None = 80
+    rotation_deg: tuple[float, float] | None = (0.1, 0.2)
+    position_mm: tuple[float, float] | None = (2.0, 4.0)
+
+    @classmethod
+    def only(cls, *names: str) -> "CaptureEffects":
+        """The effects named (``exposure``, ``white_balance``, ``gamma``, ``noise``, ``jpeg``, ``calibration``)."""
+        known = {"exposure", "white_balance", "gamma", "noise", "jpeg", "calibration"}
+        unknown = set(names) - known
+        if unknown:
+            raise ValueError(f"unknown capture effects {sorted(unknown)} (known: {sorted(known)})")
+        default = cls()
+        return cls(exposure=default.exposure if "exposure" in names else None,
+                   white_balance=default.white_balance if "white_balance" in names else None,
+                   gamma=default.gamma if "gamma" in names else None,
+                   noise_sigma=default.noise_sigma if "noise" in names else 0.0,
+                   jpeg_quality=default.jpeg_quality if "jpeg" in names else None,
+                   rotation_deg=default.rotation_deg if "calibration" in names else None,
+                   position_mm=default.position_mm if "calibration" in names else None)
+
+
+def camera_rng(seed: int, camera_index: int, effect: str) -> np.random.Generator:
+    """The generator of one effect of one camera: independent of which other effects are on."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, camera_index,
+                                                         sum(map(ord, effect))]))
+
+
+def _random_unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def calibration_error(rig: Rig, seed: int, effects: CaptureEffects = CaptureEffects()) -> Rig:
+    """The rig as a slightly wrong calibration would give it: every camera but the reference rotated (rig
+    frame, ``R' = exp(a n) R``) and moved, by the effect's ranges. The reference is exact."""
+    if effects.rotation_deg is None and effects.position_mm is None:
+        return rig
+    cameras = []
+    for i, c in enumerate(rig.cameras):
+        if c.name == rig.reference:
+            cameras.append(c)
+            continue
+        rng = camera_rng(seed, i, "calibration")
+        r, p = np.asarray(c.rotation, float), np.asarray(c.position, float)
+        if effects.rotation_deg is not None:
+            angle = math.radians(rng.uniform(*effects.rotation_deg))
+            r = cv2.Rodrigues((_random_unit(rng) * angle).reshape(3, 1))[0] @ r
+        if effects.position_mm is not None:
+            p = p + _random_unit(rng) * rng.uniform(*effects.position_mm) * 1e-3
+        cameras.append(Camera(c.name, c.model, p, r, c.image, dict(c.params)))
+    return Rig(cameras=tuple(cameras), reference=rig.reference, path=rig.path)
+
+
+def photometric(image: np.ndarray, seed: int, camera_index: int, effects: CaptureEffects = CaptureEffects()
+                ) -> np.ndarray:
+    """``(H, W, 3)`` uint8 RGB as camera ``camera_index`` records it: gain, white balance and gamma on the
+    linear-ish image, then Gaussian sensor noise (gray levels), then JPEG compression and decoding."""
+    x = image.astype(np.float64) / 255.0
+    if effects.exposure is not None:
+        x = x * camera_rng(seed, camera_index, "exposure").uniform(*effects.exposure)
+    if effects.white_balance is not None:
+        x = x * camera_rng(seed, camera_index, "white_balance").uniform(*effects.white_balance, size=3)
+    x = np.clip(x, 0.0, 1.0)
+    if effects.gamma is not None:
+        x = x ** camera_rng(seed, camera_index, "gamma").uniform(*effects.gamma)
+    x = x * 255.0
+    if effects.noise_sigma > 0:
+        x = x + camera_rng(seed, camera_index, "noise").normal(0.0, effects.noise_sigma, size=x.shape)
+    out = np.clip(np.rint(x), 0, 255).astype(np.uint8)
+    if effects.jpeg_quality is not None:
+        ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(out[..., ::-1]),
+                               [cv2.IMWRITE_JPEG_QUALITY, int(effects.jpeg_quality)])
+        out = np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1])
+    return out
