@@ -15,6 +15,14 @@ Prints one table row per case, then ONE JSON line with everything.
 
     .venv/bin/python benchmarks/pipeline.py                 # the full matrix, 1 scene per case
     .venv/bin/python benchmarks/pipeline.py --scenes 2 --height 256 --cases indoor-triangle
+    .venv/bin/python benchmarks/pipeline.py --scenes 3 --capture calibration --refine   # capture mode
+
+``--capture`` renders the scenes as real cameras record them (:mod:`mcpdepth.synth.capture`): any of
+``exposure, white_balance, gamma, noise, jpeg, calibration``, or ``photometric`` (the first five) or ``all``;
+the pipeline gets the rig file with the calibration error, the ground truth keeps the exact rig.
+``--refine`` self-calibrates the rig from the images before matching (:mod:`mcpdepth.calibration.refine`);
+its time is part of ``predict`` and also reported alone, with each camera's recovered rotation error.
+(The spec's plain-surfaces effect is not rendered yet.)
 """
 
 from __future__ import annotations
@@ -85,7 +93,16 @@ def main(argv=None) -> int:
     ap.add_argument("--min-confidence", type=float, default=None, help="override PipelineConfig.min_confidence")
     ap.add_argument("--thresholds", type=float, nargs="*", default=[0.2, 0.4],
                     help="fused-confidence thresholds to report coverage / errors at")
+    ap.add_argument("--capture", default="", help="capture-mode effects, comma-separated (see above)")
+    ap.add_argument("--refine", action="store_true", help="self-calibrate the rig from the images first")
     args = ap.parse_args(argv)
+    from mcpdepth.calibration.refine import rotation_angle_deg
+    from mcpdepth.synth.capture import CaptureEffects
+
+    photometric = ["exposure", "white_balance", "gamma", "noise", "jpeg"]
+    names = [n for n in args.capture.split(",") if n]
+    names = [e for n in names for e in ({"photometric": photometric, "all": photometric + ["calibration"]}.get(n, [n]))]
+    capture = CaptureEffects.only(*names) if names else None
     config = PipelineConfig() if args.min_confidence is None else PipelineConfig(min_confidence=args.min_confidence)
 
     matcher = SGBMMatcher()
@@ -96,12 +113,19 @@ def main(argv=None) -> int:
         per_scene, seconds, cams = [], [], 0
         gated = {t: [] for t in args.thresholds}
         observable, on_observable, near_field, far_field = [], [], [], []
+        refine_seconds, rotation_error = [], []
         for i in range(args.scenes):
             # the case's place in CASES (not in this run) picks its scenes, so a subset reproduces the full run
             seed = args.seed + 37 * i + list(CASES).index(name)
             rig = builtin_rig(rig_name, baseline=baseline, rotate=rotate, seed=seed)
             cams = len(rig.cameras)
-            r = evaluate_scene(kind, rig, seed, args.height, matcher, config, pair_metrics=False)
+            r = evaluate_scene(kind, rig, seed, args.height, matcher, config, pair_metrics=False, capture=capture,
+                               refine=args.refine)
+            refine_seconds.append(r.refine_seconds)
+            if r.refinement is not None:
+                used = r.refinement.rig
+                rotation_error.append(max(rotation_angle_deg(used.camera(c.name).rotation @ c.rotation.T)
+                                          for c in rig.cameras))
             per_scene.append(r.depth)
             evaluated, obs, near = observability(kind, rig, seed, r.gt, r.prediction.grid, max_depth)
             observable.append(float(obs.sum() / max(int(evaluated.sum()), 1)))
@@ -124,7 +148,9 @@ def main(argv=None) -> int:
                          "coverage_of_observable": mean_metrics(on_observable)["coverage"],
                          "near_field": {k: mean_metrics(near_field)[k] for k in ("absrel", "delta1", "coverage", "n")},
                          "far_field": {k: mean_metrics(far_field)[k] for k in ("absrel", "delta1", "coverage", "n")},
-                         "confidence_thresholds": by_threshold}
+                         "confidence_thresholds": by_threshold,
+                         "refine_seconds": float(np.mean(refine_seconds)) if args.refine else None,
+                         "max_rotation_error_deg": float(np.max(rotation_error)) if rotation_error else None}
         print(f"{name}: AbsRel {m['absrel']:.4f}  d1 {m['delta1']:.2f}%  coverage {m['coverage']:.2%}  "
               f"predict {np.mean(seconds):.1f} s  {'OK' if ok else 'below target'}"
               + "".join(f" | conf>={t}: AbsRel {v['absrel']:.4f} d1 {v['delta1']:.2f}% cov {v['coverage']:.2%}"
@@ -133,10 +159,14 @@ def main(argv=None) -> int:
         print(f"    observable {results[name]['observable']:.2%} (covered {results[name]['coverage_of_observable']:.2%} of it)"
               f" | near field (< {max_baseline(rig):.2f} m, {nf['n']} px): AbsRel {nf['absrel']:.4f} d1 {nf['delta1']:.2f}%"
               f" | far field: AbsRel {ff['absrel']:.4f} d1 {ff['delta1']:.2f}% cov {ff['coverage']:.2%}", flush=True)
+        if args.refine:
+            print(f"    self-calibration {np.mean(refine_seconds):.2f} s; worst camera rotation error after it "
+                  f"{results[name]['max_rotation_error_deg']:.3f}°", flush=True)
     print()
     print(format_metrics_table(rows))
     four = [v["predict_seconds"] for v in results.values() if v["cameras"] == 4]
     summary = {"benchmark": "pipeline", "matcher": matcher.name, "height": args.height, "scenes_per_case": args.scenes,
+               "capture": names, "refine": bool(args.refine),
                "cases": results, "all_meet_target": all(v["meets_target"] for v in results.values()),
                "predict_seconds_4cam_max": max(four) if four else None}
     print(json.dumps(summary, default=lambda v: None if isinstance(v, float) and math.isnan(v) else v))

@@ -14,7 +14,8 @@ from mcpdepth.metrics import depth_metrics
 
 from test_pipeline import TRIANGLE, write_rig
 
-OUTPUTS = {"depth.npy", "depth.png", "confidence.npy", "points.ply", "depth_color.png", "confidence_color.png"}
+OUTPUTS = {"depth.npy", "depth.png", "confidence.npy", "points.ply", "depth_color.png", "confidence_color.png",
+           "rig_refined.json"}
 
 
 @pytest.fixture(scope="module")
@@ -272,3 +273,35 @@ def test_the_network_matches_at_its_trained_pair_height_unless_told(tmp_path, ca
     assert code == 0 and "scaled" not in out, err
     warnings = [line for line in err.splitlines() if line.startswith("warning")]
     assert len(warnings) == 1 and "trained on 128-row pairs" in warnings[0] and "256" in warnings[0]
+
+
+def test_self_calibration_writes_the_rig_it_used_and_no_refine_trusts_the_file(tmp_path, capsys):
+    from mcpdepth.rig import load_rig
+    from mcpdepth.synth.capture import CaptureEffects, calibration_error
+
+    folder = tmp_path / "rig"
+    path, _ = write_rig(folder, TRIANGLE, height=128)
+    true = load_rig(path)
+    calibration_error(true, seed=7, effects=CaptureEffects.only("calibration")).write(folder / "off.json")
+    code, out, err = _run(capsys, "--rig", folder / "off.json", "--out", tmp_path / "o")
+    assert code == 0, err
+    line = [s for s in out.splitlines() if s.startswith("self-calibration")]
+    assert len(line) == 1 and "°" in line[0], out
+    refined = load_rig(tmp_path / "o" / "rig_refined.json")
+    assert refined.names == true.names and refined.reference == true.reference
+    # image paths are rewritten relative to the output folder, so the refined file is usable as it is
+    assert all(refined.image_path(c).resolve() == true.image_path(true.camera(c.name)).resolve()
+               for c in refined.cameras)
+    code, out, err = _run(capsys, "--rig", folder / "off.json", "--out", tmp_path / "n", "--no-refine")
+    assert code == 0 and "self-calibration" not in out and not (tmp_path / "n" / "rig_refined.json").exists()
+
+
+def test_rig_check_prints_row_errors_and_draws_each_pair(tmp_path, capsys, rig_dir):
+    rig, _ = rig_dir
+    code = main(["rig", "check", str(rig), "--out", str(tmp_path / "check"), "--pair-height", "128"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert out.count("row error median") == 3 and "self-calibration" in out
+    assert sorted(p.name for p in (tmp_path / "check").iterdir()) == ["a-b.png", "a-c.png", "b-c.png"]
+    code = main(["rig", "check", str(rig), "--pair-height", "7"])
+    assert code == 2 and "--pair-height" in capsys.readouterr().err

@@ -147,6 +147,20 @@ class Rig:
     def to_json(self) -> dict:
         return {"reference": self.reference, "cameras": [c.to_json() for c in self.cameras]}
 
+    def write(self, path: str | Path) -> Path:
+        """Write the rig file to ``path`` (atomically), image paths made relative to its new folder."""
+        import os
+
+        from .io.atomic import write_text_atomic
+
+        path = Path(path)
+        data = self.to_json()
+        for cam, entry in zip(self.cameras, data["cameras"]):
+            image = self.image_path(cam)
+            if image is not None:
+                entry["image"] = Path(os.path.relpath(image.resolve(), path.parent.resolve())).as_posix()
+        return write_text_atomic(path, json.dumps(data, indent=2) + "\n")
+
     def image_path(self, camera: Camera) -> Path | None:
         if camera.image is None:
             return None

@@ -245,8 +245,11 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
         for _ in range(iterations):
             r, rp = residuals(x)
             a = np.abs(r)
-            weights = np.concatenate([np.where(a <= huber_px, 1.0, huber_px / np.maximum(a, 1e-12)),
-                                      np.ones(rp.size)])
+            # Tukey's biweight at 4.685 robust sigmas (MAD), capped at huber_px: a few gross row errors at
+            # the cylinder's edges otherwise tilt the weakly seen rotation about the rig's normal
+            c = min(huber_px, 4.685 * 1.4826 * float(np.median(a)) + 1e-6)
+            tukey = np.where(a < c, (1 - (a / c) ** 2) ** 2, 0.0)
+            weights = np.concatenate([tukey, np.ones(rp.size)])
             r = np.concatenate([r, rp])
             jac = np.empty((r.size, x.size))
             for j in range(x.size):  # forward differences: a few dozen parameters, vectorized residuals
@@ -259,7 +262,7 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
             if np.abs(dx).max() < 1e-10:
                 break
         r, _ = residuals(x)
-        inliers = np.abs(r) <= 3 * huber_px
+        inliers = weights[:r.size] > 0
         sigma2 = float(np.sum((weights[:r.size] * r * r)[inliers]) / max(1, inliers.sum() - x.size))
         cov = sigma2 * np.linalg.inv(jw.T @ jac + 1e-12 * np.eye(x.size))
         std = np.sqrt(np.clip(np.diag(cov), 0, None))

@@ -53,7 +53,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 @dataclass
 class SceneResult:
-    """One evaluated scene: the prediction, the ground truth and the metric rows."""
+    """One evaluated scene: the prediction, the ground truth and the metric rows.
+
+    ``seconds`` is the prediction's time, self-calibration included (``refine_seconds`` of it);
+    ``refinement`` is the :class:`~mcpdepth.calibration.refine.Refinement` when one ran.
+    """
 
     prediction: Prediction
     images: dict
@@ -61,6 +65,8 @@ class SceneResult:
     depth: dict
     pairs: dict
     seconds: float
+    refine_seconds: float = 0.0
+    refinement: object = None
 
 
 def max_depth_for(kind: str) -> float:
@@ -86,8 +92,14 @@ def pair_disparity_metrics(scene, pair_result) -> dict:
 
 
 def evaluate_scene(kind: str, rig, seed: int, height: int, matcher, config=None, device: str = "cpu",
-                   fusion_model=None, pair_metrics: bool = True, progress: bool = False) -> SceneResult:
-    """Render ``rig`` in scene ``seed`` of ``kind``, predict and evaluate (depth in the reference ERP grid)."""
+                   fusion_model=None, pair_metrics: bool = True, progress: bool = False, capture=None,
+                   refine: bool = False) -> SceneResult:
+    """Render ``rig`` in scene ``seed`` of ``kind``, predict and evaluate (depth in the reference ERP grid).
+
+    ``capture`` (a :class:`~mcpdepth.synth.capture.CaptureEffects`) renders the scene as real cameras record
+    it: photometric effects on the images, a calibration error in the rig the pipeline is given (the
+    ground truth keeps the exact rig). ``refine`` self-calibrates that rig from the images first.
+    """
     from ..metrics import depth_metrics
     from ..pipeline import predict
     from ..synth import make_scene, render_rig
@@ -96,12 +108,25 @@ def evaluate_scene(kind: str, rig, seed: int, height: int, matcher, config=None,
     rendered = render_rig(scene, rig, height)
     images = {name: rgb for name, (rgb, _) in rendered.items()}
     gt = rendered[rig.reference][1]
+    given = rig
+    if capture is not None:
+        from ..synth.capture import calibration_error, photometric
+
+        images = {c.name: photometric(images[c.name], seed, i, capture) for i, c in enumerate(rig.cameras)}
+        given = calibration_error(rig, seed, capture)
     t0 = time.perf_counter()
-    pred = predict(rig, images, matcher, config, device=device, fusion_model=fusion_model, progress=progress)
+    refinement = None
+    if refine:
+        from ..calibration.refine import refine_rig
+
+        refinement = refine_rig(given, images, pair_height=min(2 * height, 512))
+        given = refinement.rig
+    refine_seconds = time.perf_counter() - t0
+    pred = predict(given, images, matcher, config, device=device, fusion_model=fusion_model, progress=progress)
     seconds = time.perf_counter() - t0
     depth = depth_metrics(pred.depth, gt, max_depth=max_depth_for(kind))
     pairs = {p.pair.name: pair_disparity_metrics(scene, p) for p in pred.pairs} if pair_metrics else {}
-    return SceneResult(pred, images, gt, depth, pairs, seconds)
+    return SceneResult(pred, images, gt, depth, pairs, seconds, refine_seconds, refinement)
 
 
 def _backend(args):

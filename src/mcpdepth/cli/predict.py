@@ -33,6 +33,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--fusion-precision", choices=["baseline", "disparity"], default=None,
                    help="weights of the fused median: B^2 per pair, or each candidate's precision "
                         "(default: baseline for sgbm, disparity for the net)")
+    p.add_argument("--no-refine", action="store_true",
+                   help="trust the rig file as it is: no self-calibration of the cameras' rotations and baseline "
+                        "directions from the images (default: refine, write rig_refined.json, print the correction)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
     return p
@@ -151,9 +154,20 @@ def run(args) -> int:
     extra.update(fusion_tolerance=args.fusion_tolerance, fusion_precision=args.fusion_precision)
     config = PipelineConfig(height=args.height, pair_height=args.pair_height, min_depth=args.min_depth,
                             fusion=fusion, **extra)
+    refinement = None
+    if not args.no_refine:
+        from ..calibration.refine import refine_rig
+
+        refinement = refine_rig(rig, images, pair_height=min(pair_height, 512))
+        rig = refinement.rig
+        if not args.quiet:
+            print(refinement.summary())
     pred = predict(rig, images, matcher, config, device=args.device, fusion_model=fusion_model,
                    progress=not args.quiet and sys.stderr.isatty())
     files = write_outputs(pred, out)
+    if refinement is not None:
+        rig.write(out / "rig_refined.json")
+        files["rig_refined.json"] = out / "rig_refined.json"
     if not args.quiet:
         cover = float((pred.depth > 0).mean())
         print(f"{len(pred.pairs)} pairs, {describe_matcher(matcher, pair_height)} + {fusion} fusion, {pred.grid.width}x{pred.grid.height} "

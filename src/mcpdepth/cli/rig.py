@@ -3,6 +3,12 @@
     mcpdepth rig from-ocamcalib DIR --out RIG.json [--fov-deg 220] [--frame 00001]
     mcpdepth rig from-opencv CALIB.yaml --out RIG.json [--units-to-m 0.001] [--image cam0=left.png ...]
     mcpdepth rig top-bottom UP.png DOWN.png --out RIG.json [--baseline 0.2]
+    mcpdepth rig check RIG.json [IMAGES ...] [--out rig-check/] [--pair-height 512]
+
+``check`` rectifies every pair with the rig, matches features in it, and prints per pair the row error of
+the matches (median and 90th percentile, in pixels of the pair and in degrees), then the correction that
+self-calibration (``predict``'s default) would apply; it draws each rectified pair with its match lines
+into ``--out`` (green: within 1 px of the same row, red: not).
 
 The rig is validated (as ``load_rig`` would) before it is written, atomically; image paths are stored
 relative to the rig file.
@@ -54,6 +60,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     t.add_argument("down", type=Path, help="image of the lower camera")
     t.add_argument("--baseline", type=float, default=DEFAULT_TOP_BOTTOM_BASELINE_M,
                    help=f"vertical distance between the camera centers, m (default {DEFAULT_TOP_BOTTOM_BASELINE_M})")
+
+    k = sub.add_parser("check", help="how well the rig's pairs rectify its images; what self-calibration would fix")
+    k.add_argument("rig", type=Path, help="rig JSON file")
+    k.add_argument("images", nargs="*", type=Path, help="one image per camera in rig order (default: the rig's)")
+    k.add_argument("--out", type=Path, default=Path("rig-check"), help="folder for the pictures (default rig-check/)")
+    k.add_argument("--pair-height", type=int, default=512, help="rows of the rectified pairs (default 512)")
+    k.set_defaults(func=run_check)
 
     for s in (o, c, t):
         s.add_argument("--out", type=Path, required=True, help="rig JSON file to write")
@@ -114,4 +127,63 @@ def run(args) -> int:
     pairs = ", ".join(f"{p.name} {p.baseline:.3f} m" for p in rig.pairs())
     print(f"wrote {out}: {len(rig.cameras)} cameras ({', '.join(rig.names)}), reference {rig.reference}; "
           f"pairs: {pairs}")
+    return 0
+
+
+def _row_stats(dy: "np.ndarray", pair_height: int) -> str:
+    import math
+
+    import numpy as np
+
+    if dy.size == 0:
+        return "no matches"
+    a = np.abs(dy)
+    deg = 360.0 / pair_height
+    med, p90 = float(np.median(a)), float(np.percentile(a, 90))
+    return (f"{dy.size} matches, row error median {med:.2f} px ({med * deg:.3f}°), 90th percentile {p90:.2f} px "
+            f"({p90 * deg:.3f}°), within 1 px: {np.mean(a < 1.0):.0%}" + ("" if math.isfinite(med) else ""))
+
+
+def _draw_pair(path: Path, left, right, pl, pr) -> Path:
+    """The two rectified images side by side with a line per match (green within 1 px of its row, else red)."""
+    import cv2
+    import numpy as np
+
+    from ..io.images import write_image
+
+    canvas = np.ascontiguousarray(np.concatenate([left, right], axis=1))
+    w = left.shape[1]
+    for (xl, yl), (xr, yr) in zip(pl, pr):
+        colour = (40, 200, 40) if abs(yl - yr) < 1.0 else (230, 40, 40)
+        cv2.line(canvas, (int(round(xl)), int(round(yl))), (int(round(xr)) + w, int(round(yr))), colour, 1,
+                 cv2.LINE_AA)
+    return write_image(path, canvas)
+
+
+def run_check(args) -> int:
+    from ..calibration.refine import pair_feature_matches, refine_rig
+    from ..io.atomic import check_writable_dir
+    from ..pairs import pair_projection, rectify_pair
+    from ..pipeline import load_rig_images
+    from ..rig import load_rig
+
+    if args.pair_height < 64 or args.pair_height % 2:
+        raise InputError(f"--pair-height must be an even number >= 64, got {args.pair_height}")
+    rig = load_rig(args.rig)
+    out = check_writable_dir(args.out)
+    images = load_rig_images(rig, args.images)
+    matches = pair_feature_matches(rig, images, args.pair_height)
+    dst = pair_projection(args.pair_height)
+    print(f"{args.rig}: {len(rig.cameras)} cameras, {len(matches)} pairs, rectified at {args.pair_height} rows "
+          f"(1 px = {360.0 / args.pair_height:.3f}°)")
+    for pair, m in zip(rig.pairs(), matches):
+        dy = m.pixels_left[:, 1] - m.pixels_right[:, 1]
+        left, right = rectify_pair(images[pair.left.name], images[pair.right.name], pair, dst)
+        picture = _draw_pair(out / f"{pair.name}.png", left, right, m.pixels_left, m.pixels_right)
+        print(f"  {pair.name} ({pair.baseline:.3f} m): {_row_stats(dy, args.pair_height)}; {picture.name}")
+    refinement = refine_rig(rig, images, args.pair_height, matches=matches)
+    print(refinement.summary())
+    for name, (before, after) in refinement.row_error_px.items():
+        print(f"  {name}: median row error {before[0]:.2f} -> {after[0]:.2f} px, 90th percentile "
+              f"{before[1]:.2f} -> {after[1]:.2f} px after the correction")
     return 0
