@@ -18,11 +18,11 @@ Prints one table row per case, then ONE JSON line with everything.
     .venv/bin/python benchmarks/pipeline.py --scenes 3 --capture calibration --refine   # capture mode
 
 ``--capture`` renders the scenes as real cameras record them (:mod:`mcpdepth.synth.capture`): any of
-``exposure, white_balance, gamma, noise, jpeg, calibration``, or ``photometric`` (the first five) or ``all``;
-the pipeline gets the rig file with the calibration error, the ground truth keeps the exact rig.
+``plain, exposure, white_balance, gamma, noise, jpeg, calibration``, or ``photometric`` (the five image
+effects) or ``all``; the pipeline gets the rig file with the calibration error, the ground truth keeps the
+exact rig. ``--suite capture`` runs the spec's six rigs instead of the README's nine.
 ``--refine`` self-calibrates the rig from the images before matching (:mod:`mcpdepth.calibration.refine`);
 its time is part of ``predict`` and also reported alone, with each camera's recovered rotation error.
-(The spec's plain-surfaces effect is not rendered yet.)
 """
 
 from __future__ import annotations
@@ -45,6 +45,31 @@ CASES = {
     "outdoor-triangle-1m": ("outdoor", "triangle", 1.0, False),
     "outdoor-vertical-1m": ("outdoor", "vertical", 1.0, False),
 }
+#: the rigs of the capture-mode benchmark (``shared/spec/capture-mode.md``); the 0.3 m top-bottom pair is
+#: the vertical rig at 0.3 m
+CASES.update({
+    "indoor-triangle-0.3m": ("indoor", "triangle", 0.3, False),
+    "indoor-vertical-0.3m": ("indoor", "vertical", 0.3, False),
+    "indoor-square-0.5m-rot": ("indoor", "square", 0.5, True),
+    "outdoor-triangle-0.6m-rot": ("outdoor", "triangle", 0.6, True),
+})
+SUITES = {
+    "clean": ("indoor-triangle", "indoor-triangle-rot", "indoor-square-0.5m", "indoor-square-1m-rot",
+              "indoor-vertical", "outdoor-square", "outdoor-square-rot", "outdoor-triangle-1m", "outdoor-vertical-1m"),
+    "capture": ("indoor-square-0.5m", "indoor-square-0.5m-rot", "indoor-triangle-0.3m", "indoor-vertical-0.3m",
+                "outdoor-triangle-0.6m-rot", "outdoor-square"),
+}
+
+
+def _effect_names(capture) -> set:
+    """The names of the effects a :class:`CaptureEffects` has on."""
+    on = {"plain": capture.plain, "exposure": capture.exposure is not None,
+          "white_balance": capture.white_balance is not None, "gamma": capture.gamma is not None,
+          "noise": capture.noise_sigma > 0, "jpeg": capture.jpeg_quality is not None,
+          "calibration": capture.rotation_deg is not None or capture.position_mm is not None}
+    return {k for k, v in on.items() if v}
+
+
 #: the issue's acceptance thresholds, per kind: (max AbsRel, min delta1 %)
 TARGETS = {"indoor": (0.03, 97.0), "outdoor": (0.10, 90.0)}
 MIN_COVERAGE_3PLUS = 0.98
@@ -89,7 +114,9 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, default=512)
     ap.add_argument("--scenes", type=int, default=1)
     ap.add_argument("--seed", type=int, default=HELD_OUT_SEED + 500)
-    ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--suite", choices=list(SUITES), default="clean",
+                    help="clean: the README's table; capture: the six rigs of shared/spec/capture-mode.md")
+    ap.add_argument("--cases", nargs="*", default=None, choices=list(CASES), help="instead of the suite's cases")
     ap.add_argument("--min-confidence", type=float, default=None, help="override PipelineConfig.min_confidence")
     ap.add_argument("--thresholds", type=float, nargs="*", default=[0.2, 0.4],
                     help="fused-confidence thresholds to report coverage / errors at")
@@ -97,17 +124,16 @@ def main(argv=None) -> int:
     ap.add_argument("--refine", action="store_true", help="self-calibrate the rig from the images first")
     args = ap.parse_args(argv)
     from mcpdepth.calibration.refine import rotation_angle_deg
-    from mcpdepth.synth.capture import CaptureEffects
+    from mcpdepth.synth.capture import EFFECTS, parse_effects
 
-    photometric = ["exposure", "white_balance", "gamma", "noise", "jpeg"]
-    names = [n for n in args.capture.split(",") if n]
-    names = [e for n in names for e in ({"photometric": photometric, "all": photometric + ["calibration"]}.get(n, [n]))]
-    capture = CaptureEffects.only(*names) if names else None
+    capture = parse_effects(args.capture)
+    names = [e for e in EFFECTS if capture is not None and e in _effect_names(capture)]
+    cases = args.cases or list(SUITES[args.suite])
     config = PipelineConfig() if args.min_confidence is None else PipelineConfig(min_confidence=args.min_confidence)
 
     matcher = SGBMMatcher()
     rows, results = {}, {}
-    for name in args.cases:
+    for name in cases:
         kind, rig_name, baseline, rotate = CASES[name]
         max_depth = max_depth_for(kind)
         per_scene, seconds, cams = [], [], 0
@@ -116,7 +142,7 @@ def main(argv=None) -> int:
         refine_seconds, rotation_error = [], []
         for i in range(args.scenes):
             # the case's place in CASES (not in this run) picks its scenes, so a subset reproduces the full run
-            seed = args.seed + 37 * i + list(CASES).index(name)
+            seed = args.seed + 37 * i + list(CASES).index(name)  # new cases are appended: old seeds stay
             rig = builtin_rig(rig_name, baseline=baseline, rotate=rotate, seed=seed)
             cams = len(rig.cameras)
             r = evaluate_scene(kind, rig, seed, args.height, matcher, config, pair_metrics=False, capture=capture,

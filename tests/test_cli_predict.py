@@ -188,8 +188,7 @@ def test_backend_errors(tmp_path, capsys, rig_dir):
 def test_fusion_auto_takes_the_shipped_fusion_net_that_fits(tmp_path, capsys, rig_dir):
     from mcpdepth.weights import FUSION_GRID, shipped_fusion_weights
 
-    if shipped_fusion_weights(3, 3) is None:
-        pytest.skip("no shipped fusion network for 3-camera rigs")
+    assert shipped_fusion_weights(3, 3) is not None, "no shipped fusion network for 3-camera rigs (packaging)"
     rig, _ = rig_dir
     assert FUSION_GRID[0] == 64  # the rig's 64 x 128 ERP images are the shipped nets' grid
     code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "auto", "--matcher", "net")

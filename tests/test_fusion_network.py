@@ -220,3 +220,17 @@ def test_select_head_onnx_export_matches_onnxruntime(tmp_path):
     with torch.no_grad():
         ref = wrapped(*ins).numpy()
     np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4)
+
+
+def test_fusion_weights_errors_name_the_file_given(tmp_path):
+    from mcpdepth.errors import InputError
+    from mcpdepth.fusion import load_fusion_net
+
+    (tmp_path / "evil.pth").write_bytes(b"\x80\x04pickle")
+    with pytest.raises(InputError, match=r"evil\.pth: a legacy pickle checkpoint") as e:
+        load_fusion_net(tmp_path / "evil.pth")
+    assert "evil.json" not in str(e.value)
+    (tmp_path / "junk.safetensors").write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(InputError, match=r"junk\.safetensors: not a safetensors file") as e:
+        load_fusion_net(tmp_path / "junk.safetensors")
+    assert "junk.json" not in str(e.value)

@@ -90,8 +90,8 @@ def test_shipped_fusion_beats_the_classical_fusion(rig_name):
 
     rig = builtin_rig(rig_name)
     path = shipped_fusion_weights(len(rig.cameras), len(rig.pairs()))
-    if path is None:
-        pytest.skip(f"no fusion weights shipped for the {rig_name} rig")
+    # packaging is the point: a missing shipped net fails (issue 23, item 6)
+    assert path is not None, f"no fusion weights shipped for the {rig_name} rig"
     net = load_fusion_net(path).eval()
     assert net.config.head == "select" and (net.config.n_cameras, net.config.n_pairs) == (len(rig.cameras),
                                                                                            len(rig.pairs()))

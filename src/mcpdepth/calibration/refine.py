@@ -172,15 +172,6 @@ def row_residuals(rotations: dict[str, np.ndarray], positions: dict[str, np.ndar
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def _perpendicular_basis(v: np.ndarray) -> np.ndarray:
-    """A (3, 2) orthonormal basis of the plane perpendicular to ``v``."""
-    v = v / np.linalg.norm(v)
-    helper = np.eye(3)[int(np.argmin(np.abs(v)))]
-    e1 = np.cross(v, helper)
-    e1 /= np.linalg.norm(e1)
-    return np.stack([e1, np.cross(v, e1)], axis=1)
-
-
 def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, min_matches: int = 40,
                huber_px: float = 1.0, max_rotation_std_deg: float = 0.02, max_position_std_m: float = 0.004,
                position_prior_m: float = 0.005, iterations: int = 12, matches: list[PairMatches] | None = None) -> Refinement:
@@ -206,7 +197,7 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
     pos0 = {c.name: np.asarray(c.position, np.float64) for c in rig.cameras}
     result = Refinement(rig=rig, applied=False, pair_height=pair_height, matches={m.pair: len(m.rays_left)
                                                                                    for m in matches})
-    before = np.abs(row_residuals(rot0, pos0, matches)) * scale
+    before = np.abs(row_residuals(rot0, pos0, matches)) * scale  # for the report
     free = [n for n in names if n != ref and counts[n] >= min_matches]
     for n in names:
         if n != ref and counts[n] < min_matches:
@@ -259,7 +250,7 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
             jw = jac * weights[:, None]
             dx = np.linalg.solve(jw.T @ jac + 1e-9 * np.eye(x.size), -(jw.T @ r))
             x = x + dx
-            if np.abs(dx).max() < 1e-10:
+            if np.abs(dx).max() < 1e-8:
                 break
         r, _ = residuals(x)
         inliers = weights[:r.size] > 0
@@ -291,11 +282,12 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
     rots, poss = unpack(x)
     after = np.abs(row_residuals(rots, poss, matches)) * scale
 
-    def cost(a):
+    def cost(params):  # the Huber cost of the row residuals, without the prior
+        a = np.abs(residuals(params)[0])
         return float(np.sum(np.where(a <= huber_px, 0.5 * a * a, huber_px * (a - 0.5 * huber_px))))
 
-    if not cost(after) < cost(before):
-        result.notes.append("the refinement did not lower the row error")
+    if not cost(x) < cost(np.zeros_like(x)):
+        result.notes.append("the refinement did not lower the matches' error")
         return result
     cameras = []
     for c in rig.cameras:

@@ -105,13 +105,15 @@ def evaluate_scene(kind: str, rig, seed: int, height: int, matcher, config=None,
     from ..synth import make_scene, render_rig
 
     scene = make_scene(seed, kind, rig)
+    if capture is not None:
+        from ..synth.capture import calibration_error, photometric, plain_scene
+
+        scene = plain_scene(scene, seed, capture)
     rendered = render_rig(scene, rig, height)
     images = {name: rgb for name, (rgb, _) in rendered.items()}
     gt = rendered[rig.reference][1]
     given = rig
     if capture is not None:
-        from ..synth.capture import calibration_error, photometric
-
         images = {c.name: photometric(images[c.name], seed, i, capture) for i, c in enumerate(rig.cameras)}
         given = calibration_error(rig, seed, capture)
     t0 = time.perf_counter()

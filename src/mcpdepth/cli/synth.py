@@ -42,6 +42,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--rotate", action="store_true", help="give each camera of a built-in rig a random orientation")
     p.add_argument("--split", help="split name (default: train; training for deep360)")
     p.add_argument("--episode", default="ep1_500frames", help="Deep360 episode folder (default: ep1_500frames)")
+    p.add_argument("--capture", default="", metavar="EFFECTS",
+                   help="native layout: render as real cameras record it, comma-separated effects of "
+                        "plain, exposure, white_balance, gamma, noise, jpeg, calibration, or photometric / all "
+                        "(shared/spec/capture-mode.md); rig.json then carries the calibration error, "
+                        "rig_exact.json and the range files the exact rig")
     p.set_defaults(func=run)
     return p
 
@@ -77,7 +82,10 @@ def _render_one(task: tuple) -> str:
     scene = make_scene(seed, opts["kind"], rig)
     out, height, ss, split = Path(opts["out"]), opts["height"], opts["supersample"], opts["split"]
     if opts["layout"] == "native":
-        return write_native(out, f"scene{index:05d}", scene, rig, height, split, ss).as_posix()
+        from ..synth.capture import parse_effects
+
+        capture = parse_effects(opts.get("capture", ""))
+        return write_native(out, f"scene{index:05d}", scene, rig, height, split, ss, capture).as_posix()
     if opts["layout"] == "deep360":
         write_deep360(out, index, scene, rig, height, opts["episode"], split, ss)
         return f"{index:06d}"
@@ -99,10 +107,18 @@ def run(args) -> int:
     if need and len(rig.cameras) != need:
         raise InputError(f"the {args.layout} layout needs a {need}-camera rig, {args.rig} has {len(rig.cameras)}",
                          str(rig.path) if rig.path else None)
+    from ..synth.capture import parse_effects
+
+    try:
+        parse_effects(args.capture)
+    except ValueError as e:
+        raise InputError(f"--capture: {e}") from None
+    if args.capture and args.layout != "native":
+        raise InputError("--capture is for the native layout")
     out = check_writable_dir(args.out)
     split = args.split or DEFAULT_SPLIT[args.layout]
     opts = {"kind": args.kind, "out": str(out), "height": height, "supersample": args.supersample, "split": split,
-            "layout": args.layout, "episode": args.episode, "seed": args.seed}
+            "layout": args.layout, "episode": args.episode, "seed": args.seed, "capture": args.capture}
     tasks = [(i, scene_seed(args.seed, i), rig.to_json(), opts) for i in range(args.scenes)]
     bar = tqdm(total=len(tasks), desc=f"synth {args.layout}", unit="scene")
     if args.workers == 1:

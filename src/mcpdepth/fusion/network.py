@@ -49,6 +49,7 @@ import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 
 from ..errors import InputError
+from ..io.weights import check_weights_file
 from ..io.atomic import atomic_path, write_text_atomic
 
 FORMAT = "mcpdepth.fusion/1"
@@ -268,10 +269,8 @@ def save_fusion_net(net: FusionNet, path: str | Path) -> Path:
 
 def load_fusion_net(path: str | Path, device: str | torch.device = "cpu") -> FusionNet:
     """Read a network written by :func:`save_fusion_net`; InputError naming the file on any problem."""
-    path = Path(path)
+    path = check_weights_file(path)
     cpath = config_path(path)
-    if not path.is_file():
-        raise InputError("fusion weights not found", str(path))
     try:
         cfg = json.loads(cpath.read_text())
     except FileNotFoundError:

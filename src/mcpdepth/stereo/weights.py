@@ -23,6 +23,7 @@ from safetensors.torch import load_file, save_file
 
 from ..errors import InputError
 from ..io.atomic import atomic_path, write_text_atomic
+from ..io.weights import check_weights_file
 from .config import StereoConfig
 from .model import MCPStereo
 
@@ -72,44 +73,13 @@ def _read_config(weights: Path, config: Path) -> StereoConfig:
         raise InputError(f"invalid stereo config ({e})", str(source)) from None
 
 
-#: suffixes of the pickle checkpoints that PyTorch writes (PSMNet, the reference MCPDepth, IGEV)
-LEGACY_SUFFIXES = (".tar", ".pth", ".pt", ".ckpt", ".bin")
-
-
-def check_weights_file(path: str | Path) -> Path:
-    """``path`` as the safetensors file to read; InputError naming the file the user gave, with the real problem.
-
-    A legacy pickle checkpoint is refused by name (it is never unpickled here: convert it, see
-    :func:`load_reference_checkpoint`); a file that is not safetensors is said to be so.
-    """
-    given = Path(path)
-    if given.suffix.lower() in LEGACY_SUFFIXES:
-        raise InputError(f"a legacy pickle checkpoint ({given.suffix}): predict reads only .safetensors weights; "
-                         "legacy checkpoints are read with torch.load(weights_only=True) by export-onnx "
-                         "--weights and by training's model.pretrained", str(given))
-    if given.suffix not in (".safetensors", ".json", ""):
-        raise InputError(f"not a weights file (expected .safetensors, got {given.suffix!r})", str(given))
-    weights, _ = _paths(given)
-    if not weights.is_file():
-        raise InputError("weights file not found", str(weights if given.suffix != ".safetensors" else given))
-    from safetensors import safe_open
-
-    try:
-        with safe_open(str(weights), framework="pt"):
-            pass
-    except (OSError, SafetensorError, ValueError) as e:
-        raise InputError(f"not a safetensors file ({str(e).splitlines()[0] if str(e) else type(e).__name__})",
-                         str(weights)) from None
-    return weights
-
-
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> MCPStereo:
     """Rebuild a model saved by :func:`save_model` (``path`` = the .safetensors, the .json or their stem).
 
     Returns the model in eval mode on ``device``; InputError (naming the file) when files are missing,
     unreadable, not safetensors, or do not match the config.
     """
-    weights = check_weights_file(path)
+    weights = check_weights_file(_paths(path)[0] if Path(path).suffix in (".json", "") else path)
     _, config = _paths(weights)
     model = MCPStereo(_read_config(weights, config))
     try:

@@ -1,9 +1,11 @@
 """Capture mode: what real cameras do to a synthetic rig's images and calibration (``shared/spec/capture-mode.md``).
 
-Each effect is switched on alone and seeded. The images are rendered with the exact rig and the ground
-truth keeps it; :func:`calibration_error` gives the rig *file* a user would have, whose non-reference
-cameras are rotated by 0.1–0.2° about a random axis and moved 2–4 mm in a random direction.
-:func:`photometric` applies a camera's exposure gain, white balance, gamma, sensor noise and JPEG.
+Each effect is switched on alone and seeded. :func:`plain_scene` makes the walls and ceiling (indoors),
+the buildings (outdoors) and a third of the objects plain: texture contrast x 0.04 and grain 0.004, the
+shading kept. The images are rendered with the exact rig and the ground truth keeps it;
+:func:`calibration_error` gives the rig *file* a user would have, whose non-reference cameras are
+rotated by 0.1–0.2° about a random axis and moved 2–4 mm in a random direction. :func:`photometric`
+applies a camera's exposure gain, white balance, gamma, sensor noise and JPEG.
 """
 
 from __future__ import annotations
@@ -16,13 +18,22 @@ import numpy as np
 
 from ..rig import Camera, Rig
 
-__all__ = ["CaptureEffects", "calibration_error", "photometric", "camera_rng"]
+__all__ = ["CaptureEffects", "EFFECTS", "calibration_error", "photometric", "camera_rng", "plain_scene",
+           "parse_effects"]
+
+#: the effects' names, as ``--capture`` takes them (``photometric``: the five image effects; ``all``)
+EFFECTS = ("plain", "exposure", "white_balance", "gamma", "noise", "jpeg", "calibration")
+PHOTOMETRIC = ("exposure", "white_balance", "gamma", "noise", "jpeg")
 
 
 @dataclass(frozen=True)
 class CaptureEffects:
     """Which effects to apply, with the spec's ranges (per camera, drawn uniformly)."""
 
+    plain: bool = True
+    plain_contrast: float = 0.04
+    plain_grain: float = 0.004
+    plain_objects: float = 1 / 3
     exposure: tuple[float, float] | None = (0.75, 1.25)
     white_balance: tuple[float, float] | None = (0.93, 1.07)
     gamma: tuple[float, float] | None = (0.9, 1.1)
@@ -33,13 +44,12 @@ class CaptureEffects:
 
     @classmethod
     def only(cls, *names: str) -> "CaptureEffects":
-        """The effects named (``exposure``, ``white_balance``, ``gamma``, ``noise``, ``jpeg``, ``calibration``)."""
-        known = {"exposure", "white_balance", "gamma", "noise", "jpeg", "calibration"}
-        unknown = set(names) - known
+        """The effects named (any of :data:`EFFECTS`)."""
+        unknown = set(names) - set(EFFECTS)
         if unknown:
-            raise ValueError(f"unknown capture effects {sorted(unknown)} (known: {sorted(known)})")
+            raise ValueError(f"unknown capture effects {sorted(unknown)} (known: {', '.join(EFFECTS)})")
         default = cls()
-        return cls(exposure=default.exposure if "exposure" in names else None,
+        return cls(plain="plain" in names, exposure=default.exposure if "exposure" in names else None,
                    white_balance=default.white_balance if "white_balance" in names else None,
                    gamma=default.gamma if "gamma" in names else None,
                    noise_sigma=default.noise_sigma if "noise" in names else 0.0,
@@ -101,3 +111,48 @@ def photometric(image: np.ndarray, seed: int, camera_index: int, effects: Captur
                                [cv2.IMWRITE_JPEG_QUALITY, int(effects.jpeg_quality)])
         out = np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1])
     return out
+
+
+def parse_effects(text: str) -> CaptureEffects | None:
+    """``"plain,noise"`` / ``"photometric"`` / ``"all"`` -> :class:`CaptureEffects`; ``""`` -> None (clean)."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    expanded = [e for n in names for e in {"photometric": PHOTOMETRIC, "all": EFFECTS}.get(n, (n,))]
+    return CaptureEffects.only(*expanded) if expanded else None
+
+
+def plain_scene(scene, seed: int, effects: CaptureEffects = CaptureEffects()):
+    """``scene`` with plain walls and ceiling (indoor), plain buildings (outdoor) and a share of plain objects.
+
+    Geometry, lights and every other material are unchanged; a plain material keeps its palette's mean
+    colour and the shading, with ``plain_contrast`` of its pattern and ``plain_grain`` of detail.
+    """
+    import dataclasses
+
+    from .primitives import Box
+
+    def ids_of(prim) -> list[int]:
+        return [int(m) for m in np.atleast_1d(getattr(prim, "materials", getattr(prim, "material", [])))]
+
+    if not effects.plain:
+        return scene
+    mats = list(scene.materials)
+    chosen: set[int] = set()
+    structure: set[int] = set()
+    first = scene.primitives[0]
+    if scene.kind == "indoor" and isinstance(first, Box):
+        ids = ids_of(first)
+        structure.update(ids[:3] + ids[4:])  # faces -x, +x, ceiling, (floor kept), -z, +z
+    else:
+        for prim in scene.primitives:
+            ids = ids_of(prim)
+            if any(mats[i].pattern == "facade" for i in ids):
+                structure.update(ids)  # facades and roofs
+    chosen |= structure
+    objects = sorted({m for prim in scene.primitives[1:] for m in ids_of(prim)} - structure)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x91A17]))
+    if objects:
+        chosen |= set(rng.choice(objects, size=int(round(effects.plain_objects * len(objects))), replace=False).tolist())
+    for i in chosen:
+        mats[i] = dataclasses.replace(mats[i], pattern="noise", contrast=effects.plain_contrast,
+                                      grain=effects.plain_grain)
+    return dataclasses.replace(scene, materials=tuple(mats))

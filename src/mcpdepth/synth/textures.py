@@ -27,13 +27,17 @@ MIN_WAVELENGTH_M = 0.004  # finest octave
 class Material:
     """A surface's look: ``pattern`` (one of :data:`PATTERNS`), three sRGB ``colors`` (3, 3) in [0, 1],
     the noise's coarsest ``wavelength`` (m), the pattern's ``cell`` size (width, height) in m, and a ``seed``
-    for its octave offsets."""
+    for its octave offsets. ``contrast`` scales the pattern about the palette's mean colour and ``grain``
+    is the amplitude of the fine detail noise (1 and 0.8: the textured default; capture mode's plain
+    surfaces use 0.04 and 0.004, :func:`mcpdepth.synth.capture.plain_scene`)."""
 
     pattern: str
     colors: np.ndarray
     wavelength: float
     cell: tuple[float, float] = (1.0, 1.0)
     seed: int = 0
+    contrast: float = 1.0
+    grain: float = 0.8
 
     def __post_init__(self):
         if self.pattern not in PATTERNS:
@@ -163,9 +167,12 @@ def albedo(materials: tuple[Material, ...], table: np.ndarray, uv: np.ndarray, m
         idx = np.flatnonzero(material == m)
         mat = materials[m]
         base = _pattern(mat, table, uv[idx], footprint[idx])
+        if mat.contrast != 1.0:
+            mean = mat.colors.mean(axis=0)
+            base = mean + mat.contrast * (base - mean)
         detail = fbm(table, uv[idx] * 1.9 + 5.0, min(max(mat.wavelength / 6.0, 0.02), 0.25), footprint[idx],
                      mat.seed + 7)
-        out[idx] = base * (0.6 + 0.8 * detail)[:, None]
+        out[idx] = base * (1.0 + mat.grain * (detail - 0.5))[:, None]  # 0.8: the textured 0.6 + 0.8 detail
     return np.clip(out, 0.0, 1.0)
 
 

@@ -74,18 +74,34 @@ def write_split(root: str | Path, split: str, lines: Iterable[str]) -> Path:
 # ------------------------------------------------------------------------------------------ native
 
 def write_native(root: str | Path, name: str, scene: Scene, rig: Rig, height: int, split: str = "train",
-                 supersample: int = 1) -> Path:
+                 supersample: int = 1, capture=None) -> Path:
     """Render every camera of ``rig`` (ERP ``height`` x ``2 height``) and write scene folder ``ROOT/<split>/<name>``.
 
+    ``capture`` (:class:`~mcpdepth.synth.capture.CaptureEffects`) renders it as real cameras record it: plain
+    surfaces, the photometric effects on the PNGs, and ``rig.json`` with the calibration error; the
+    ``*_range.npy`` ground truth and ``rig_exact.json`` keep the exact rig.
     Returns the folder's path relative to ``root`` (the line of the split file).
     """
     folder = Path(root) / split / name
+    written = rig
+    if capture is not None:
+        from .capture import calibration_error, photometric, plain_scene
+
+        scene = plain_scene(scene, scene.seed, capture)
+        written = calibration_error(rig, scene.seed, capture)
     renders = render_rig(scene, rig, height, supersample)
-    for cam in rig.cameras:
+    for i, cam in enumerate(rig.cameras):
         rgb, rng = renders[cam.name]
+        if capture is not None:
+            rgb = photometric(rgb, scene.seed, i, capture)
         write_image(folder / f"{cam.name}.png", rgb)
         write_npy(folder / f"{cam.name}_range.npy", rng.astype(np.float32))
-    data = rig.to_json()
+    if written is not rig:
+        exact = rig.to_json()
+        for entry in exact["cameras"]:
+            entry["image"] = f"{entry['name']}.png"
+        write_text_atomic(folder / "rig_exact.json", json.dumps(exact, indent=2) + "\n")
+    data = written.to_json()
     for entry in data["cameras"]:
         entry["image"] = f"{entry['name']}.png"
     data["synth"] = {"seed": scene.seed, "kind": scene.kind, "max_range": scene.max_range, "height": int(height)}
