@@ -98,6 +98,11 @@ def test_onnx_export_matches_onnxruntime(tmp_path):
     ort = pytest.importorskip("onnxruntime")
     onnx = pytest.importorskip("onnx")
     net = _net().eval()
+    # perturbed weights: the untrained net's output spans only 9.52-9.54 m, which a tolerance could swallow
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.1 * torch.randn_like(p))
     ins = net.example_inputs(16, 32)
     path = tmp_path / "fusion.onnx"
     torch.onnx.export(net, ins, str(path), input_names=["depth", "confidence", "panoramas"], output_names=["range"],
@@ -109,7 +114,10 @@ def test_onnx_export_matches_onnxruntime(tmp_path):
     out = sess.run(None, {k: v.numpy() for k, v in zip(["depth", "confidence", "panoramas"], ins)})[0]
     with torch.no_grad():
         ref = net(*ins).numpy()
-    np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-3)
+    spread = float(ref.max() - ref.min())
+    assert spread > 2.0  # metres of the 20 m range: a wrong graph cannot hide in the tolerance
+    # float32 graphs of the same ops: the error is rounding, far below 1e-5 of the output's spread
+    assert np.abs(out - ref).max() < 1e-5 * spread, (np.abs(out - ref).max(), spread)
 
 
 def _select(n_pairs=3, n_cameras=3, **kw):

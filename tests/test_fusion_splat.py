@@ -172,9 +172,16 @@ def test_batched_sources_splat_like_single_ones():
         outs.append(splat_pair(torch.as_tensor(disp, dtype=torch.float32), torch.full(disp.shape, 0.5), p, proj, ref, grid))
         disps.append(disp)
         projs.append(proj)
-    # the same pair twice in one batch must give the single result twice
-    d = torch.as_tensor(np.stack([disps[0], disps[0]]), dtype=torch.float32)
-    r2, c2 = splat_pair(d, torch.full_like(d, 0.5), pairs[0], projs[0], ref, grid)
-    assert torch.equal(r2[0], outs[0][0]) and torch.equal(r2[1], outs[0][0])
-    assert torch.equal(c2[1], outs[0][1])
-    assert (outs[0][0] > 0).float().mean() > 0.5
+    # two different maps of one pair in one batch (the second 30 % nearer, with its own confidence): each
+    # must equal its single-call result. A z-buffer shared across the batch would give both elements the
+    # nearer map's ranges where they overlap, so element 0 would fail (control: the two results differ).
+    d0 = torch.as_tensor(disps[0], dtype=torch.float32)
+    d1 = 1.3 * d0
+    c0, c1 = torch.full_like(d0, 0.5), torch.linspace(0.2, 0.9, d0.numel()).reshape(d0.shape)
+    single = [splat_pair(d, c, pairs[0], projs[0], ref, grid) for d, c in ((d0, c0), (d1, c1))]
+    r2, c2 = splat_pair(torch.stack([d0, d1]), torch.stack([c0, c1]), pairs[0], projs[0], ref, grid)
+    for k in range(2):
+        assert torch.equal(r2[k], single[k][0]) and torch.equal(c2[k], single[k][1])
+    both = (single[0][0] > 0) & (single[1][0] > 0)
+    assert both.float().mean() > 0.3 and (single[1][0][both] < 0.9 * single[0][0][both]).float().mean() > 0.9
+    assert (outs[0][0] > 0).float().mean() > 0.5 and (outs[1][0] > 0).float().mean() > 0.5
