@@ -5,9 +5,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
-
-pytest.importorskip("mcpdepth.synth")
 
 from mcpdepth.cli import main
 from mcpdepth.io.images import read_image
@@ -25,7 +22,9 @@ def test_demo_writes_figure_outputs_and_tables(tmp_path, capsys):
     assert fig.shape[0] > 300 and fig.shape[1] > 600 and fig.std() > 10  # a real picture, not a blank page
     m = json.loads((out / "metrics.json").read_text())
     assert set(m["pairs"]) == {"cam1-cam2", "cam1-cam3", "cam1-cam4", "cam2-cam3", "cam2-cam4", "cam3-cam4"}
-    assert m["depth"]["coverage"] > 0.9 and m["depth"]["absrel"] < 0.3
+    # a regression band, not a target: SGBM on the 32 x 64 outdoor demo scene measures AbsRel 0.201 (at the
+    # demo's 512 x 1024, 0.013); the band fails a change that makes this tiny case 25 % worse
+    assert m["depth"]["coverage"] > 0.9 and m["depth"]["absrel"] < 1.25 * 0.201
     assert np.load(out / "depth.npy").shape == (32, 64)
 
 
@@ -34,7 +33,8 @@ def test_demo_scenes_prints_a_table_and_one_json_line(tmp_path, capsys):
                  "--kind", "indoor"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     summary = json.loads(lines[-1])
-    assert summary["scenes"] == 2 and summary["rig"] == "triangle" and 0 <= summary["absrel"] < 0.5
+    # regression band: measured 0.184 (two 32 x 64 indoor triangle scenes, SGBM)
+    assert summary["scenes"] == 2 and summary["rig"] == "triangle" and 0 < summary["absrel"] < 1.25 * 0.184
     assert any(line.startswith("mean") for line in lines)
 
 
@@ -43,4 +43,4 @@ def test_demo_bad_output_folder(tmp_path, capsys):
     blocker.write_text("x")
     assert main(["demo", "--out", str(blocker), "--height", "32"]) == 2
     err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "f" in err
+    assert len(err.strip().splitlines()) == 1 and str(blocker) in err and "Traceback" not in err

@@ -23,8 +23,15 @@ def test_channels_from_the_rig_and_output_range():
     assert net.depth_encoder[0][0].conv.in_channels == 12 and net.image_encoder[0][0].conv.in_channels == 12
     d, c, img = net.example_inputs(16, 32, batch=2)
     net.check_inputs(d, c, img)
-    out = net(d, c, img)
-    assert out.shape == (2, 16, 32) and (out > 0).all() and (out < 20.0).all()
+    with torch.no_grad():
+        out = net.eval()(d, c, img)
+        # the net sees depth / max_depth and returns a fraction of max_depth: the same weights with twice the
+        # max depth, fed twice the depths, give exactly twice the output (a wrong scale on either side fails)
+        twice = FusionNet(n_pairs=6, n_cameras=4, max_depth=40.0, channels=SMALL)
+        twice.load_state_dict(net.state_dict())
+        out2 = twice.eval()(2 * d, c, img)
+    assert out.shape == (2, 16, 32)
+    torch.testing.assert_close(out2, 2 * out, rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError):
         net.check_inputs(d[:, :5], c[:, :5], img)
     with pytest.raises(ValueError):
