@@ -54,7 +54,13 @@ def test_png_millimeters_and_npz(tmp_path, capsys):
     assert m["absrel"] < 1e-4
 
 
-@pytest.mark.parametrize("case", ["shape", "missing", "not-array", "max-depth", "8-bit png", "no pixels"])
+#: what each error's line must say: the file it names and the problem
+EXPECTED = {"shape": ("p.npy", "prediction is 20x5 but the ground truth 20x10"), "missing": ("nothing", "not found"),
+            "not-array": ("p.npy", "not a readable numpy file"), "max-depth": ("--max-depth", "must be positive"),
+            "8-bit png": ("gt8.png", "must be 16-bit"), "no pixels": ("gt.npy", "no pixel to evaluate")}
+
+
+@pytest.mark.parametrize("case", list(EXPECTED))
 def test_errors_are_one_line(tmp_path, capsys, case):
     gt = _gt()
     np.save(tmp_path / "gt.npy", gt)
@@ -79,3 +85,5 @@ def test_errors_are_one_line(tmp_path, capsys, case):
     err = capsys.readouterr().err
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and err.startswith("mcpdepth evaluate: error: ")
+    where, problem = EXPECTED[case]
+    assert where in err and problem in err, err

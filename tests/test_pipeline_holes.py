@@ -56,13 +56,12 @@ def test_isolated_outliers_are_dropped_only_when_unsure():
 
 def test_isolated_outliers_ignore_holes_and_wrap_columns():
     depth = np.zeros((7, 10), np.float32)
-    depth[3, 0], depth[3, 9], depth[2, 9], depth[4, 9] = 9.0, 1.0, 1.0, 1.0
-    depth[2, 1], depth[4, 1], depth[3, 1] = 1.0, 1.0, 1.0
+    depth[3, 0], depth[3, 9], depth[2, 9], depth[4, 9] = 9.0, 1.0, 1.0, 1.0  # column 1 is empty
     conf = np.full_like(depth, 0.1)
-    out, _ = drop_isolated_outliers(depth, conf)  # its wrapped neighbours in column 9 say 1 m
+    out, _ = drop_isolated_outliers(depth, conf)  # its only neighbours, across the seam in column 9, say 1 m
     assert out[3, 0] == 0.0
     out_np, _ = drop_isolated_outliers(depth, conf, periodic_columns=False)
-    assert out_np[3, 0] == 0.0  # still three 1 m neighbours in column 1 against itself
+    assert out_np[3, 0] == pytest.approx(9.0)  # without the wrap it has no neighbour to disagree with
     lone = np.zeros((5, 5), np.float32)
     lone[2, 2] = 7.0  # nothing known around it: nothing to disagree with
     out, _ = drop_isolated_outliers(lone, np.zeros_like(lone))
