@@ -106,6 +106,28 @@ def _subpixel(gl: np.ndarray, gr: np.ndarray, pl: np.ndarray, pr: np.ndarray, ma
     return pl, p1[:, 0].astype(np.float64), ok
 
 
+def _match_in_bands(pts_l: np.ndarray, desc_l: np.ndarray, pts_r: np.ndarray, desc_r: np.ndarray, window: float,
+                    ratio: float, band: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest-descriptor matches whose rows differ by less than ``window`` px, with Lowe's ratio test among
+    those candidates (the rows of a rectified pair are its epipolar lines): a left keypoint is compared only
+    with the right keypoints of its band of rows, not with the whole image."""
+    matcher = cv2.BFMatcher(cv2.NORM_L2)
+    out_l, out_r = [], []
+    rows_l, rows_r = pts_l[:, 1], pts_r[:, 1]
+    for start in np.arange(np.floor(rows_l.min()), rows_l.max() + 1, band):
+        il = np.flatnonzero((rows_l >= start) & (rows_l < start + band))
+        ir = np.flatnonzero((rows_r >= start - window) & (rows_r < start + band + window))
+        if len(il) == 0 or len(ir) < 2:
+            continue
+        for m in matcher.knnMatch(desc_l[il], desc_r[ir], k=2):
+            if len(m) == 2 and m[0].distance < ratio * m[1].distance:
+                a, b = il[m[0].queryIdx], ir[m[0].trainIdx]
+                if abs(rows_l[a] - rows_r[b]) < window:
+                    out_l.append(pts_l[a])
+                    out_r.append(pts_r[b])
+    return np.array(out_l, np.float64).reshape(-1, 2), np.array(out_r, np.float64).reshape(-1, 2)
+
+
 def pair_feature_matches(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, max_features: int = 0,
                          row_window_deg: float = 1.5, ratio: float = 0.8) -> list[PairMatches]:
     """SIFT matches of every pair, rectified on ``pair_height``-row cylinders with ``rig`` as given.
@@ -130,10 +152,8 @@ def pair_feature_matches(rig: Rig, images: dict[str, np.ndarray], pair_height: i
         (kl, dl), (kr, dr) = (sift.detectAndCompute(g, m) for g, m in zip((gl, gr), masks))
         pl = pr = np.zeros((0, 2))
         if dl is not None and dr is not None and len(kl) >= 2 and len(kr) >= 2:
-            knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(dl, dr, k=2)
-            good = [m[0] for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]
-            pl = np.array([kl[g.queryIdx].pt for g in good], np.float64).reshape(-1, 2)
-            pr = np.array([kr[g.trainIdx].pt for g in good], np.float64).reshape(-1, 2)
+            pl, pr = _match_in_bands(np.array([k.pt for k in kl]), dl, np.array([k.pt for k in kr]), dr, window,
+                                     ratio)
             pl, pr, ok = _subpixel(gl, gr, pl, pr)
             dy = pl[:, 1] - pr[:, 1]
             keep = ok & (np.abs(dy) < window) & (pl[:, 0] - pr[:, 0] > -1.0)
@@ -250,7 +270,7 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
             jw = jac * weights[:, None]
             dx = np.linalg.solve(jw.T @ jac + 1e-9 * np.eye(x.size), -(jw.T @ r))
             x = x + dx
-            if np.abs(dx).max() < 1e-8:
+            if np.abs(dx).max() < 1e-6:  # 6e-5 degrees, 1 micrometre
                 break
         r, _ = residuals(x)
         inliers = weights[:r.size] > 0
