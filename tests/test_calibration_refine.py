@@ -92,6 +92,13 @@ def test_the_exact_rig_is_left_alone():
     true = make_rig(TRIANGLE)
     res = refine_rig(true, {}, matches=_matches(true, _room_points()))
     assert all(v < 1e-4 for v in _rotation_errors(res.rig, true).values())  # nothing invented
+    # noisy matches of the exact rig: the least-squares optimum is a small random correction, which the
+    # chi-square test does not take (control: without the test it is applied)
+    noisy = _matches(true, _room_points(1500), math.radians(0.1), seed=3)
+    kept = refine_rig(true, {}, matches=noisy)
+    assert not kept.applied and kept.rig is true and "no significant correction" in kept.summary()
+    forced = refine_rig(true, {}, matches=noisy, evidence_factor=0.0)
+    assert forced.applied and max(forced.rotation_deg.values()) > 0
 
 
 @pytest.mark.slow

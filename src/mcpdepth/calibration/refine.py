@@ -21,7 +21,8 @@ Far points fix the rotations (their rays do not depend on where the cameras are)
 baseline directions. A camera seen in fewer than ``min_matches`` matches keeps its calibration; a parameter
 whose standard error (from the Gauss-Newton normal matrix and the residuals' spread) exceeds its bound
 (``max_rotation_std_deg``, ``max_position_std_m``) is not fixed by the images and is dropped (the camera's
-baseline direction first, then the camera); the refinement is kept only if it lowers the robust cost.
+baseline direction first, then the camera); the refinement is applied only if the images reject "no
+correction" (a chi-square test, ``min_evidence_z`` and ``evidence_factor``) and it lowers the robust cost.
 Nothing is invented where the images say nothing.
 """
 
@@ -72,6 +73,7 @@ class Refinement:
     matches: dict[str, int] = field(default_factory=dict)
     pair_height: int = 512
     notes: list[str] = field(default_factory=list)
+    evidence: float = 0.0
 
     def summary(self) -> str:
         """One line: the correction per camera in degrees (and mm), or why none was applied."""
@@ -192,9 +194,16 @@ def row_residuals(rotations: dict[str, np.ndarray], positions: dict[str, np.ndar
     return np.concatenate(out) if out else np.zeros(0)
 
 
+def chi2_quantile(k: int, z: float) -> float:
+    """The chi-square quantile of ``k`` degrees of freedom at the normal quantile ``z`` (Wilson–Hilferty)."""
+    a = 2.0 / (9.0 * k)
+    return k * (1.0 - a + z * math.sqrt(a)) ** 3
+
+
 def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, min_matches: int = 40,
                huber_px: float = 1.0, max_rotation_std_deg: float = 0.02, max_position_std_m: float = 0.004,
-               position_prior_m: float = 0.005, iterations: int = 12, matches: list[PairMatches] | None = None) -> Refinement:
+               position_prior_m: float = 0.005, iterations: int = 12, min_evidence_z: float = 3.09,
+               evidence_factor: float = 6.0, matches: list[PairMatches] | None = None) -> Refinement:
     """Refine ``rig`` from ``images`` (see the module docstring); the reference camera stays as given.
 
     Args:
@@ -205,6 +214,13 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
         huber_px: Huber threshold of the row residual (pixels of ``pair_height``-row pairs).
         max_rotation_std_deg, max_position_std_m: parameters less well fixed by the images are not refined.
         position_prior_m: standard deviation of the prior on each camera's position correction.
+        min_evidence_z, evidence_factor: the correction is applied only when the images reject "no
+            correction": its chi-square (the cost it removes, in units of the residuals' variance) exceeds
+            ``evidence_factor`` times the chi-square quantile of the parameter count at ``min_evidence_z``
+            (3.09: 99.9 %). An exact rig then stays exact instead of taking up the matches' noise: on the
+            clean benchmark's exact rigs the evidence was 24-127 (1-3x the quantile: the matches' errors are
+            not independent), with the capture mode's calibration error 1500-12700; 6x keeps the first and
+            corrects the second (errors below ~0.04° are left as they are).
         iterations: Gauss-Newton steps.
         matches: precomputed :func:`pair_feature_matches` (default: computed here).
     """
@@ -276,6 +292,7 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
         inliers = weights[:r.size] > 0
         sigma2 = float(np.sum((weights[:r.size] * r * r)[inliers]) / max(1, inliers.sum() - x.size))
         cov = sigma2 * np.linalg.inv(jw.T @ jac + 1e-12 * np.eye(x.size))
+        evidence = float(x @ (jw.T @ jac) @ x / max(sigma2, 1e-30))  # chi-square of "no correction"
         std = np.sqrt(np.clip(np.diag(cov), 0, None))
         worst, k = None, 0
         for n in free:
@@ -298,6 +315,12 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
             result.rotation_std_deg.pop(n, None)
             result.notes.append(f"{n}: rotation not fixed by the images (±{s:.3f}°), kept")
     if not free:
+        return result
+    result.evidence = evidence
+    needed = chi2_quantile(x.size, min_evidence_z) * evidence_factor
+    if evidence < needed:
+        result.notes.append(f"no significant correction (evidence {evidence:.0f} < {needed:.0f} for "
+                            f"{x.size} parameters)")
         return result
     rots, poss = unpack(x)
     after = np.abs(row_residuals(rots, poss, matches)) * scale
