@@ -166,3 +166,22 @@ def test_360sd_top_bottom_pair_rows_and_disparity_sign():
     print(f"\n360SD room: {dy.size} matches, {close.mean():.2f} within 1 px of their row, "
           f"{(dx[close] > -0.5).mean():.2f} of those with disparity >= 0")
     assert dy.size > 50 and close.mean() > 0.6 and (dx[close] > -0.5).mean() > 0.9
+
+
+def test_self_calibration_on_the_real_rigs_keeps_or_improves_the_row_alignment():
+    """360SD-Net's hall pair is corrected (its matches' median row error drops); SweepNet's fisheyes overlap too
+    little for a significant correction at this size, and the calibration is kept unchanged (not made worse)."""
+    from mcpdepth.calibration.refine import refine_rig
+    from mcpdepth.io.images import read_image
+
+    images = {"up": read_image(SD360 / "image_up" / "hall.png"), "down": read_image(SD360 / "image_down" / "hall.png")}
+    rig = rig_from_json(top_bottom_rig(DEFAULT_TOP_BOTTOM_BASELINE_M))
+    res = refine_rig(rig, images, 512)
+    print(f"\n360SD-Net hall: {res.summary()}")
+    assert res.applied and 0.02 < res.rotation_deg["down"] < 0.5
+    (before, _), (after, _) = res.row_error_px["up-down"]
+    assert after < before
+    sweep, sweep_images = _sweep_rig(), _sweep_images("00001")
+    kept = refine_rig(sweep, sweep_images, PAIR_HEIGHT)
+    print(f"SweepNet: {kept.summary()}")
+    assert _epipolar_fraction(kept.rig, sweep_images) >= _epipolar_fraction(sweep, sweep_images)
