@@ -91,6 +91,16 @@ def _gray(image: np.ndarray) -> np.ndarray:
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
+def _normalized_gray(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Gray levels with the mean and spread of the seen pixels set to 128 and 40: two cameras' exposure and
+    gain differences would otherwise bias Lucas-Kanade, which assumes the same brightness in both images."""
+    g = _gray(image).astype(np.float32)
+    seen = g[mask > 0]
+    if seen.size < 2 or float(seen.std()) < 1e-3:
+        return _gray(image)
+    return np.clip(128.0 + 40.0 * (g - float(seen.mean())) / float(seen.std()), 0, 255).astype(np.uint8)
+
+
 def _subpixel(gl: np.ndarray, gr: np.ndarray, pl: np.ndarray, pr: np.ndarray, max_error: float = 0.5
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Refine the right points of matches by pyramidal Lucas-Kanade from the left ones (started at the SIFT
@@ -146,11 +156,11 @@ def pair_feature_matches(rig: Rig, images: dict[str, np.ndarray], pair_height: i
     for pair in rig.pairs():
         left, right = images[pair.left.name], images[pair.right.name]
         lw, rw = rectify_pair(left, right, pair, dst)
-        gl, gr = _gray(lw), _gray(rw)
         masks = []
         for cam, img in ((pair.left, left), (pair.right, right)):
             valid = rectification_map(cam, img.shape[:2], pair, dst).valid
             masks.append(cv2.erode(valid.astype(np.uint8) * 255, np.ones((9, 9), np.uint8)))
+        gl, gr = (_normalized_gray(a, m) for a, m in zip((lw, rw), masks))
         (kl, dl), (kr, dr) = (sift.detectAndCompute(g, m) for g, m in zip((gl, gr), masks))
         pl = pr = np.zeros((0, 2))
         if dl is not None and dr is not None and len(kl) >= 2 and len(kr) >= 2:
