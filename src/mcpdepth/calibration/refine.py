@@ -91,14 +91,22 @@ def _gray(image: np.ndarray) -> np.ndarray:
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
-def _normalized_gray(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Gray levels with the mean and spread of the seen pixels set to 128 and 40: two cameras' exposure and
-    gain differences would otherwise bias Lucas-Kanade, which assumes the same brightness in both images."""
-    g = _gray(image).astype(np.float32)
-    seen = g[mask > 0]
-    if seen.size < 2 or float(seen.std()) < 1e-3:
-        return _gray(image)
-    return np.clip(128.0 + 40.0 * (g - float(seen.mean())) / float(seen.std()), 0, 255).astype(np.uint8)
+def _brightness_matched(gl: np.ndarray, gr: np.ndarray, pl: np.ndarray, pr: np.ndarray) -> np.ndarray:
+    """``gr`` with the gain and offset that map it onto ``gl`` at the matched points (5x5 means, least
+    squares): two cameras' exposure differences would otherwise bias Lucas-Kanade, which assumes the same
+    brightness in both images. Fitted on the matches, not on the whole images, whose contents differ."""
+    if len(pl) < 20:
+        return gr
+    ml, mr = (cv2.blur(g.astype(np.float32), (5, 5)) for g in (gl, gr))
+    il, ir = np.rint(pl).astype(int), np.rint(pr).astype(int)
+    a = mr[np.clip(ir[:, 1], 0, gr.shape[0] - 1), np.clip(ir[:, 0], 0, gr.shape[1] - 1)]
+    b = ml[np.clip(il[:, 1], 0, gl.shape[0] - 1), np.clip(il[:, 0], 0, gl.shape[1] - 1)]
+    if float(a.std()) < 1.0:
+        return gr
+    gain, offset = np.polyfit(a, b, 1)
+    if not 0.5 < gain < 2.0:
+        return gr
+    return np.clip(gain * gr.astype(np.float32) + offset, 0, 255).astype(np.uint8)
 
 
 def _subpixel(gl: np.ndarray, gr: np.ndarray, pl: np.ndarray, pr: np.ndarray, max_error: float = 0.5
@@ -160,13 +168,13 @@ def pair_feature_matches(rig: Rig, images: dict[str, np.ndarray], pair_height: i
         for cam, img in ((pair.left, left), (pair.right, right)):
             valid = rectification_map(cam, img.shape[:2], pair, dst).valid
             masks.append(cv2.erode(valid.astype(np.uint8) * 255, np.ones((9, 9), np.uint8)))
-        gl, gr = (_normalized_gray(a, m) for a, m in zip((lw, rw), masks))
+        gl, gr = _gray(lw), _gray(rw)
         (kl, dl), (kr, dr) = (sift.detectAndCompute(g, m) for g, m in zip((gl, gr), masks))
         pl = pr = np.zeros((0, 2))
         if dl is not None and dr is not None and len(kl) >= 2 and len(kr) >= 2:
             pl, pr = _match_in_bands(np.array([k.pt for k in kl]), dl, np.array([k.pt for k in kr]), dr, window,
                                      ratio)
-            pl, pr, ok = _subpixel(gl, gr, pl, pr)
+            pl, pr, ok = _subpixel(gl, _brightness_matched(gl, gr, pl, pr), pl, pr)
             dy = pl[:, 1] - pr[:, 1]
             keep = ok & (np.abs(dy) < window) & (pl[:, 0] - pr[:, 0] > -1.0)
             keep &= (masks[1][np.clip(np.rint(pr[:, 1]).astype(int), 0, gr.shape[0] - 1),
@@ -211,7 +219,7 @@ def chi2_quantile(k: int, z: float) -> float:
 
 
 def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, min_matches: int = 40,
-               huber_px: float = 1.0, max_rotation_std_deg: float = 0.02, max_position_std_m: float = 0.004,
+               huber_px: float = 1.0, max_rotation_std_deg: float = 0.05, max_position_std_m: float = 0.004,
                position_prior_m: float = 0.005, iterations: int = 12, min_evidence_z: float = 3.09,
                evidence_factor: float = 6.0, matches: list[PairMatches] | None = None) -> Refinement:
     """Refine ``rig`` from ``images`` (see the module docstring); the reference camera stays as given.
