@@ -9,7 +9,6 @@ and per-process batch statistics would legitimately differ from the single-proce
 """
 
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -24,12 +23,6 @@ from test_training_loop import MICRO
 ARGS = ["data.workers=0", "model.name=mcp-lite", "model.max_disp=32", "optim.epochs=1", "optim.batch_size=2",
         "data.limit=4", "data.val_split=", "run.progress=false", "run.device=cpu", "run.batchnorm=frozen",
         "run.checkpoint_every=1", "run.log_every=1", "optim.eps=1e-1", MICRO]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def train(tree, out, *extra, launcher=(sys.executable, "-m", "mcpdepth")):
@@ -72,8 +65,9 @@ def test_sigkill_mid_epoch_then_resume(baseline, tmp_path):
 
 def test_two_gloo_processes_match_one(baseline, tmp_path):
     tree, expected, baseline_out = baseline
-    launcher = (sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr",
-                "127.0.0.1", "--master_port", str(free_port()), "-m", "mcpdepth")
+    # --standalone: torchrun takes a free port itself (a port picked here could be taken before it binds)
+    launcher = (sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                "-m", "mcpdepth")
     r = train(tree, tmp_path, launcher=launcher)
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.count("trained stereo") == 1  # only rank 0 reports
@@ -110,13 +104,15 @@ def test_two_gloo_processes_match_one(baseline, tmp_path):
     assert da.std() > 0 and (da - db).abs().mean() < 0.01 * da.abs().mean()
 
 
-def test_bad_input_is_one_line_exit_2(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "mcpdepth", "train", "stereo", "optim.lr=oops"],
-                       capture_output=True, text=True)
-    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "optim.lr" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "mcpdepth", "train", "stereo", f"run.out={tmp_path}", "--resume",
-                        f"data.root={tmp_path}"], capture_output=True, text=True)
-    assert r.returncode == 2 and "error" in r.stderr
+def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
+    from mcpdepth.cli import main  # in-process: two interpreter start-ups less (issue 23, item 9)
+
+    assert main(["train", "stereo", "optim.lr=oops"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "optim.lr" in err and "Traceback" not in err
+    assert main(["train", "stereo", f"run.out={tmp_path}", "--resume", f"data.root={tmp_path}"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "error" in err and "Traceback" not in err
 
 
 def test_overrides_may_follow_options(capsys):
