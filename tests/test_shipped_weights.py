@@ -14,9 +14,11 @@ from mcpdepth.datasets.base import erp_pair_to_projection
 from mcpdepth.synth import builtin_rig, make_scene, render_rig
 from mcpdepth.weights import STEREO_PAIR_SIZE, shipped_weights
 
-#: end-point error (px) the shipped net stays under on both test pairs (measured 3.2 indoor, ~0.9 outdoor);
-#: random weights of the same config measure 12-25 px
-MAX_TRAINED_MAE = 4.0
+#: regression bands, not targets: the shipped net's end-point error (px) on the two test pairs measured
+#: 2.19 indoor and 0.43 outdoor (these weights); a change that makes either 25 % worse fails. Random weights
+#: of the same config measure 12-25 px (more than twice the larger band)
+MEASURED_MAE = {"indoor": 2.19, "outdoor": 0.43}
+MAX_TRAINED_MAE = {kind: 1.25 * mae for kind, mae in MEASURED_MAE.items()}
 
 
 def _erp_pair(seed: int, kind: str):
@@ -32,6 +34,11 @@ def _erp_pair(seed: int, kind: str):
 @pytest.fixture(scope="module", params=[(424242, "indoor"), (424243, "outdoor")], ids=["indoor", "outdoor"])
 def rendered_pair(request):
     return _erp_pair(*request.param)
+
+
+@pytest.fixture(scope="module", params=["indoor", "outdoor"])
+def kind_and_pair(request):
+    return request.param, _erp_pair(424242 if request.param == "indoor" else 424243, request.param)
 
 
 def _mae(model: torch.nn.Module, pair) -> float:
@@ -57,14 +64,15 @@ def test_shipped_paths_exist_and_agree_with_factory():
         shipped_weights("nope")
 
 
-def test_shipped_stereo_beats_random(rendered_pair):
+def test_shipped_stereo_beats_random(kind_and_pair):
+    kind, pair = kind_and_pair
     torch.manual_seed(0)
     model = load_model(shipped_weights("stereo"))
     assert model.config.attention and model.config.attention_wrap and model.config.circular_padding
-    trained = _mae(model, rendered_pair)
-    random = _mae(MCPStereo(model.config), rendered_pair)
-    assert trained < MAX_TRAINED_MAE, trained
-    assert random > 2 * MAX_TRAINED_MAE, random
+    trained = _mae(model, pair)
+    random = _mae(MCPStereo(model.config), pair)
+    assert trained < MAX_TRAINED_MAE[kind], trained
+    assert random > 2 * max(MAX_TRAINED_MAE.values()), random
 
 
 def test_shipped_stereo_commutes_with_ring_rolls(rendered_pair):
