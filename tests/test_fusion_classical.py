@@ -48,34 +48,41 @@ def test_weak_near_outlier_is_outvoted_and_lowers_confidence():
     assert c == pytest.approx(support / (support + 0.3) * (1 - 0.1 * 0.2))
 
 
-def test_matches_a_per_pixel_reference():
-    gen = np.random.default_rng(3)
-    n, h, w = 5, 6, 7
-    base = gen.uniform(1, 10, (h, w))
-    r = base * (1 + gen.normal(0, 0.02, (n, h, w)))
-    r[gen.random((n, h, w)) < 0.3] *= gen.uniform(0.3, 3)
-    r[gen.random((n, h, w)) < 0.2] = 0
-    c = gen.uniform(0, 1, (n, h, w))
-    fr, fc = fuse_classical(torch.from_numpy(r)[None], torch.from_numpy(c)[None], rel_tolerance=0.05, min_support=1.0)
-    fr, fc = fr[0].numpy(), fc[0].numpy()
-    assert ((fc >= 0) & (fc <= 1)).all()
-    for i in range(h):
-        for j in range(w):
-            ri, ci = r[:, i, j], np.where(r[:, i, j] > 0, c[:, i, j], 0)
-            ok = ri > 0
-            if not ok.any():
-                assert fr[i, j] == 0 and fc[i, j] == 0
-                continue
-            wi = np.where(ok, np.maximum(ci, 1e-6), 0)
-            agree = ok[:, None] & ok[None] & (np.abs(ri[:, None] - ri[None]) <= 0.05 * np.minimum(ri[:, None], ri[None]))
-            sup = (agree * wi[None]).sum(1)
-            cand = np.where(ok & (sup >= 1.0), ri, np.inf)
-            a = int(np.argmin(cand)) if np.isfinite(cand).any() else int(np.argmax(np.where(ok, sup - 1e-9 * ri, -1)))
-            m = agree[a]
-            order = np.argsort(np.where(m, ri, np.inf))
-            cum = np.cumsum(np.where(m, wi, 0)[order])
-            med = ri[order][min(int((cum < 0.5 * cum[-1]).sum()), n - 1)]
-            assert fr[i, j] == pytest.approx(med, rel=1e-9)
+def test_no_supported_candidate_falls_back_to_the_best_supported():
+    # supports: 2 m 0.3, the two at 6 m 0.8 each; none reaches 1.0, so the best supported surface wins
+    r, c = _fuse([2.0, 6.0, 6.1], [0.3, 0.4, 0.4])
+    assert r == pytest.approx(6.0)  # weighted median of 6.0 (0.4), 6.1 (0.4): half of 0.8 is reached at 6.0
+    assert c == pytest.approx(0.8 / (0.8 + 0.3) * (1 - 0.6 * 0.6))  # the nearer 2 m candidate disagrees
+
+
+def test_median_ties_take_the_nearer_candidate():
+    r, c = _fuse([5.2, 5.0], [0.5, 0.5])
+    assert r == pytest.approx(5.0) and c == pytest.approx(1 - 0.5 * 0.5)
+
+
+def test_agreement_tolerance_is_inclusive_and_relative_to_the_smaller_range():
+    # 10.5 is 5 % above 10.0: it agrees and raises the confidence; 10.6 does not (farther: no penalty either)
+    assert _fuse([10.0, 10.5], [0.6, 0.6], rel_tolerance=0.05, min_support=0.5) == pytest.approx((10.0, 0.84))
+    assert _fuse([10.0, 10.6], [0.6, 0.6], rel_tolerance=0.05, min_support=0.5) == pytest.approx((10.0, 0.6))
+
+
+def test_outliers_on_both_sides_are_rejected_and_counted_as_the_rule_says():
+    # a weak near candidate (0.5 m, 0.05) and a confident far one (12 m): the supported 4 m surface wins
+    r, c = _fuse([4.0, 4.1, 12.0, 0.5], [0.9, 0.8, 0.9, 0.05])
+    assert r == pytest.approx(4.0)  # half of 1.7 is reached at 4.0
+    assert c == pytest.approx(1.7 / (1.7 + 0.05) * (1 - 0.1 * 0.2))  # only the nearer one lowers it
+
+
+def test_pixels_are_fused_independently():
+    # the hand cases above side by side in one (1, 4, 1, 4) call give their single-pixel answers
+    cases = [([2.0, 6.0, 6.1, 0.0], [0.3, 0.4, 0.4, 0.0]), ([5.2, 5.0, 0.0, 0.0], [0.5, 0.5, 0.0, 0.0]),
+             ([4.0, 4.1, 12.0, 0.5], [0.9, 0.8, 0.9, 0.05]), ([0.0] * 4, [0.0] * 4)]
+    r = torch.tensor([v for v, _ in cases], dtype=torch.float64).T.reshape(1, 4, 1, 4)
+    c = torch.tensor([w for _, w in cases], dtype=torch.float64).T.reshape(1, 4, 1, 4)
+    fr, fc = fuse_classical(r, c)
+    for k, (v, w) in enumerate(cases):
+        assert (float(fr[0, 0, k]), float(fc[0, 0, k])) == pytest.approx(_fuse(v, w))
+    assert fr[0, 0, 3] == 0 and fc[0, 0, 3] == 0
 
 
 def _fused_square(room, height):
