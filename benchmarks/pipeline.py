@@ -61,15 +61,6 @@ SUITES = {
 }
 
 
-def _effect_names(capture) -> set:
-    """The names of the effects a :class:`CaptureEffects` has on."""
-    on = {"plain": capture.plain, "exposure": capture.exposure is not None,
-          "white_balance": capture.white_balance is not None, "gamma": capture.gamma is not None,
-          "noise": capture.noise_sigma > 0, "jpeg": capture.jpeg_quality is not None,
-          "calibration": capture.rotation_deg is not None or capture.position_mm is not None}
-    return {k for k, v in on.items() if v}
-
-
 #: the issue's acceptance thresholds, per kind: (max AbsRel, min delta1 %)
 TARGETS = {"indoor": (0.03, 97.0), "outdoor": (0.10, 90.0)}
 MIN_COVERAGE_3PLUS = 0.98
@@ -124,10 +115,10 @@ def main(argv=None) -> int:
     ap.add_argument("--refine", action="store_true", help="self-calibrate the rig from the images first")
     args = ap.parse_args(argv)
     from mcpdepth.calibration.refine import rotation_angle_deg
-    from mcpdepth.synth.capture import EFFECTS, parse_effects
+    from mcpdepth.synth.capture import parse_effects
 
     capture = parse_effects(args.capture)
-    names = [e for e in EFFECTS if capture is not None and e in _effect_names(capture)]
+    names = capture.names() if capture is not None else []
     cases = args.cases or list(SUITES[args.suite])
     config = PipelineConfig() if args.min_confidence is None else PipelineConfig(min_confidence=args.min_confidence)
 

@@ -2,7 +2,6 @@
 CLI writes the erroneous rig next to the exact one."""
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -46,6 +45,9 @@ def test_photometric_effects_switch_on_alone():
     with pytest.raises(ValueError, match="bogus"):
         parse_effects("noise,bogus")
     assert parse_effects("") is None and parse_effects("all").plain and parse_effects("photometric").plain is False
+    for name in ("plain", "exposure", "white_balance", "gamma", "noise", "jpeg", "calibration"):
+        assert CaptureEffects.only(name).names() == [name]  # names() inverts only()
+    assert len(parse_effects("all").names()) == 7 and "plain" not in parse_effects("photometric").names()
 
 
 def test_plain_walls_lose_their_texture_but_keep_their_shading():
@@ -73,7 +75,7 @@ def test_synth_cli_writes_the_rig_file_with_the_error_and_the_exact_one(tmp_path
     written, exact = (json.loads((folder / f).read_text()) for f in ("rig.json", "rig_exact.json"))
     rot = {c["name"]: np.array(c["rotation"]) for c in written["cameras"]}
     rot0 = {c["name"]: np.array(c["rotation"]) for c in exact["cameras"]}
-    angles = [math.degrees(math.acos(np.clip((np.trace(rot[n] @ rot0[n].T) - 1) / 2, -1, 1))) for n in rot]
+    angles = [rotation_angle_deg(rot[n] @ rot0[n].T) for n in rot]
     assert sorted(a > 0.05 for a in angles) == [False, True, True]
     assert main(["synth", "--rig", "triangle", "--out", str(tmp_path / "x"), "--capture", "bogus"]) == 2
     assert "--capture" in capsys.readouterr().err

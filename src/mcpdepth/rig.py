@@ -148,9 +148,7 @@ class Rig:
         return {"reference": self.reference, "cameras": [c.to_json() for c in self.cameras]}
 
     def write(self, path: str | Path) -> Path:
-        """Write the rig file to ``path`` (atomically), image paths made relative to its new folder."""
-        import os
-
+        """Write the rig file to ``path`` (atomically), image paths as :func:`stored_image_path` gives them."""
         from .io.atomic import write_text_atomic
 
         path = Path(path)
@@ -158,7 +156,7 @@ class Rig:
         for cam, entry in zip(self.cameras, data["cameras"]):
             image = self.image_path(cam)
             if image is not None:
-                entry["image"] = Path(os.path.relpath(image.resolve(), path.parent.resolve())).as_posix()
+                entry["image"] = stored_image_path(path, image)
         return write_text_atomic(path, json.dumps(data, indent=2) + "\n")
 
     def image_path(self, camera: Camera) -> Path | None:
@@ -166,6 +164,14 @@ class Rig:
             return None
         p = Path(camera.image)
         return p if p.is_absolute() or self.path is None else self.path.parent / p
+
+
+def stored_image_path(rig_file: str | Path, image: str | Path) -> str:
+    """``image`` as a rig file at ``rig_file`` stores it: relative to the file's folder when inside it, else absolute."""
+    import os
+
+    image, base = Path(image).resolve(), Path(rig_file).resolve().parent
+    return os.path.relpath(image, base) if image.is_relative_to(base) else str(image)
 
 
 def _finite_array(value: Any, shape: tuple, what: str, where: str | None) -> np.ndarray:

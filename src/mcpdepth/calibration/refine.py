@@ -8,7 +8,8 @@ the baseline between the planes (baseline, left ray) and (baseline, right ray); 
 
 :func:`refine_rig` detects SIFT features in every pair rectified with the given rig, matches them (ratio
 test, within a row window), turns the matches into rays in each camera's own frame, and minimizes the
-residuals (Huber-weighted Gauss-Newton) over, for every camera but the reference:
+residuals (Gauss-Newton with Tukey weights, cut at ``huber_px`` at most) over, for every camera but the
+reference:
 
 - a rotation ``R' = exp([w]x) R`` (3 parameters);
 - a move of its centre ``p' = p + d`` (3 parameters) under a Gaussian prior of ``position_prior_m`` (the
@@ -229,7 +230,8 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
         images: ``{camera name: (H, W, 3) uint8 RGB}`` as for :func:`mcpdepth.pipeline.predict`.
         pair_height: rows of the cylinders the features are matched on (512: ~0.1 px keypoints are 0.07°).
         min_matches: a camera in fewer matches keeps its calibration.
-        huber_px: Huber threshold of the row residual (pixels of ``pair_height``-row pairs).
+        huber_px: the largest cut of the Tukey weights and the threshold of the Huber cost that must drop
+            for a correction to be applied (pixels of ``pair_height``-row pairs).
         max_rotation_std_deg, max_position_std_m: parameters less well fixed by the images are not refined.
         position_prior_m: standard deviation of the prior on each camera's position correction.
         min_evidence_z, evidence_factor: the correction is applied only when the images reject "no
@@ -259,33 +261,32 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
     move = {n: True for n in free}
     prior = huber_px / 3 / position_prior_m  # a prior residual in the data's units: 1/3 Huber px per sigma
 
-    def unpack(x):
-        rots, poss, k = dict(rot0), dict(pos0), 0
+    def slots():
+        """``(camera, start)`` of each free camera's parameters: 3 of rotation, then 3 of centre if it moves."""
+        out, k = [], 0
         for n in free:
-            rots[n] = _rodrigues(x[k:k + 3]) @ rot0[n]
-            k += 3
-            if move[n]:
-                poss[n] = pos0[n] + x[k:k + 3]
-                k += 3
-        return rots, poss
+            out.append((n, k))
+            k += 6 if move[n] else 3
+        return out, k
 
-    def size():
-        return sum(6 if move[n] else 3 for n in free)
+    def unpack(x):
+        rots, poss = dict(rot0), dict(pos0)
+        for n, k in slots()[0]:
+            rots[n] = _rodrigues(x[k:k + 3]) @ rot0[n]
+            if move[n]:
+                poss[n] = pos0[n] + x[k + 3:k + 6]
+        return rots, poss
 
     def residuals(x):
         data = row_residuals(*unpack(x), matches) * scale
-        k, moves = 0, []
-        for n in free:
-            if move[n]:
-                moves.append(x[k + 3:k + 6] * prior)
-            k += 6 if move[n] else 3
+        moves = [x[k + 3:k + 6] * prior for n, k in slots()[0] if move[n]]
         return data, (np.concatenate(moves) if moves else np.zeros(0))
 
     x = np.zeros(0)
     for _ in range(2 * len(free) + 1):  # drop unfixed parameters one at a time, then solve again
         if not free:
             break
-        x = np.zeros(size())
+        x = np.zeros(slots()[1])
         weights = None
         for _ in range(iterations):
             r, rp = residuals(x)
@@ -312,8 +313,8 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
         cov = sigma2 * np.linalg.inv(jw.T @ jac + 1e-12 * np.eye(x.size))
         evidence = float(x @ (jw.T @ jac) @ x / max(sigma2, 1e-30))  # chi-square of "no correction"
         std = np.sqrt(np.clip(np.diag(cov), 0, None))
-        worst, k = None, 0
-        for n in free:
+        worst = None
+        for n, k in slots()[0]:
             rot_std = math.degrees(float(np.linalg.norm(std[k:k + 3])))
             pos_std = float(np.linalg.norm(std[k + 3:k + 6])) if move[n] else 0.0
             if move[n] and pos_std > max_position_std_m:
@@ -321,7 +322,6 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
             elif rot_std > max_rotation_std_deg:
                 worst = worst or (n, "rotation", rot_std)
             result.rotation_std_deg[n] = rot_std
-            k += 6 if move[n] else 3
         if worst is None:
             break
         n, what, s = worst

@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 from ..errors import InputError
 from ..io.atomic import write_text_atomic
-from ..rig import rig_from_json
+from ..rig import rig_from_json, stored_image_path
 
 #: default baseline of a top-bottom 360° pair (m): the 360SD-Net authors' synthetic data use 0.2 m
 DEFAULT_TOP_BOTTOM_BASELINE_M = 0.2
@@ -82,8 +81,7 @@ def _relative_to(out: Path, image: Path) -> str:
     """``image`` as the rig file stores it: relative to the rig file's folder when inside it, else absolute."""
     if not image.is_file():
         raise InputError("image file not found", str(image))
-    image, base = image.resolve(), out.resolve().parent
-    return os.path.relpath(image, base) if image.is_relative_to(base) else str(image)
+    return stored_image_path(out, image)
 
 
 def top_bottom_rig(baseline: float, images: dict[str, str] | None = None) -> dict:
@@ -131,8 +129,7 @@ def run(args) -> int:
 
 
 def _row_stats(dy: "np.ndarray", pair_height: int) -> str:
-    import math
-
+    """``N matches, row error median ... px (...°), 90th percentile ..., within 1 px: ..%``."""
     import numpy as np
 
     if dy.size == 0:
@@ -141,7 +138,7 @@ def _row_stats(dy: "np.ndarray", pair_height: int) -> str:
     deg = 360.0 / pair_height
     med, p90 = float(np.median(a)), float(np.percentile(a, 90))
     return (f"{dy.size} matches, row error median {med:.2f} px ({med * deg:.3f}°), 90th percentile {p90:.2f} px "
-            f"({p90 * deg:.3f}°), within 1 px: {np.mean(a < 1.0):.0%}" + ("" if math.isfinite(med) else ""))
+            f"({p90 * deg:.3f}°), within 1 px: {np.mean(a < 1.0):.0%}")
 
 
 def _draw_pair(path: Path, left, right, pl, pr) -> Path:

@@ -52,10 +52,8 @@ def create_matcher(name: str, weights: str | Path | None = None, device: str = "
         if name == "net":
             from ..cpu import resolve_precision
 
-            matcher = NetworkMatcher.from_file(path, torch.device(device), resolve_precision(precision, device),
-                                               flip_average)
-            matcher.match_height = matcher.trained_pair_height if match_height == "trained" else match_height
-            return matcher
+            return NetworkMatcher.from_file(path, torch.device(device), resolve_precision(precision, device),
+                                            flip_average, match_height)
         return OnnxMatcher(path)
     raise InputError(f"unknown matcher {name!r} (sgbm, net, onnx)")
 

@@ -49,10 +49,13 @@ class NetworkMatcher:
 
     @classmethod
     def from_file(cls, path: str | Path, device: torch.device, precision: str = "fp32",
-                  flip_average: bool = False, match_height: int | None = None) -> "NetworkMatcher":
+                  flip_average: bool = False, match_height: int | str | None = None) -> "NetworkMatcher":
+        """``match_height="trained"``: the pair height the weights were trained at (None when not recorded)."""
         from ..stereo import load_model, prepare_for_inference
 
         model = prepare_for_inference(load_model(path, device), precision, device)
+        if match_height == "trained":
+            match_height = getattr(model.config, "trained_pair_height", None)
         return cls(model, flip_average, match_height, precision)
 
     @property

@@ -58,6 +58,15 @@ class CaptureEffects:
                    position_mm=default.position_mm if "calibration" in names else None)
 
 
+    def names(self) -> list[str]:
+        """The effects that are on, in :data:`EFFECTS` order (the inverse of :meth:`only`)."""
+        on = {"plain": self.plain, "exposure": self.exposure is not None,
+              "white_balance": self.white_balance is not None, "gamma": self.gamma is not None,
+              "noise": self.noise_sigma > 0, "jpeg": self.jpeg_quality is not None,
+              "calibration": self.rotation_deg is not None or self.position_mm is not None}
+        return [e for e in EFFECTS if on[e]]
+
+
 def camera_rng(seed: int, camera_index: int, effect: str) -> np.random.Generator:
     """The generator of one effect of one camera: independent of which other effects are on."""
     return np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, camera_index,
