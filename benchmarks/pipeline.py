@@ -23,11 +23,15 @@ effects) or ``all``; the pipeline gets the rig file with the calibration error, 
 exact rig. ``--suite capture`` runs the spec's six rigs instead of the README's nine.
 ``--refine`` self-calibrates the rig from the images before matching (:mod:`mcpdepth.calibration.refine`);
 its time is part of ``predict`` and also reported alone, with each camera's recovered rotation error.
+With the completion on (the default; ``--no-complete`` turns it off) each case also reports the measured and
+the inferred pixels apart (``Prediction.measured``), how many unobservable pixels were filled, and the
+completion's time. ``--no-tones`` matches without the pairs' tone mapping.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 
@@ -113,6 +117,8 @@ def main(argv=None) -> int:
                     help="fused-confidence thresholds to report coverage / errors at")
     ap.add_argument("--capture", default="", help="capture-mode effects, comma-separated (see above)")
     ap.add_argument("--refine", action="store_true", help="self-calibrate the rig from the images first")
+    ap.add_argument("--no-complete", action="store_true", help="leave unmeasured pixels unknown (PipelineConfig.complete)")
+    ap.add_argument("--no-tones", action="store_true", help="match without tone mapping (PipelineConfig.match_tones)")
     args = ap.parse_args(argv)
     from mcpdepth.calibration.refine import rotation_angle_deg
     from mcpdepth.synth.capture import parse_effects
@@ -120,7 +126,9 @@ def main(argv=None) -> int:
     capture = parse_effects(args.capture)
     names = capture.names() if capture is not None else []
     cases = args.cases or list(SUITES[args.suite])
-    config = PipelineConfig() if args.min_confidence is None else PipelineConfig(min_confidence=args.min_confidence)
+    config = PipelineConfig(complete=not args.no_complete, match_tones=not args.no_tones)
+    if args.min_confidence is not None:
+        config = dataclasses.replace(config, min_confidence=args.min_confidence)
 
     matcher = SGBMMatcher()
     rows, results = {}, {}
@@ -130,7 +138,8 @@ def main(argv=None) -> int:
         per_scene, seconds, cams = [], [], 0
         gated = {t: [] for t in args.thresholds}
         observable, on_observable, near_field, far_field = [], [], [], []
-        refine_seconds, rotation_error = [], []
+        refine_seconds, rotation_error, completion_seconds = [], [], []
+        measured, inferred, unobservable_filled = [], [], []
         for i in range(args.scenes):
             # the case's place in CASES (not in this run) picks its scenes, so a subset reproduces the full run
             seed = args.seed + 37 * i + list(CASES).index(name)  # new cases are appended: old seeds stay
@@ -150,6 +159,13 @@ def main(argv=None) -> int:
             near_field.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=near))
             far_field.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=~near))
             seconds.append(r.seconds)
+            completion_seconds.append(r.prediction.timings.get("completion", 0.0))
+            if r.prediction.measured is not None:
+                m = r.prediction.measured
+                measured.append(depth_metrics(np.where(m, r.prediction.depth, 0.0), r.gt, max_depth=max_depth, mask=obs))
+                inferred.append(depth_metrics(np.where(m, 0.0, r.prediction.depth), r.gt, max_depth=max_depth, mask=obs))
+                unseen = evaluated & ~obs
+                unobservable_filled.append(float(((r.prediction.depth > 0) & unseen).sum() / max(int(unseen.sum()), 1)))
             for t in args.thresholds:
                 kept = np.where(r.prediction.confidence >= t, r.prediction.depth, 0.0)
                 gated[t].append(depth_metrics(kept, r.gt, max_depth=max_depth))
@@ -167,7 +183,13 @@ def main(argv=None) -> int:
                          "far_field": {k: mean_metrics(far_field)[k] for k in ("absrel", "delta1", "coverage", "n")},
                          "confidence_thresholds": by_threshold,
                          "refine_seconds": float(np.mean(refine_seconds)) if args.refine else None,
-                         "max_rotation_error_deg": float(np.max(rotation_error)) if rotation_error else None}
+                         "max_rotation_error_deg": float(np.max(rotation_error)) if rotation_error else None,
+                         "completion_seconds": float(np.mean(completion_seconds))}
+        if measured:
+            mm, mi = mean_metrics(measured), mean_metrics(inferred)
+            results[name]["measured"] = {k: mm[k] for k in ("absrel", "delta1", "coverage")}
+            results[name]["inferred"] = {k: mi[k] for k in ("absrel", "delta1", "coverage")}
+            results[name]["unobservable_filled"] = float(np.mean(unobservable_filled))
         print(f"{name}: AbsRel {m['absrel']:.4f}  d1 {m['delta1']:.2f}%  coverage {m['coverage']:.2%}  "
               f"predict {np.mean(seconds):.1f} s  {'OK' if ok else 'below target'}"
               + "".join(f" | conf>={t}: AbsRel {v['absrel']:.4f} d1 {v['delta1']:.2f}% cov {v['coverage']:.2%}"
@@ -176,6 +198,11 @@ def main(argv=None) -> int:
         print(f"    observable {results[name]['observable']:.2%} (covered {results[name]['coverage_of_observable']:.2%} of it)"
               f" | near field (< {max_baseline(rig):.2f} m, {nf['n']} px): AbsRel {nf['absrel']:.4f} d1 {nf['delta1']:.2f}%"
               f" | far field: AbsRel {ff['absrel']:.4f} d1 {ff['delta1']:.2f}% cov {ff['coverage']:.2%}", flush=True)
+        if measured:
+            print(f"    measured: {mm['coverage']:.2%} of observable, AbsRel {mm['absrel']:.4f} d1 {mm['delta1']:.2f}% | "
+                  f"inferred: {mi['coverage']:.2%}, AbsRel {mi['absrel']:.4f} d1 {mi['delta1']:.2f}% | "
+                  f"unobservable filled {results[name]['unobservable_filled']:.1%} | completion "
+                  f"{results[name]['completion_seconds']:.2f} s", flush=True)
         if args.refine:
             print(f"    self-calibration {np.mean(refine_seconds):.2f} s; worst camera rotation error after it "
                   f"{results[name]['max_rotation_error_deg']:.3f}°", flush=True)
@@ -183,7 +210,8 @@ def main(argv=None) -> int:
     print(format_metrics_table(rows))
     four = [v["predict_seconds"] for v in results.values() if v["cameras"] == 4]
     summary = {"benchmark": "pipeline", "matcher": matcher.name, "height": args.height, "scenes_per_case": args.scenes,
-               "capture": names, "refine": bool(args.refine),
+               "capture": names, "refine": bool(args.refine), "complete": config.complete,
+               "match_tones": config.match_tones,
                "cases": results, "all_meet_target": all(v["meets_target"] for v in results.values()),
                "predict_seconds_4cam_max": max(four) if four else None}
     print(json.dumps(summary, default=lambda v: None if isinstance(v, float) and math.isnan(v) else v))

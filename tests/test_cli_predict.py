@@ -15,7 +15,7 @@ from mcpdepth.metrics import depth_metrics
 from test_pipeline import TRIANGLE, write_rig
 
 OUTPUTS = {"depth.npy", "depth.png", "confidence.npy", "points.ply", "depth_color.png", "confidence_color.png",
-           "rig_refined.json"}
+           "rig_refined.json", "measured.png"}
 
 
 @pytest.fixture(scope="module")

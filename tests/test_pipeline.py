@@ -118,7 +118,7 @@ def test_write_outputs(tmp_path, triangle_prediction):
     _, _, pred = triangle_prediction
     files = write_outputs(pred, tmp_path / "out")
     assert sorted(files) == sorted(["depth.npy", "depth.png", "confidence.npy", "points.ply", "depth_color.png",
-                                    "confidence_color.png"])
+                                    "confidence_color.png", "measured.png"])
     depth = np.load(files["depth.npy"])
     assert depth.dtype == np.float32 and np.array_equal(depth, pred.depth)
     from mcpdepth.io.images import read_image
@@ -126,6 +126,9 @@ def test_write_outputs(tmp_path, triangle_prediction):
     png = read_image(files["depth.png"], color=False)
     assert png.dtype == np.uint16 and np.array_equal(png, depth_to_png(depth))
     assert np.allclose(np.load(files["confidence.npy"]), pred.confidence)
+    measured = read_image(files["measured.png"], color=False)
+    assert measured.dtype == np.uint8 and np.array_equal(measured == 255, pred.measured)
+    assert set(np.unique(measured)) <= {0, 255} and (depth[pred.measured] > 0).all()
     pts, cols = read_ply(files["points.ply"])
     assert len(pts) == int((depth > 0).sum()) and cols is not None
     assert np.allclose(np.sort(np.linalg.norm(pts, axis=1)), np.sort(depth[depth > 0]), rtol=1e-5)
@@ -230,7 +233,7 @@ def test_dense_matcher_fuses_with_per_candidate_precision():
 
     rig = make_rig(TRIANGLE)
     renders = render_sphere_room(rig, 64)
-    config = PipelineConfig(outlier_ratio=0, fill_holes=0)
+    config = PipelineConfig(outlier_ratio=0, fill_holes=0, complete=False)  # the fusion alone
     pred = predict(rig, {n: v[0] for n, v in renders.items()}, DenseSGBM(), config)
     ranges = torch.from_numpy(np.stack([r.range for r in pred.pairs]))
     confs = torch.from_numpy(np.stack([r.range_confidence for r in pred.pairs]))
@@ -252,7 +255,7 @@ def test_learned_select_fusion_starts_at_the_classical_and_checks_the_rig():
 
     rig = make_rig(TRIANGLE)
     images = {n: v[0] for n, v in render_sphere_room(rig, 32).items()}
-    config = PipelineConfig(outlier_ratio=0, fill_holes=0)
+    config = PipelineConfig(outlier_ratio=0, fill_holes=0, complete=False)  # the fusion alone
     classical = predict(rig, images, SGBMMatcher(), config)
     torch.manual_seed(0)
     net = FusionNet(3, 3, 20.0, channels=(8, 16), head="select").eval()

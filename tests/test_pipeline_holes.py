@@ -68,3 +68,33 @@ def test_isolated_outliers_ignore_holes_and_wrap_columns():
     assert out[2, 2] == pytest.approx(7.0)
     with pytest.raises(ValueError):
         drop_isolated_outliers(lone, lone, ratio=1.0)
+
+
+def test_completion_keeps_measured_pixels_and_marks_the_rest_inferred():
+    from mcpdepth.geometry.erp import ERP
+    from mcpdepth.pipeline import PipelineConfig, complete_prediction
+
+    grid = ERP(64, 128)
+    down = grid.rays()[0][..., 1]
+    truth = np.where(down > 0.3, 1.5 / np.maximum(down, 0.3), 0.0).astype(np.float32)  # the floor, 1.5 m below
+    pairs = np.stack([truth, truth * 1.01, np.zeros_like(truth)])
+    pairs[:, 48:54, 40:50] = 0.0  # a hole no pair saw
+    pairs[1, 50:54, 0:6] = 0.0  # a patch only one pair saw, and wrongly
+    pairs[0, 50:54, 0:6] = 3.5
+    fused = np.where(pairs[0] > 0, pairs[0], 0.0).astype(np.float32)
+    conf = np.where(fused > 0, 0.9, 0.0).astype(np.float32)
+    config = PipelineConfig()
+    image = np.full(grid.shape + (3,), 100, np.uint8)
+    out, out_conf, measured = complete_prediction(fused, conf, pairs, image, grid, config)
+    assert measured[truth > 0].mean() > 0.9 and not measured[truth == 0].any()
+    assert not measured[50:54, 0:6].any() and not measured[48:54, 40:50].any()
+    np.testing.assert_array_equal(out[measured], fused[measured])
+    np.testing.assert_array_equal(out_conf[measured], conf[measured])
+    # the hole and the lone wrong patch take the floor's range, with a capped confidence
+    filled = ~measured & (truth > 0)
+    assert np.abs(out[filled] / truth[filled] - 1).max() < 0.02
+    assert (out_conf[filled] > 0).all() and out_conf[~measured].max() <= config.inferred_confidence
+    # one pair: nothing to cross-check, nothing filled
+    one, one_conf, one_measured = complete_prediction(fused, conf, pairs[:1], image, grid, config)
+    np.testing.assert_array_equal(one, fused)
+    np.testing.assert_array_equal(one_measured, fused > 0)

@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Literal, Mapping, Sequence
 
@@ -40,6 +42,7 @@ from tqdm import tqdm
 from .cameras import MODELS, camera_projection
 from .errors import InputError
 from .fusion.classical import fuse_classical
+from .fusion.completion import complete_range, cross_checked, resolvable_by_pairs, seen_by_another_camera
 from .fusion.precision import relative_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
 from .geometry.cylindrical import Cylindrical
@@ -47,6 +50,7 @@ from .geometry.erp import ERP
 from .io.images import read_image
 from .matching.base import Matcher, disparity_search_range, min_resolvable_disparity
 from .matching.consistency import reprojection_residual
+from .matching.photometric import match_histograms
 from .pairs import pair_projection, rectification_map, rectify_pair
 from .rig import Camera, Rig, StereoPair
 
@@ -93,6 +97,18 @@ class PipelineConfig:
         be off by more than this fraction of itself per precision step (a near-zero disparity is kilometres
         away). The farthest range a pair keeps is ``R B max_range_error / precision`` from its baseline line;
         other pairs may still resolve the pixel. 0 = off.
+    match_tones: map each pair's right image onto the left's tones before matching
+        (:mod:`mcpdepth.matching.photometric`); see docs/results.md section j for what it changes.
+    complete: fill the pixels no measurement covers (:func:`~mcpdepth.fusion.completion.complete_range`:
+        edge-aware local plane fits guided by the reference image); :attr:`Prediction.measured` and
+        ``measured.png`` tell measured pixels from inferred ones.
+    measured_agreement: a fused pixel is *measured* when at least this many pairs agree with it (within
+        10 %, :func:`~mcpdepth.fusion.completion.cross_checked`). The other pixels take the completion's
+        value (on plain surfaces one pair's lone match is often wrong). A rig of one pair is not completed:
+        all its pixels are measured.
+    single_pair_weight: weight (times their confidence) of the pixels one pair alone saw in the completion.
+    inferred_confidence: cap on the confidence of inferred pixels (their completion support, in [0, 1]).
+    completion_smoothness: the completion's smoother lambda (how far a fill reaches).
     outlier_ratio, outlier_confidence: a fused pixel whose range is more than ``outlier_ratio`` times (or
         less than ``1 / outlier_ratio`` of) the median of its 5x5 neighbourhood, with a fused confidence
         below ``outlier_confidence``, is dropped (:func:`drop_isolated_outliers`): a lone wrong match, e.g.
@@ -115,6 +131,12 @@ class PipelineConfig:
     outlier_ratio: float = 2.0
     outlier_confidence: float = 0.5
     max_range_error: float = 0.25
+    match_tones: bool = True
+    complete: bool = True
+    measured_agreement: int = 2
+    single_pair_weight: float = 0.1
+    inferred_confidence: float = 0.25
+    completion_smoothness: float = 1000.0
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -154,7 +176,11 @@ class PairResult:
 
 @dataclass
 class Prediction:
-    """The fused result in the reference camera's ERP ``grid`` (``(H, W)`` float32 maps, ``image`` RGB)."""
+    """The fused result in the reference camera's ERP ``grid`` (``(H, W)`` float32 maps, ``image`` RGB).
+
+    ``measured`` ``(H, W)`` bool: pixels whose range pairs measured (see :class:`PipelineConfig`); the other
+    known pixels were inferred by the completion. None when the prediction was not completed.
+    """
 
     depth: np.ndarray
     confidence: np.ndarray
@@ -162,6 +188,9 @@ class Prediction:
     reference: Camera
     image: np.ndarray
     pairs: list[PairResult] = field(default_factory=list)
+    measured: np.ndarray | None = None
+    #: seconds per stage: ``pairs`` (rectification, matching, alignment), ``fusion``, ``completion``
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 def load_rig_images(rig: Rig, paths: Sequence[str | Path] | None = None) -> dict[str, np.ndarray]:
@@ -230,8 +259,13 @@ def _to_tensor(image: np.ndarray, device) -> torch.Tensor:
 
 def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: StereoPair, pair_height: int,
                min_depth: float = 0.3, max_margin: float = 1.0, device: str | torch.device = "cpu",
-               max_disparity: float = 0.75) -> tuple[Cylindrical, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+               max_disparity: float = 0.75, match_tones: bool = True
+               ) -> tuple[Cylindrical, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Rectify one pair (on a cylinder widened by the matching margin), match, crop back.
+
+    ``match_tones`` maps the right pair image's tones onto the left's before matching
+    (:func:`~mcpdepth.matching.photometric.match_histograms`, over the pixels each camera sees): real cameras
+    differ in exposure and tone curve. The returned right image is the matched one.
 
     Returns the pair projection (``pair_height`` x ``pair_height / 2``), the rectified left and right
     images on it (uint8 RGB) and the disparity (px) and confidence maps ``(H, W)`` float32.
@@ -247,13 +281,15 @@ def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: Ster
         margin = min(search, int(math.ceil(max_margin * proj.width / 16)) * 16)
     wide = Cylindrical(height=proj.height, width=proj.width + 2 * margin, radius=proj.radius)
     lw, rw = rectify_pair(left, right, pair, wide)
-    disp, conf = matcher.match(_to_tensor(lw, device), _to_tensor(rw, device), float(search))
-    disp = disp[0].float().cpu().numpy()
-    conf = conf[0].float().cpu().numpy()
     # cameras that do not see all around (fisheyes) leave pair pixels without content: no match may start
     # or end there, nor within a few pixels of it (the matcher's window would straddle the edge)
     seen_l = _seen(rectification_map(pair.left, left.shape[:2], pair, wide).valid)
     seen_r = _seen(rectification_map(pair.right, right.shape[:2], pair, wide).valid)
+    if match_tones:
+        rw = match_histograms(rw, lw, seen_r, seen_l)
+    disp, conf = matcher.match(_to_tensor(lw, device), _to_tensor(rw, device), float(search))
+    disp = disp[0].float().cpu().numpy()
+    conf = conf[0].float().cpu().numpy()
     if not (seen_l.all() and seen_r.all()):
         cols = np.rint(np.arange(wide.width)[None, :] - disp).astype(np.int64)
         hit = seen_r[np.arange(wide.height)[:, None], np.clip(cols, 0, wide.width - 1)] & (cols >= 0)
@@ -302,10 +338,11 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     checked = config.photo_max > 0 and len(rig.cameras) > 2
     grays = {c.name: _gray(ref_img if c.name == ref.name else images[c.name]) for c in rig.cameras} if checked else {}
     results = []
+    t0 = time.perf_counter()
     for pair in tqdm(rig.pairs(), desc="pairs", unit="pair", disable=not progress, leave=False):
         proj, lp, rp, disp, conf = match_pair(matcher, images[pair.left.name], images[pair.right.name], pair,
                                               pair_h, config.min_depth, config.max_margin, device,
-                                              config.max_disparity)
+                                              config.max_disparity, config.match_tones)
         resolvable = disp >= min_resolvable_disparity(matcher, pair_h, config.max_range_error)
         disp = np.where((conf >= config.min_confidence) & resolvable, disp, 0.0).astype(np.float32)
         conf = np.where(disp > 0, conf, 0.0).astype(np.float32)
@@ -316,6 +353,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         if checked and ref.name not in (pair.left.name, pair.right.name):
             rng, rc = _photo_check(rng, rc, pair, grays, rig, grid, config)
         results.append(PairResult(pair, proj, lp, rp, disp, conf, rng, rc))
+    t1 = time.perf_counter()
     ranges = torch.from_numpy(np.stack([r.range for r in results]))[None].to(device)
     confs = torch.from_numpy(np.stack([r.range_confidence for r in results]))[None].to(device)
     tolerance, weighting = fusion_settings(config, matcher)
@@ -347,7 +385,44 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         depth, conf = drop_isolated_outliers(depth, conf, config.outlier_ratio, config.outlier_confidence)
     if config.fill_holes:
         depth, conf = fill_small_holes(depth, conf, config.fill_holes)
-    return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results)
+    measured = None
+    t2 = time.perf_counter()
+    if config.complete:
+        resolvable = partial(resolvable_by_pairs, grid=grid, reference=ref, pairs=[r.pair for r in results],
+                             pair_height=pair_h, min_disparity=min_resolvable_disparity(matcher, pair_h, config.max_range_error))
+        others = [c.position for c in rig.cameras if c.name != ref.name]
+        depth, conf, measured = complete_prediction(depth, conf, np.stack([r.range for r in results]), ref_img, grid,
+                                                    config, resolvable, (ref, others))
+    timings = {"pairs": t1 - t0, "fusion": t2 - t1, "completion": time.perf_counter() - t2}
+    return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results,
+                      measured=measured, timings=timings)
+
+
+def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: np.ndarray, image: np.ndarray,
+                        grid: ERP, config: PipelineConfig, resolvable=None, observers=None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(range, confidence, measured)`` of a fused map completed by :func:`complete_range`.
+
+    Measured pixels (enough pairs of ``pair_ranges`` ``(N, H, W)`` agree) keep their range and confidence;
+    the rest take the completion's range and its support, capped at ``config.inferred_confidence``, where
+    ``resolvable(range)`` (``(H, W)`` bool, e.g. :func:`resolvable_by_pairs`) says a pair could have measured
+    that range; elsewhere they stay unknown (the rig cannot observe them, a fill there would be a guess).
+    ``observers`` ``(reference camera, [other camera centers])``: inferred pixels none of those cameras sees
+    (:func:`seen_by_another_camera`) stay unknown too.
+    """
+    if len(pair_ranges) < 2:  # one pair: nothing to cross-check, and a fill from its lone matches was worse
+        return depth, confidence, depth > 0
+    measured = (depth > 0) & (cross_checked(pair_ranges, depth) >= config.measured_agreement)
+    weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
+    fit, support = complete_range(depth, weight, image, grid, smoothness=config.completion_smoothness)
+    if resolvable is not None:
+        fit = np.where(resolvable(fit), fit, 0.0)
+    out = np.where(measured, depth, fit).astype(np.float32)
+    if observers is not None:  # a fill no other camera sees is a guess: left unknown
+        hidden = ~measured & (out > 0) & ~seen_by_another_camera(out, grid, observers[0], observers[1], query=~measured)
+        out = np.where(hidden, 0.0, out).astype(np.float32)
+    conf = np.where(measured, confidence, np.minimum(support, config.inferred_confidence)).astype(np.float32)
+    return out, np.where(out > 0, conf, 0.0).astype(np.float32), measured
 
 
 def _windows(x: np.ndarray, radius: int, outside: float, periodic_columns: bool) -> np.ndarray:
@@ -473,7 +548,8 @@ def write_outputs(prediction: Prediction, out_dir: str | Path, max_depth: float 
     """Write the spec's outputs into ``out_dir``, each file atomically; returns ``{name: path}``.
 
     ``depth.npy`` (float32 range, 0 = unknown), ``depth.png`` (uint16 mm), ``confidence.npy``,
-    ``points.ply`` (colored, reference camera frame), ``depth_color.png``, ``confidence_color.png``.
+    ``points.ply`` (colored, reference camera frame), ``depth_color.png``, ``confidence_color.png``, and
+    where the prediction was completed ``measured.png`` (uint8: 255 measured, 0 inferred or unknown).
     """
     from .io.atomic import check_writable_dir
     from .io.images import write_image, write_npy
@@ -489,4 +565,6 @@ def write_outputs(prediction: Prediction, out_dir: str | Path, max_depth: float 
         "points.ply": write_ply(out / "points.ply", pts, cols),
         "depth_color.png": write_image(out / "depth_color.png", colorize_depth(prediction.depth, max_depth)),
         "confidence_color.png": write_image(out / "confidence_color.png", colorize_confidence(prediction.confidence)),
+        **({} if prediction.measured is None else
+           {"measured.png": write_image(out / "measured.png", np.where(prediction.measured, 255, 0).astype(np.uint8))}),
     }

@@ -1,0 +1,186 @@
+"""Dense range from the measured pixels: edge-aware, plane-exact completion in the reference ERP grid.
+
+Plain walls and ceilings give a matcher nothing to match; real captures leave them as holes or as lone,
+wrong matches. :func:`complete_range` fills them from the measured pixels around them:
+
+- **Planes are exact.** A plane ``n . X = d`` seen along the unit ray ``r`` is at range ``d / (n . r)``, so
+  its inverse range is *linear in the ray*: ``1 / range = a . r`` with ``a = n / d``. Every output pixel
+  fits ``a`` by weighted least squares to the measured pixels around it (3 unknowns, a small ridge toward
+  the isotropic solution where the rays around a pixel are nearly parallel), and evaluates it on its own
+  ray. A hole in a wall, a ceiling seen up to its pole, a floor to the horizon are thus filled as the
+  planes they are, where a smoother of range or of inverse range would sag.
+- **Edges stop it.** "Around" is the fast global smoother (Min et al. 2014, opencv-contrib's
+  ``ximgproc``) guided by the reference image: weights fall across colour edges, so a wall is filled from
+  the wall and not from the object in front of it. The columns wrap (the 360° axis) by padding.
+- **Robust.** Measured pixels that disagree with the fit by more than ``outlier_log`` (in log range) are
+  dropped from the data and the fit is made again (``iterations``).
+
+It returns the fit at every pixel; the pipeline keeps its measured pixels as they are and takes the fit
+elsewhere. Its ``support`` output, the smoothed weight, says how much measured evidence reached a pixel.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..geometry.erp import ERP
+
+__all__ = ["complete_range", "cross_checked", "resolvable_by_pairs", "seen_by_another_camera"]
+
+#: the normal equations' 6 distinct entries (i <= j) of the symmetric 3x3 ray outer product
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def cross_checked(ranges: np.ndarray, fused: np.ndarray, rel_tolerance: float = 0.1) -> np.ndarray:
+    """How many pairs agree with the fused range: ``(H, W)`` int counts from ``ranges`` ``(N, H, W)`` (0 = none).
+
+    A pair agrees where its candidate is within ``rel_tolerance`` of ``fused`` (relative to ``fused``).
+    A pixel two independent pairs agree on is a measurement; one only a single pair saw is a guess on a
+    plain surface as often as not (docs/results.md section j).
+    """
+    ranges, fused = np.asarray(ranges), np.asarray(fused)
+    if ranges.ndim != 3 or ranges.shape[1:] != fused.shape:
+        raise ValueError(f"ranges must be (N, H, W) over fused (H, W), got {ranges.shape} and {fused.shape}")
+    ok = (ranges > 0) & (fused > 0)[None] & (np.abs(ranges - fused[None]) <= rel_tolerance * fused[None])
+    return ok.sum(0)
+
+
+def resolvable_by_pairs(depth: np.ndarray, grid: ERP, reference, pairs, pair_height: int,
+                        min_disparity: float) -> np.ndarray:
+    """``(H, W)`` bool: pixels whose point (``depth`` along the reference camera's rays) some pair could measure.
+
+    A pair of baseline ``B`` measures a point at distance ``rho`` from its baseline line with disparity
+    ``R B / rho`` (``R = pair_height / 2 pi``), inside its pair image (``|tan|`` of the angle off the plane
+    normal to the baseline at most ``pi / 2``, the cylinder's half width over its radius). A point is
+    resolvable when, for at least one pair, it lies in the image with a disparity of at least
+    ``min_disparity``. Along a 2-camera rig's baseline no pair resolves anything: a completion must not claim
+    to have measured it.
+    """
+    rays = grid.rays()[0]
+    rot = np.asarray(reference.rotation, np.float64)
+    points = (rays @ rot.T) * np.asarray(depth, np.float64)[..., None] + np.asarray(reference.position, np.float64)
+    radius = pair_height / (2 * np.pi)
+    ok = np.zeros(grid.shape, bool)
+    for pair in pairs:
+        left, right = (np.asarray(c.position, np.float64) for c in (pair.left, pair.right))
+        axis = (right - left) / np.linalg.norm(right - left)
+        v = points - left
+        along = v @ axis
+        rho = np.linalg.norm(v - along[..., None] * axis, axis=-1)
+        inside = np.abs(along) <= (np.pi / 2) * rho
+        ok |= inside & (radius * pair.baseline >= min_disparity * rho) & (rho > 0)
+    return ok & (np.asarray(depth) > 0)
+
+
+def seen_by_another_camera(depth: np.ndarray, grid: ERP, reference, centers, query: np.ndarray | None = None,
+                           samples: int = 8, tolerance: float = 0.03, chunk: int = 65536) -> np.ndarray:
+    """``(H, W)`` bool: pixels whose point some camera at ``centers`` (world, m) sees, by the range map itself.
+
+    The range map ``depth`` (the reference camera's view of the scene, 0 = unknown) is the only surface at
+    hand: the segment from a pixel's point to a camera center is sampled at ``samples`` points, and the
+    camera is blocked when a sample lies more than ``tolerance`` (relative) behind the map's range at the
+    reference pixel it projects to (inside what the reference sees as solid). A hole behind a near object
+    (only the reference sees there) is thus told from a hole in a wall the others see. Only ``query`` pixels
+    (default: all known ones) are tested; the rest are False.
+    """
+    depth = np.asarray(depth, np.float32)
+    query = (depth > 0) if query is None else (np.asarray(query, bool) & (depth > 0))
+    rows, cols = np.nonzero(query)
+    out = np.zeros(grid.shape, bool)
+    if len(rows) == 0:
+        return out
+    rot = np.asarray(reference.rotation, np.float64)
+    origin = np.asarray(reference.position, np.float64)
+    rays = grid.rays(np.float32)[0]
+    # along the segment, away from both ends: the point's own pixel, and the camera's body
+    t = np.linspace(0.05, 0.95, samples)[None, :, None]
+    h, w = grid.shape
+    for s in range(0, len(rows), chunk):
+        r, c = rows[s:s + chunk], cols[s:s + chunk]
+        p_ref = rays[r, c].astype(np.float64) * depth[r, c, None].astype(np.float64)  # reference frame
+        seen = np.zeros(len(r), bool)
+        for center in centers:
+            c_ref = (np.asarray(center, np.float64) - origin) @ rot  # the camera center in the reference frame
+            q = p_ref[:, None] + t * (c_ref - p_ref)[:, None]  # (n, samples, 3)
+            u, v, _ = grid.ray_to_pixel(q)
+            ui = np.mod(np.rint(u).astype(np.int64), w)
+            vi = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
+            surface = depth[vi, ui]
+            behind = (surface > 0) & (np.linalg.norm(q, axis=-1) > surface * (1 + tolerance))
+            seen |= ~behind.any(axis=1)
+        out[r, c] = seen
+    return out
+
+
+def _smoother(guide: np.ndarray, smoothness: float, edge_sigma: float, pad: int):
+    g = np.concatenate([guide[:, -pad:], guide, guide[:, :pad]], axis=1)
+    f = cv2.ximgproc.createFastGlobalSmootherFilter(np.ascontiguousarray(g), float(smoothness), float(edge_sigma),
+                                                    0.25, 3)
+
+    def smooth(x: np.ndarray) -> np.ndarray:
+        xx = np.concatenate([x[:, -pad:], x, x[:, :pad]], axis=1).astype(np.float32)
+        return f.filter(np.ascontiguousarray(xx))[:, pad:-pad]
+    return smooth
+
+
+def complete_range(depth: np.ndarray, weight: np.ndarray, image: np.ndarray, grid: ERP, smoothness: float = 1000.0,
+                   edge_sigma: float = 2.0, ridge: float = 1e-3, outlier_log: float = 0.15, iterations: int = 1,
+                   min_support: float = 1e-4, max_extrapolation: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """Edge-aware local plane fits to a range map's known pixels, at every pixel (see the module docstring).
+
+    Args:
+        depth: ``(H, W)`` range (m, 0 = unknown) in ``grid``.
+        weight: ``(H, W)`` data weight in [0, 1] of each known pixel (e.g. its confidence; 0 = not used).
+        image: ``(H, W, 3)`` or ``(H, W)`` uint8 reference image in ``grid``, the guide.
+        grid: the ERP grid of all three (its rays define the plane model).
+        smoothness: the smoother's lambda at 512 rows, scaled with the square of the grid height (larger:
+            a fill reaches farther, and a plane fit averages over more of the view).
+        edge_sigma: the guide's colour difference (gray levels) at which its weights fall.
+        ridge: regularization of each 3x3 fit, relative to its trace.
+        outlier_log: known pixels whose log range differs from the fit by more than this leave the data.
+        iterations: number of refits without those pixels.
+        min_support: a pixel whose smoothed weight is below this stays unknown.
+        max_extrapolation: the fitted inverse range is clipped to within this factor of the edge-aware local
+            mean of the known inverse ranges.
+
+    Returns:
+        ``(fit, support)``: ``fit`` ``(H, W)`` float32, the fitted planes' range at every pixel (0 where no
+        data reached), ``support`` ``(H, W)`` float32 in [0, 1], the smoothed weight.
+    """
+    depth = np.asarray(depth, np.float32)
+    weight = np.asarray(weight, np.float32)
+    if depth.shape != grid.shape or weight.shape != grid.shape or np.asarray(image).shape[:2] != grid.shape:
+        raise ValueError(f"depth {depth.shape}, weight {weight.shape} and image {np.asarray(image).shape[:2]} must "
+                         f"all be the grid's {grid.shape}")
+    if np.asarray(image).dtype != np.uint8:
+        raise TypeError(f"the guide image must be uint8, got {np.asarray(image).dtype}")
+    if not (smoothness > 0 and edge_sigma > 0 and ridge > 0 and iterations >= 0):
+        raise ValueError("smoothness, edge_sigma and ridge must be > 0 and iterations >= 0")
+    known = np.isfinite(depth) & (depth > 0)
+    inv = np.where(known, 1.0 / np.where(known, depth, 1.0), 0.0).astype(np.float32)
+    w = np.where(known, np.clip(np.nan_to_num(weight), 0, 1), 0.0).astype(np.float32)
+    rays = grid.rays(np.float32)[0]
+    # lambda acts on squared pixel distances: scaled so that a fill reaches as far in degrees at any size
+    lam = smoothness * (grid.height / 512.0) ** 2
+    smooth = _smoother(np.ascontiguousarray(image), lam, edge_sigma, pad=max(1, min(grid.width // 8, 128)))
+    for it in range(iterations + 1):
+        support = smooth(w)
+        m = np.empty(grid.shape + (3, 3), np.float64)
+        for i, j in _PAIRS:
+            m[..., i, j] = m[..., j, i] = smooth(w * rays[..., i] * rays[..., j])
+        b = np.stack([smooth(w * inv * rays[..., i]) for i in range(3)], axis=-1).astype(np.float64)
+        trace = np.maximum(np.trace(m, axis1=-2, axis2=-1), 1e-12)
+        m += (ridge * trace)[..., None, None] * np.eye(3)
+        a = np.linalg.solve(m, b[..., None])[..., 0]
+        fit = (a * rays).sum(-1)  # the local plane's inverse range on each pixel's ray
+        # a plane seen nearly edge-on, or fitted to rays that barely differ, can extrapolate to any range: the
+        # fit stays within a factor ``max_extrapolation`` of the local weighted mean of inverse range
+        mean = smooth(w * inv) / np.maximum(support, 1e-12)
+        fit = np.clip(fit, mean / max_extrapolation, mean * max_extrapolation)
+        if it < iterations:
+            off = known & (np.abs(np.log(np.maximum(fit, 1e-9)) - np.log(np.maximum(inv, 1e-9))) > outlier_log)
+            w = np.where(off, 0.0, w).astype(np.float32)
+    reached = (support >= min_support) & (fit > 0) & np.isfinite(fit)
+    out = np.where(reached, 1.0 / np.where(reached, fit, 1.0), 0.0)
+    return out.astype(np.float32), np.clip(np.where(reached, support, 0.0), 0, 1).astype(np.float32)
