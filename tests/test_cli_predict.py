@@ -49,7 +49,13 @@ def test_predict_writes_the_spec_outputs(tmp_path, capsys, rig_dir):
     assert depth.shape == (64, 128) and depth.dtype == np.float32
     m = depth_metrics(depth, renders["a"][1])
     assert m["coverage"] > 0.95 and m["absrel"] < 0.04
-    assert "wrote" in out and "coverage" in out
+    assert "wrote" in out and "coverage" in out and "(measured " in out
+    from mcpdepth.io.images import read_image
+
+    measured = read_image(tmp_path / "o" / "measured.png", color=False) == 255
+    assert measured.mean() > 0.5 and (depth[measured] > 0).all()
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "n", "--no-complete")
+    assert code == 0 and "measured.png" not in {p.name for p in (tmp_path / "n").iterdir()}, err
 
 
 def test_fusion_options_reach_the_pipeline(tmp_path, capsys, rig_dir):
@@ -191,11 +197,12 @@ def test_fusion_auto_takes_the_shipped_fusion_net_that_fits(tmp_path, capsys, ri
     assert shipped_fusion_weights(3, 3) is not None, "no shipped fusion network for 3-camera rigs (packaging)"
     rig, _ = rig_dir
     assert FUSION_GRID[0] == 64  # the rig's 64 x 128 ERP images are the shipped nets' grid
-    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "auto", "--matcher", "net")
+    # --no-complete: the two fusions' own coverage (the completion's depends on the estimates)
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "auto", "--matcher", "net", "--no-complete")
     assert code == 0, err
     assert "net (fp32) + net fusion" in out or "net (bf16) + net fusion" in out
     code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "classical", "--matcher", "net", "--fusion",
-                          "classical")
+                          "classical", "--no-complete")
     assert code == 0 and " + classical fusion" in out and "net (" in out, err
     a, b = np.load(tmp_path / "auto" / "depth.npy"), np.load(tmp_path / "classical" / "depth.npy")
     assert ((a > 0) == (b > 0)).all() and (a != b).mean() > 0.5  # same coverage, another estimate
@@ -220,10 +227,10 @@ def test_flip_average_needs_the_network_matcher(tmp_path, capsys, rig_dir):
     code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--flip-average")
     _one_line_error(code, err, "--flip-average")
     code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "f", "--matcher", "net", "--flip-average",
-                          "--fusion", "classical", "--quiet")
+                          "--fusion", "classical", "--quiet", "--no-complete")
     assert code == 0, err
     code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "p", "--matcher", "net", "--fusion", "classical",
-                          "--quiet")
+                          "--quiet", "--no-complete")
     assert code == 0, err
     f, p = np.load(tmp_path / "f" / "depth.npy"), np.load(tmp_path / "p" / "depth.npy")
     assert ((f > 0) == (p > 0)).all() and 0 < np.abs(f - p)[p > 0].mean() < 0.2 * p[p > 0].mean()

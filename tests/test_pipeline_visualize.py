@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mcpdepth.io.images import read_image
 from mcpdepth.visualize import (colorize, colorize_confidence, colorize_depth, colorize_disparity, colorize_error,
@@ -50,3 +51,17 @@ def test_summary_figure_is_a_png_with_all_panels(tmp_path):
     img = read_image(path)
     assert img.ndim == 3 and img.shape[0] > 200 and img.std() > 5
     assert [p.name for p in tmp_path.iterdir()] == ["s.png"]  # written atomically, no temporary left
+
+
+def test_render_points_shows_the_nearest_point_where_it_projects():
+    from mcpdepth.visualize import render_points
+
+    pts = np.array([[0.0, 0.0, 2.0], [0.0, 0.0, 4.0], [1.0, 0.0, 2.0]])
+    cols = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255]], np.uint8)
+    img = render_points(pts, cols, eye=(0, 0, 0), target=(0, 0, 1), size=(9, 11), fov_deg=90, radius=0)
+    assert tuple(img[4, 5]) == (255, 0, 0)  # the nearer of the two on the axis hides the other
+    # x = 1 at z = 2 lands f/2 = 2.75 px right of the centre (f = 5.5 px for 90° over 11 px)
+    assert tuple(img[4, 8]) == (0, 0, 255)
+    assert (img.reshape(-1, 3).any(1)).sum() == 2
+    with pytest.raises(ValueError, match="parallel"):
+        render_points(pts, cols, eye=(0, 0, 0), target=(0, -1, 0))

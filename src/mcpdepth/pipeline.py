@@ -30,7 +30,6 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
 from typing import Literal, Mapping, Sequence
 
@@ -42,7 +41,7 @@ from tqdm import tqdm
 from .cameras import MODELS, camera_projection
 from .errors import InputError
 from .fusion.classical import fuse_classical
-from .fusion.completion import complete_range, cross_checked, resolvable_by_pairs, seen_by_another_camera
+from .fusion.completion import complete_range, cross_checked, pairs_covering, seen_by_another_camera
 from .fusion.precision import relative_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
 from .geometry.cylindrical import Cylindrical
@@ -54,7 +53,8 @@ from .matching.photometric import match_histograms
 from .pairs import pair_projection, rectification_map, rectify_pair
 from .rig import Camera, Rig, StereoPair
 
-__all__ = ["PipelineConfig", "PairResult", "Prediction", "load_rig_images", "predict", "match_pair",
+__all__ = ["PipelineConfig", "PairResult", "Prediction", "RigGeometry", "load_rig_images", "predict", "match_pair",
+           "complete_prediction",
            "range_to_points", "output_size", "write_outputs", "depth_to_png", "fill_small_holes"]
 
 
@@ -109,6 +109,9 @@ class PipelineConfig:
     single_pair_weight: weight (times their confidence) of the pixels one pair alone saw in the completion.
     inferred_confidence: cap on the confidence of inferred pixels (their completion support, in [0, 1]).
     completion_smoothness: the completion's smoother lambda (how far a fill reaches).
+    max_gap_deg: inferred pixels farther than this from every measured pixel stay unknown (ERP pixel distance
+        in degrees of latitude, columns wrapping; near the poles it overstates the angle): beyond it a fill is
+        an extrapolation (e.g. a fisheye rig's region only one camera sees).
     outlier_ratio, outlier_confidence: a fused pixel whose range is more than ``outlier_ratio`` times (or
         less than ``1 / outlier_ratio`` of) the median of its 5x5 neighbourhood, with a fused confidence
         below ``outlier_confidence``, is dropped (:func:`drop_isolated_outliers`): a lone wrong match, e.g.
@@ -137,6 +140,7 @@ class PipelineConfig:
     single_pair_weight: float = 0.1
     inferred_confidence: float = 0.25
     completion_smoothness: float = 1000.0
+    max_gap_deg: float = 20.0
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -388,39 +392,72 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     measured = None
     t2 = time.perf_counter()
     if config.complete:
-        resolvable = partial(resolvable_by_pairs, grid=grid, reference=ref, pairs=[r.pair for r in results],
-                             pair_height=pair_h, min_disparity=min_resolvable_disparity(matcher, pair_h, config.max_range_error))
-        others = [c.position for c in rig.cameras if c.name != ref.name]
+        geometry = RigGeometry(ref, [r.pair for r in results], {c.name: images[c.name].shape[:2] for c in rig.cameras},
+                               pair_h, min_resolvable_disparity(matcher, pair_h, config.max_range_error))
         depth, conf, measured = complete_prediction(depth, conf, np.stack([r.range for r in results]), ref_img, grid,
-                                                    config, resolvable, (ref, others))
+                                                    config, geometry)
     timings = {"pairs": t1 - t0, "fusion": t2 - t1, "completion": time.perf_counter() - t2}
     return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results,
                       measured=measured, timings=timings)
 
 
+@dataclass(frozen=True)
+class RigGeometry:
+    """What the completion needs to know of the rig: which pairs could measure a point, who sees it."""
+
+    reference: Camera
+    pairs: Sequence[StereoPair]
+    image_shapes: Mapping[str, tuple[int, int]]
+    pair_height: int
+    min_disparity: float
+
+    def covering(self, depth: np.ndarray, grid: ERP) -> np.ndarray:
+        return pairs_covering(depth, grid, self.reference, self.pairs, self.image_shapes, self.pair_height,
+                              self.min_disparity)
+
+    def observers(self) -> list[np.ndarray]:
+        names = {c.name: c for p in self.pairs for c in (p.left, p.right)}
+        return [np.asarray(c.position) for n, c in names.items() if n != self.reference.name]
+
+
+def _gap_degrees(measured: np.ndarray) -> np.ndarray:
+    """Distance (degrees of latitude) of every ERP pixel to the nearest ``measured`` one, columns wrapping."""
+    h, w = measured.shape
+    pad = w // 2
+    m = np.concatenate([measured[:, -pad:], measured, measured[:, :pad]], axis=1)
+    if not m.any():
+        return np.full(measured.shape, np.inf, np.float32)
+    dist = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 5)[:, pad:pad + w]
+    return dist * np.float32(180.0 / h)
+
+
 def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: np.ndarray, image: np.ndarray,
-                        grid: ERP, config: PipelineConfig, resolvable=None, observers=None
+                        grid: ERP, config: PipelineConfig, geometry: RigGeometry | None = None
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(range, confidence, measured)`` of a fused map completed by :func:`complete_range`.
 
-    Measured pixels (enough pairs of ``pair_ranges`` ``(N, H, W)`` agree) keep their range and confidence;
-    the rest take the completion's range and its support, capped at ``config.inferred_confidence``, where
-    ``resolvable(range)`` (``(H, W)`` bool, e.g. :func:`resolvable_by_pairs`) says a pair could have measured
-    that range; elsewhere they stay unknown (the rig cannot observe them, a fill there would be a guess).
-    ``observers`` ``(reference camera, [other camera centers])``: inferred pixels none of those cameras sees
-    (:func:`seen_by_another_camera`) stay unknown too.
+    Measured pixels keep their range and confidence: ``config.measured_agreement`` pairs of ``pair_ranges``
+    ``(N, H, W)`` agree there, or, with ``geometry``, as many as could have measured the point
+    (:func:`pairs_covering`; at least one). The rest take the completion's range and its support, capped at
+    ``config.inferred_confidence``, where ``geometry`` says some pair could have measured that range and some
+    other camera sees it (:func:`resolvable_by_pairs`, :func:`seen_by_another_camera`); elsewhere they stay
+    unknown (the rig cannot observe them: a fill there would be a guess).
     """
     if len(pair_ranges) < 2:  # one pair: nothing to cross-check, and a fill from its lone matches was worse
         return depth, confidence, depth > 0
-    measured = (depth > 0) & (cross_checked(pair_ranges, depth) >= config.measured_agreement)
+    need = np.full(grid.shape, config.measured_agreement)
+    if geometry is not None:
+        need = np.clip(geometry.covering(depth, grid), 1, config.measured_agreement)
+    measured = (depth > 0) & (cross_checked(pair_ranges, depth) >= need)
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(depth, weight, image, grid, smoothness=config.completion_smoothness)
-    if resolvable is not None:
-        fit = np.where(resolvable(fit), fit, 0.0)
+    if geometry is not None:
+        fit = np.where(geometry.covering(fit, grid) > 0, fit, 0.0)
+    fit = np.where(_gap_degrees(measured) <= config.max_gap_deg, fit, 0.0)
     out = np.where(measured, depth, fit).astype(np.float32)
-    if observers is not None:  # a fill no other camera sees is a guess: left unknown
-        hidden = ~measured & (out > 0) & ~seen_by_another_camera(out, grid, observers[0], observers[1], query=~measured)
-        out = np.where(hidden, 0.0, out).astype(np.float32)
+    if geometry is not None:  # a fill no other camera sees is a guess: left unknown
+        seen = seen_by_another_camera(out, grid, geometry.reference, geometry.observers(), query=~measured)
+        out = np.where(~measured & ~seen, 0.0, out).astype(np.float32)
     conf = np.where(measured, confidence, np.minimum(support, config.inferred_confidence)).astype(np.float32)
     return out, np.where(out > 0, conf, 0.0).astype(np.float32), measured
 

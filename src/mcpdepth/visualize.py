@@ -15,7 +15,7 @@ from matplotlib import colormaps
 from .io.atomic import atomic_path
 
 __all__ = ["colorize", "colorize_depth", "colorize_disparity", "colorize_confidence", "colorize_error",
-           "summary_figure"]
+           "render_points", "summary_figure"]
 
 
 def colorize(values: np.ndarray, vmin: float, vmax: float, cmap: str = "turbo",
@@ -61,6 +61,46 @@ def colorize_confidence(confidence: np.ndarray) -> np.ndarray:
     """Confidence in [0, 1] on a gray-to-white scale (black = 0 = no estimate)."""
     c = np.asarray(confidence, dtype=np.float64)
     return colorize(c, 0.0, 1.0, "gray", np.isfinite(c))
+
+
+def render_points(points: np.ndarray, colors: np.ndarray, eye, target, up=(0.0, -1.0, 0.0), size: tuple[int, int] = (480, 640),
+                  fov_deg: float = 70.0, radius: int = 1) -> np.ndarray:
+    """A pinhole view ``(H, W, 3)`` uint8 of a coloured point cloud, nearest point per pixel (black background).
+
+    ``points`` ``(N, 3)`` and ``eye``/``target``/``up`` are in one frame (m; the default ``up`` is -y, the
+    camera frame's up); ``colors`` ``(N, 3)`` uint8. Each point covers ``(2 radius + 1)^2`` pixels so that
+    a sparse cloud still reads as surfaces. For looking at a prediction from outside its own viewpoint.
+    """
+    pts = np.asarray(points, np.float64)
+    cols = np.asarray(colors, np.uint8)
+    if pts.ndim != 2 or pts.shape[1] != 3 or cols.shape != pts.shape:
+        raise ValueError(f"points and colors must both be (N, 3), got {pts.shape} and {cols.shape}")
+    eye, target, up = (np.asarray(v, np.float64) for v in (eye, target, up))
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(forward, up)
+    if np.linalg.norm(right) < 1e-9:
+        raise ValueError("up must not be parallel to the viewing direction")
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    cam = (pts - eye) @ np.stack([right, down, forward], axis=1)  # x right, y down, z forward
+    h, w = size
+    f = 0.5 * w / np.tan(np.radians(fov_deg) / 2)
+    front = cam[:, 2] > 1e-3
+    cam, cols = cam[front], cols[front]
+    u = np.rint(f * cam[:, 0] / cam[:, 2] + (w - 1) / 2).astype(np.int64)
+    v = np.rint(f * cam[:, 1] / cam[:, 2] + (h - 1) / 2).astype(np.int64)
+    offsets = [(du, dv) for du in range(-radius, radius + 1) for dv in range(-radius, radius + 1)]
+    uu = np.concatenate([u + du for du, _ in offsets])
+    vv = np.concatenate([v + dv for _, dv in offsets])
+    z = np.tile(cam[:, 2], len(offsets))
+    c = np.tile(cols, (len(offsets), 1))
+    ok = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+    lin, z, c = (vv * w + uu)[ok], z[ok], c[ok]
+    order = np.argsort(z, kind="stable")
+    first = np.unique(lin[order], return_index=True)[1]  # the nearest point of every covered pixel
+    image = np.zeros((h * w, 3), np.uint8)
+    image[lin[order][first]] = c[order][first]
+    return image.reshape(h, w, 3)
 
 
 def colorize_error(error: np.ndarray, vmax: float, valid: np.ndarray | None = None) -> np.ndarray:

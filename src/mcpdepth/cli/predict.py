@@ -36,6 +36,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-refine", action="store_true",
                    help="trust the rig file as it is: no self-calibration of the cameras' rotations and baseline "
                         "directions from the images (default: refine, write rig_refined.json, print the correction)")
+    p.add_argument("--no-complete", action="store_true",
+                   help="leave the pixels no two pairs measured unknown (default: fill them by edge-aware plane "
+                        "fits from the measured ones, marked in measured.png)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
     return p
@@ -153,7 +156,7 @@ def run(args) -> int:
     extra = {} if args.photo_max is None else {"photo_max": args.photo_max}
     extra.update(fusion_tolerance=args.fusion_tolerance, fusion_precision=args.fusion_precision)
     config = PipelineConfig(height=args.height, pair_height=args.pair_height, min_depth=args.min_depth,
-                            fusion=fusion, **extra)
+                            fusion=fusion, complete=not args.no_complete, **extra)
     refinement = None
     if not args.no_refine:
         from ..calibration.refine import refine_rig
@@ -170,7 +173,8 @@ def run(args) -> int:
         files["rig_refined.json"] = out / "rig_refined.json"
     if not args.quiet:
         cover = float((pred.depth > 0).mean())
+        measured = "" if pred.measured is None else f" (measured {float(pred.measured.mean()):.1%})"
         print(f"{len(pred.pairs)} pairs, {describe_matcher(matcher, pair_height)} + {fusion} fusion, {pred.grid.width}x{pred.grid.height} "
-              f"ERP of {pred.reference.name}, coverage {cover:.1%}, {time.perf_counter() - t0:.1f} s")
+              f"ERP of {pred.reference.name}, coverage {cover:.1%}{measured}, {time.perf_counter() - t0:.1f} s")
         print(f"wrote {', '.join(files)} to {out}")
     return 0

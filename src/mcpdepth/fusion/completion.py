@@ -26,7 +26,7 @@ import numpy as np
 
 from ..geometry.erp import ERP
 
-__all__ = ["complete_range", "cross_checked", "resolvable_by_pairs", "seen_by_another_camera"]
+__all__ = ["complete_range", "cross_checked", "pairs_covering", "resolvable_by_pairs", "seen_by_another_camera"]
 
 #: the normal equations' 6 distinct entries (i <= j) of the symmetric 3x3 ray outer product
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -46,6 +46,48 @@ def cross_checked(ranges: np.ndarray, fused: np.ndarray, rel_tolerance: float = 
     return ok.sum(0)
 
 
+def _pair_resolves(points: np.ndarray, pair, radius: float, min_disparity: float) -> np.ndarray:
+    left, right = (np.asarray(c.position, np.float64) for c in (pair.left, pair.right))
+    axis = (right - left) / np.linalg.norm(right - left)
+    v = points - left
+    along = v @ axis
+    rho = np.linalg.norm(v - along[..., None] * axis, axis=-1)
+    return (np.abs(along) <= (np.pi / 2) * rho) & (radius * pair.baseline >= min_disparity * rho) & (rho > 0)
+
+
+def _points(depth: np.ndarray, grid: ERP, reference) -> np.ndarray:
+    """World points ``(H, W, 3)`` of a range map along the reference camera's rays."""
+    rays = grid.rays()[0]
+    rot = np.asarray(reference.rotation, np.float64)
+    return (rays @ rot.T) * np.asarray(depth, np.float64)[..., None] + np.asarray(reference.position, np.float64)
+
+
+def pairs_covering(depth: np.ndarray, grid: ERP, reference, pairs, image_shapes, pair_height: int,
+                   min_disparity: float) -> np.ndarray:
+    """``(H, W)`` int: how many pairs could have measured each pixel's point (``depth`` along the reference rays).
+
+    A pair covers a point that both its cameras' images contain (``image_shapes``: camera name -> ``(H, W)``)
+    and that it resolves (:func:`resolvable_by_pairs`' test). Where one pair covers a pixel, its match is all
+    the rig can give there (a fisheye rig's pairs overlap little): cross-checking asks for no second pair.
+    """
+    from ..cameras import camera_projection
+
+    points = _points(depth, grid, reference)
+    radius = pair_height / (2 * np.pi)
+    count = np.zeros(grid.shape, np.int64)
+    seen = {}
+    for pair in pairs:
+        inside = _pair_resolves(points, pair, radius, min_disparity)
+        for cam in (pair.left, pair.right):
+            if cam.name not in seen:
+                local = (points - np.asarray(cam.position, np.float64)) @ np.asarray(cam.rotation, np.float64)
+                _, _, valid = camera_projection(cam, *image_shapes[cam.name]).ray_to_pixel(local)
+                seen[cam.name] = np.asarray(valid, bool)
+            inside &= seen[cam.name]
+        count += inside
+    return np.where(np.asarray(depth) > 0, count, 0)
+
+
 def resolvable_by_pairs(depth: np.ndarray, grid: ERP, reference, pairs, pair_height: int,
                         min_disparity: float) -> np.ndarray:
     """``(H, W)`` bool: pixels whose point (``depth`` along the reference camera's rays) some pair could measure.
@@ -57,19 +99,11 @@ def resolvable_by_pairs(depth: np.ndarray, grid: ERP, reference, pairs, pair_hei
     ``min_disparity``. Along a 2-camera rig's baseline no pair resolves anything: a completion must not claim
     to have measured it.
     """
-    rays = grid.rays()[0]
-    rot = np.asarray(reference.rotation, np.float64)
-    points = (rays @ rot.T) * np.asarray(depth, np.float64)[..., None] + np.asarray(reference.position, np.float64)
+    points = _points(depth, grid, reference)
     radius = pair_height / (2 * np.pi)
     ok = np.zeros(grid.shape, bool)
     for pair in pairs:
-        left, right = (np.asarray(c.position, np.float64) for c in (pair.left, pair.right))
-        axis = (right - left) / np.linalg.norm(right - left)
-        v = points - left
-        along = v @ axis
-        rho = np.linalg.norm(v - along[..., None] * axis, axis=-1)
-        inside = np.abs(along) <= (np.pi / 2) * rho
-        ok |= inside & (radius * pair.baseline >= min_disparity * rho) & (rho > 0)
+        ok |= _pair_resolves(points, pair, radius, min_disparity)
     return ok & (np.asarray(depth) > 0)
 
 
