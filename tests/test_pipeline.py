@@ -177,6 +177,10 @@ def test_output_size_rules():
     assert output_size(rig, imgs, PipelineConfig(height=16, pair_height=64)) == (16, 64)
     with pytest.raises(InputError):
         output_size(rig, imgs, PipelineConfig(height=2))
+    # images larger than the automatic working size: capped unless asked for, or the cap is off
+    assert output_size(rig, imgs, PipelineConfig(max_auto_height=16)) == (16, 32)
+    assert output_size(rig, imgs, PipelineConfig(max_auto_height=0)) == (32, 64)
+    assert output_size(rig, imgs, PipelineConfig(height=24, max_auto_height=16)) == (24, 48)
 
 
 def test_fisheye_cameras_with_an_output_height(tmp_path):

@@ -106,9 +106,14 @@ class PipelineConfig:
         10 %, :func:`~mcpdepth.fusion.completion.cross_checked`). The other pixels take the completion's
         value (on plain surfaces one pair's lone match is often wrong). A rig of one pair is not completed:
         all its pixels are measured.
+    single_cover_confidence: where only one pair could see a point (a fisheye rig's pairs overlap little;
+        near another pair's baseline), its match is measured when at least this confident.
     single_pair_weight: weight (times their confidence) of the pixels one pair alone saw in the completion.
     inferred_confidence: cap on the confidence of inferred pixels (their completion support, in [0, 1]).
     completion_smoothness: the completion's smoother lambda (how far a fill reaches).
+    max_auto_height: when neither ``height`` nor ``pair_height`` is given, the output is at most this many
+        rows (0 = the images' size): a 2880x5760 top-bottom pair at full size took 7.3 GB and 64 s, at 1024
+        rows 1.9 GB and 18 s (docs/results.md section j).
     max_gap_deg: inferred pixels farther than this from every measured pixel stay unknown (ERP pixel distance
         in degrees of latitude, columns wrapping; near the poles it overstates the angle): beyond it a fill is
         an extrapolation (e.g. a fisheye rig's region only one camera sees).
@@ -138,9 +143,11 @@ class PipelineConfig:
     complete: bool = True
     measured_agreement: int = 2
     single_pair_weight: float = 0.1
+    single_cover_confidence: float = 0.5
     inferred_confidence: float = 0.25
     completion_smoothness: float = 1000.0
     max_gap_deg: float = 20.0
+    max_auto_height: int = 1024
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -248,6 +255,8 @@ def output_size(rig: Rig, images: Mapping[str, np.ndarray], config: PipelineConf
             erp = [images[c.name].shape[0] for c in rig.cameras if MODELS[c.model].panoramic]
             # no ERP to copy: one pair row per source pixel along the longer image side
             height = erp[0] if erp else max(max(images[c.name].shape[:2]) for c in rig.cameras) // 2
+        if config.max_auto_height and height > config.max_auto_height:
+            height = int(config.max_auto_height)  # the automatic working size: say so (cli.predict does)
     if height is None:
         height = pair_h // 2
     if pair_h is None:
@@ -437,18 +446,20 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     """``(range, confidence, measured)`` of a fused map completed by :func:`complete_range`.
 
     Measured pixels keep their range and confidence: ``config.measured_agreement`` pairs of ``pair_ranges``
-    ``(N, H, W)`` agree there, or, with ``geometry``, as many as could have measured the point
-    (:func:`pairs_covering`; at least one). The rest take the completion's range and its support, capped at
-    ``config.inferred_confidence``, where ``geometry`` says some pair could have measured that range and some
-    other camera sees it (:func:`resolvable_by_pairs`, :func:`seen_by_another_camera`); elsewhere they stay
-    unknown (the rig cannot observe them: a fill there would be a guess).
+    ``(N, H, W)`` agree there, or, with ``geometry``, only one pair could have measured the point
+    (:func:`pairs_covering`) and its match has at least ``config.single_cover_confidence``. The rest take
+    the completion's range and its support, capped at ``config.inferred_confidence``, within
+    ``config.max_gap_deg`` of a measured pixel, and, with ``geometry``, where some pair could have measured
+    that range and some other camera sees it (:func:`pairs_covering`, :func:`seen_by_another_camera`);
+    elsewhere they stay unknown (the rig cannot observe them: a fill there would be a guess).
     """
     if len(pair_ranges) < 2:  # one pair: nothing to cross-check, and a fill from its lone matches was worse
         return depth, confidence, depth > 0
-    need = np.full(grid.shape, config.measured_agreement)
-    if geometry is not None:
-        need = np.clip(geometry.covering(depth, grid), 1, config.measured_agreement)
-    measured = (depth > 0) & (cross_checked(pair_ranges, depth) >= need)
+    agree = cross_checked(pair_ranges, depth)
+    measured = (depth > 0) & (agree >= config.measured_agreement)
+    if geometry is not None:  # where one pair alone could see the point, its confident match is the measurement
+        lone = (geometry.covering(depth, grid) <= 1) & (agree >= 1) & (confidence >= config.single_cover_confidence)
+        measured |= (depth > 0) & lone
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(depth, weight, image, grid, smoothness=config.completion_smoothness)
     if geometry is not None:

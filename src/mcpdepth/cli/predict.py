@@ -21,7 +21,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="output folder (created if needed)")
     add_backend_arguments(p)
     p.add_argument("--height", type=int, default=None,
-                   help="output ERP rows (width = 2x); default the reference ERP image's, else --pair-height / 2")
+                   help="output ERP rows (width = 2x); default the reference ERP image's (at most 1024, said when capped), "
+                        "else --pair-height / 2")
     p.add_argument("--pair-height", type=int, default=None, help="rows of the cylindrical pair panoramas (default 2 x --height)")
     p.add_argument("--min-depth", type=float, default=0.3, help="nearest distance to a baseline to search for (m)")
     p.add_argument("--photo-max", type=float, default=None,
@@ -148,6 +149,10 @@ def run(args) -> int:
                              match_height="trained" if args.pair_height is None else None)
     warn_pair_height(matcher, args.pair_height)
     height, pair_height = output_size(rig, images, PipelineConfig(height=args.height, pair_height=args.pair_height))
+    full = output_size(rig, images, PipelineConfig(height=args.height, pair_height=args.pair_height, max_auto_height=0))
+    if height < full[0] and not args.quiet:
+        print(f"working size {2 * height}x{height} ERP ({pair_height}-row pairs): the images would give "
+              f"{2 * full[0]}x{full[0]}; --height sets it")
     fusion, fusion_model = resolve_fusion(args, matcher.name, rig, height)
     if args.photo_max is not None and args.photo_max < 0:
         raise InputError(f"--photo-max must be >= 0, got {args.photo_max}")
@@ -155,7 +160,7 @@ def run(args) -> int:
         raise InputError(f"--fusion-tolerance must be > 0, got {args.fusion_tolerance}")
     extra = {} if args.photo_max is None else {"photo_max": args.photo_max}
     extra.update(fusion_tolerance=args.fusion_tolerance, fusion_precision=args.fusion_precision)
-    config = PipelineConfig(height=args.height, pair_height=args.pair_height, min_depth=args.min_depth,
+    config = PipelineConfig(height=height, pair_height=pair_height, min_depth=args.min_depth,
                             fusion=fusion, complete=not args.no_complete, **extra)
     refinement = None
     if not args.no_refine:
