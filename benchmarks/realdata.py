@@ -45,10 +45,16 @@ def captures(root: Path):
     return out
 
 
-def pair_disagreement(prediction) -> tuple[float, int]:
-    """Median relative range difference between pairs at the pixels two or more pairs measured, and their count."""
+def two_pairs(prediction) -> np.ndarray:
+    """``(H, W)`` bool: pixels where two or more pairs gave a range."""
+    return (np.stack([p.range for p in prediction.pairs]) > 0).sum(0) >= 2
+
+
+def pair_disagreement(prediction, where: np.ndarray | None = None) -> tuple[float, int]:
+    """Median relative range difference between pairs at the pixels two or more pairs measured (within
+    ``where``), and their count."""
     r = np.stack([p.range for p in prediction.pairs])
-    both = (r > 0).sum(0) >= 2
+    both = two_pairs(prediction) & (True if where is None else where)
     if not both.any():
         return float("nan"), 0
     vals = np.where(r > 0, r, np.nan)[:, both]
@@ -82,12 +88,14 @@ def main(argv=None) -> int:
         if args.before:
             runs["before"] = PipelineConfig(height=height, match_tones=False, complete=False)
         results[name] = {}
+        preds = {}
         for run, config in runs.items():
             t0 = time.perf_counter()
             _, pair_height = output_size(rig, images, config)
             refined = refine_rig(rig, images, pair_height=min(pair_height, 512)).rig
             pred = predict(refined, images, matcher, config)
             seconds = time.perf_counter() - t0
+            preds[run] = pred
             disagreement, n = pair_disagreement(pred)
             known = pred.depth > 0
             res = {"coverage": float(known.mean()), "seconds": seconds, "pair_disagreement": disagreement,
@@ -113,6 +121,14 @@ def main(argv=None) -> int:
             view = render_points(pts[keep], cols, eye=(0.0, -far, 0.0), target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0),
                                  fov_deg=90.0)
             write_image(args.out / f"{name}_points.png", view)
+        if len(preds) == 2 and len(preds["default"].pairs) > 1:  # the same pixels in both runs
+            common = two_pairs(preds["default"]) & two_pairs(preds["before"])
+            for run, pred in preds.items():
+                d, n = pair_disagreement(pred, common)
+                results[name][run]["pair_disagreement_common"] = d
+            print(f"    on the {n} pixels two pairs measured in both runs: pairs disagree by "
+                  f"{results[name]['default']['pair_disagreement_common']:.3f} (default) vs "
+                  f"{results[name]['before']['pair_disagreement_common']:.3f} (before)", flush=True)
     print(json.dumps({"benchmark": "realdata", "captures": results}))
     return 0
 

@@ -116,7 +116,8 @@ class PipelineConfig:
         rows 1.9 GB and 18 s (docs/results.md section j).
     max_gap_deg: inferred pixels farther than this from every measured pixel stay unknown (ERP pixel distance
         in degrees of latitude, columns wrapping; near the poles it overstates the angle): beyond it a fill is
-        an extrapolation (e.g. a fisheye rig's region only one camera sees).
+        an extrapolation (on the synthetic capture scenes inferred pixels 20-45° away were still mostly right,
+        AbsRel 0.02-0.07, except on one rig).
     outlier_ratio, outlier_confidence: a fused pixel whose range is more than ``outlier_ratio`` times (or
         less than ``1 / outlier_ratio`` of) the median of its 5x5 neighbourhood, with a fused confidence
         below ``outlier_confidence``, is dropped (:func:`drop_isolated_outliers`): a lone wrong match, e.g.
@@ -146,7 +147,7 @@ class PipelineConfig:
     single_cover_confidence: float = 0.5
     inferred_confidence: float = 0.25
     completion_smoothness: float = 1000.0
-    max_gap_deg: float = 20.0
+    max_gap_deg: float = 45.0
     max_auto_height: int = 1024
 
 
@@ -298,8 +299,9 @@ def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: Ster
     # or end there, nor within a few pixels of it (the matcher's window would straddle the edge)
     seen_l = _seen(rectification_map(pair.left, left.shape[:2], pair, wide).valid)
     seen_r = _seen(rectification_map(pair.right, right.shape[:2], pair, wide).valid)
-    if match_tones:
-        rw = match_histograms(rw, lw, seen_r, seen_l)
+    if match_tones:  # over what both see: each fisheye also sees parts of the room the other does not
+        both = seen_l & seen_r
+        rw = match_histograms(rw, lw, both, both)
     disp, conf = matcher.match(_to_tensor(lw, device), _to_tensor(rw, device), float(search))
     disp = disp[0].float().cpu().numpy()
     conf = conf[0].float().cpu().numpy()
