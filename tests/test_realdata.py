@@ -185,3 +185,41 @@ def test_self_calibration_on_the_real_rigs_keeps_or_improves_the_row_alignment()
     kept = refine_rig(sweep, sweep_images, PAIR_HEIGHT)
     print(f"SweepNet: {kept.summary()}")
     assert _epipolar_fraction(kept.rig, sweep_images) >= _epipolar_fraction(sweep, sweep_images)
+
+
+def test_the_pipeline_on_the_360sd_pair_matches_only_in_the_right_order():
+    """``predict`` itself (SGBMMatcher, the pipeline's splat) on a real top-bottom pair: a room's ranges over most
+    of what the pair can see; with the cameras' images swapped (a loader bug) the disparities turn negative
+    and almost nothing is matched (the control)."""
+    from mcpdepth.io.images import read_image
+    from mcpdepth.matching import SGBMMatcher
+    from mcpdepth.pipeline import PipelineConfig, predict
+
+    rig = rig_from_json(top_bottom_rig(DEFAULT_TOP_BOTTOM_BASELINE_M))
+    up, down = (read_image(SD360 / f"image_{n}" / "room.png") for n in ("up", "down"))
+    config = PipelineConfig(height=128)
+    right = predict(rig, {"up": up, "down": down}, SGBMMatcher(), config)
+    swapped = predict(rig, {"up": down, "down": up}, SGBMMatcher(), config)
+    cover, cover_swapped = float((right.depth > 0).mean()), float((swapped.depth > 0).mean())
+    print(f"\n360SD room through predict: coverage {cover:.2f} (swapped images {cover_swapped:.2f}), "
+          f"median range {np.median(right.depth[right.depth > 0]):.2f} m")
+    assert 0.35 < cover < 0.8 and cover_swapped < 0.5 * cover
+    assert 1.0 < float(np.median(right.depth[right.depth > 0])) < 8.0  # a room, at the assumed 0.2 m baseline
+
+
+def test_completion_on_the_sweepnet_rig_keeps_what_was_measured():
+    """On the real fisheye rig the completed map equals the uncompleted one wherever it says "measured", fills
+    more of the view, and gives its inferred pixels no more than the capped confidence."""
+    from mcpdepth.matching import SGBMMatcher
+    from mcpdepth.pipeline import PipelineConfig, predict
+
+    rig, images = _sweep_rig(), _sweep_images("00001")
+    plain = predict(rig, images, SGBMMatcher(), PipelineConfig(height=PAIR_HEIGHT // 2, complete=False))
+    done = predict(rig, images, SGBMMatcher(), PipelineConfig(height=PAIR_HEIGHT // 2))
+    m = done.measured
+    print(f"\nSweepNet completed: coverage {(plain.depth > 0).mean():.2f} -> {(done.depth > 0).mean():.2f}, "
+          f"measured {m.mean():.2f}")
+    assert m.any() and np.array_equal(done.depth[m], plain.depth[m])
+    assert (done.depth > 0).mean() > (plain.depth > 0).mean()
+    inferred = (done.depth > 0) & ~m
+    assert inferred.any() and done.confidence[inferred].max() <= PipelineConfig().inferred_confidence
