@@ -129,8 +129,15 @@ def main(argv=None) -> int:
             print(f"    on the {n} pixels two pairs measured in both runs: pairs disagree by "
                   f"{results[name]['default']['pair_disagreement_common']:.3f} (default) vs "
                   f"{results[name]['before']['pair_disagreement_common']:.3f} (before)", flush=True)
-    print(json.dumps({"benchmark": "realdata", "captures": results}))
+    print(json.dumps({"benchmark": "realdata", "captures": _finite(results)}))
     return 0
+
+
+def _finite(x):
+    """NaN -> None, so that the JSON line is strict JSON."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    return None if isinstance(x, float) and x != x else x
 
 
 if __name__ == "__main__":
