@@ -92,6 +92,52 @@ def test_threed60_missing_split_file(tree3d60):
         ThreeD60Pairs(tree3d60, "nope.txt")
 
 
+@pytest.fixture(scope="module")
+def volumes3d60(tmp_path_factory):
+    """3D60 as it ships: one volume per view (Center_Left_Down/, Right/, Up/), each with Matterport3D/; the
+    split files as VCL3D writes them (``.\\Matterport3D\\...``) and as MODE does (``./Matterport3D/...``)."""
+    from mcpdepth.datasets.threed60 import VOLUMES
+
+    root = tmp_path_factory.mktemp("3d60-volumes")
+    vcl, mode = [], []
+    for k in range(2):
+        row = []
+        for view, tag in THREED60_FILE_TAGS.items():
+            folder = root / VOLUMES[view] / "Matterport3D"
+            color, depth = (folder / f"{k}_scene_color_0_{tag}_0.0.png", folder / f"{k}_scene_depth_0_{tag}_0.0.npy")
+            write_image(color, noise_image(10 * k + len(row)))  # each view its own image
+            d = erp_range(THREED60_POSITIONS[view]).astype(np.float32)
+            d[0, 0] = np.inf
+            write_npy(depth, d)
+            row += [f"Matterport3D/{color.name}", f"Matterport3D/{depth.name}", f"Matterport3D/{k}_normal.exr"]
+        vcl.append(" ".join(".\\" + t.replace("/", "\\") for t in row))
+        mode.append(" ".join("./" + t for t in row))
+    (root / "test_vcl3d.txt").write_text("\n".join(vcl) + "\n")
+    (root / "test_mode.txt").write_text("\n".join(mode) + "\n")
+    return root
+
+
+@pytest.mark.parametrize("split", [None, "test_vcl3d.txt", "test_mode.txt"])
+def test_threed60_as_it_ships_in_per_view_volumes(volumes3d60, split):
+    from mcpdepth.datasets.frames import threed60_pairs
+    from mcpdepth.datasets.threed60 import VOLUMES
+
+    ds = ThreeD60Pairs(volumes3d60, split)
+    assert len(ds) == 6  # 2 frames x 3 pairs: the three volumes' files joined into frames
+    frame, pair = ds.items[0]
+    for view, path in frame.images.items():
+        assert path.parent.parent.name == VOLUMES[view]  # each view read from its own volume
+    for i, pair in enumerate(threed60_pairs()):
+        check_pair_sample(ds[i], pair.left.position, pair.left_to_pair.T, pair.baseline)
+
+
+def test_threed60_evaluation_needs_a_split(volumes3d60, tmp_path):
+    from mcpdepth.training.evaluate_dataset import evaluate_dataset
+
+    with pytest.raises(InputError, match="no default test split"):
+        evaluate_dataset("3d60", volumes3d60, tmp_path / "weights.safetensors")
+
+
 # ---------------------------------------------------------------- 360SD-Net
 
 def sd360_degrees(h=EH, w=EW):

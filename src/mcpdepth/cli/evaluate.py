@@ -27,7 +27,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     d.add_argument("--root", type=Path, help="dataset root folder")
     d.add_argument("--weights", type=Path, help="stage-1 stereo weights (.safetensors with its .json)")
     d.add_argument("--fusion-weights", type=Path, help="stage-2 fusion weights: also report depth metrics")
-    d.add_argument("--split", default=None, help="split name or split file (default: the protocol's test split)")
+    d.add_argument("--split", default=None, help="split name or split file (default: the protocol's test split; 3D60 has none: "
+                        "give its split file); 'all': every frame")
     d.add_argument("--limit", type=int, default=0, help="evaluate the first N items only (0 = all)")
     d.add_argument("--device", default="auto", help="auto | cpu | cuda[:N]")
     p.add_argument("--max-depth", type=float, default=None, help="evaluate only gt <= this range (m)")

@@ -1,9 +1,13 @@
 """3D60 (Matterport3D, Stanford2D3D, SunCG renders): three ERP views -> the pairs lr, ud, ur.
 
-Layout (``shared/spec/datasets.md``): per view ``<idx>_<scene>_color_0_<tag>_0.0.png`` and
-``<idx>_<scene>_depth_0_<tag>_0.0.exr`` with tags Left_Down (center), Right, Up; split files list 9
-paths per line (color, depth, normal of each view, relative to the root). Depth is range in meters,
-invalid = inf, max 20 m. Rig, pairs and baselines (Up-Right 0.26·√2) come from :mod:`.frames`.
+Layout (``shared/spec/datasets.md``, ``docs/datasets.md``): per view ``<idx>_<scene>_color_0_<tag>_0.0.png``
+and ``<idx>_<scene>_depth_0_<tag>_0.0.exr`` with tags Left_Down (center), Right, Up. 3D60 ships as three
+volumes, one per view (``ROOT/Center_Left_Down/``, ``ROOT/Right/``, ``ROOT/Up/``, each with
+``Matterport3D/``, ``Stanford2D3D/``, ``SunCG/``); all three views in one tree are read too. Split files
+list 9 paths per line (color, depth, normal of each view), relative to the root or to the view's volume,
+written ``./Matterport3D/...`` (MODE) or ``.\\Matterport3D\\...`` (VCL3D's ``splits/3dv19``). Depth is
+range in meters, invalid = inf, max 20 m. Rig, pairs and baselines (Up-Right 0.26·√2) come from
+:mod:`.frames`.
 
 Depth EXR: OpenCV decodes EXR only when ``OPENCV_IO_ENABLE_OPENEXR=1`` is in the environment when it is
 first asked to; this module sets it (if unset) on import, and :func:`read_depth` also reads the same
@@ -25,21 +29,45 @@ from .frames import THREED60_FILE_TAGS, THREED60_MAX_DEPTH_M, threed60_pairs
 os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
 
 _TAG_TO_VIEW = {tag: view for view, tag in THREED60_FILE_TAGS.items()}
+#: the folder each view's volume unpacks to
+VOLUMES: dict[str, str] = {"center": "Center_Left_Down", "right": "Right", "up": "Up"}
 _FILE = re.compile(r"^(?P<stem>.+)_(?P<kind>color|depth|normal)_(?P<k>\d+)_(?P<tag>Left_Down|Right|Up)_(?P<rest>.*)$")
 
 
-def _classify(path: Path) -> tuple[str, str, str] | None:
-    """(frame key, kind, view) of a 3D60 file name, or None."""
+def _classify(path: Path, root: Path | None = None) -> tuple[str, str, str] | None:
+    """(frame key, kind, view) of a 3D60 file name, or None. The key leaves out a view's volume folder
+    (``Center_Left_Down/``, ``Right/``, ``Up/`` under ``root``), so the three views of a frame share it."""
     m = _FILE.match(path.name)
     if not m:
         return None
-    return f"{path.parent.as_posix()}/{m['stem']}", m["kind"], _TAG_TO_VIEW[m["tag"]]
+    parent = path.parent
+    if root is not None:
+        try:
+            parts = parent.relative_to(root).parts
+        except ValueError:
+            parts = ()
+        if parts and parts[0] in VOLUMES.values():
+            parent = root.joinpath(*parts[1:])
+    return f"{parent.as_posix()}/{m['stem']}", m["kind"], _TAG_TO_VIEW[m["tag"]]
 
 
-def _frames_from_paths(paths: list[Path], where: str) -> list[ErpFrame]:
+def _split_path(root: Path, token: str) -> Path:
+    """A split file's path token under ``root``: Windows or POSIX separators, ``./`` or not; the file as
+    listed, else in its view's volume (the layout 3D60 ships in), else the volume path (for the error)."""
+    rel = token.replace("\\", "/")
+    while rel.startswith("./"):
+        rel = rel[2:]
+    direct = root / rel
+    m = _FILE.match(Path(rel).name)
+    if direct.is_file() or not m:
+        return direct
+    return root / VOLUMES[_TAG_TO_VIEW[m["tag"]]] / rel
+
+
+def _frames_from_paths(paths: list[Path], where: str, root: Path | None = None) -> list[ErpFrame]:
     frames: dict[str, dict[str, dict[str, Path]]] = {}
     for p in paths:
-        c = _classify(p)
+        c = _classify(p, root)
         if c is not None and c[1] in ("color", "depth"):
             frames.setdefault(c[0], {"color": {}, "depth": {}})[c[1]][c[2]] = p
     out = [ErpFrame(name=Path(k).name, images=v["color"], ranges=v["depth"]) for k, v in sorted(frames.items())
@@ -53,13 +81,13 @@ def scan_frames(root: str | Path, split_file: str | Path | None = None) -> list[
     """Frames listed in ``split_file`` (paths relative to ``root``), or every frame found under ``root``."""
     root = require_dir(root, "3D60")
     if split_file is None:
-        return _frames_from_paths(sorted(p for p in root.rglob("*") if p.is_file() and _classify(p)), str(root))
+        return _frames_from_paths(sorted(p for p in root.rglob("*") if p.is_file() and _classify(p)), str(root), root)
     split = Path(split_file)
     split = split if split.is_absolute() or split.is_file() else root / split
     if not split.is_file():
         raise InputError("3D60 split file not found", str(split))
-    paths = [root / tok for line in split.read_text().splitlines() for tok in line.split()]
-    return _frames_from_paths(paths, str(split))
+    paths = [_split_path(root, tok) for line in split.read_text().splitlines() for tok in line.split()]
+    return _frames_from_paths(paths, str(split), root)
 
 
 def read_depth(path: str | Path, camera: str = "") -> np.ndarray:

@@ -35,7 +35,8 @@ def evaluate_dataset(kind: str, root: str | Path, weights: str | Path, split: st
         kind: deep360 | 3d60 | sd360 | native | prepared.
         root: the dataset root.
         weights: stage-1 safetensors (with its JSON config, :func:`mcpdepth.stereo.save_model`).
-        split: default the protocol's test split (Deep360 ``testing``, 360SD-Net ``test``; a split file for 3D60).
+        split: default the protocol's test split (Deep360 ``testing``, 360SD-Net ``test``); 3D60 needs a split
+            file (none ships with it). ``"all"``: every frame.
         fusion_weights: stage-2 safetensors; when given, depth metrics are computed too.
         limit: evaluate the first ``limit`` items (stereo) / frames (fusion); 0 = all.
         max_disp: ground-truth disparity limit (Cassini pixels); default the protocol's.
@@ -47,7 +48,10 @@ def evaluate_dataset(kind: str, root: str | Path, weights: str | Path, split: st
     if kind not in PROTOCOL:
         raise InputError(f"unknown dataset {kind!r} (known: {', '.join(PROTOCOL)})")
     default_split, default_disp, max_depth = PROTOCOL[kind]
-    split = default_split if split is None else split
+    if kind == "3d60" and split is None:  # no split ships with 3D60: scoring every frame would mix train and test
+        raise InputError("3D60 has no default test split: pass --split FILE (VCL3D's splits/3dv19/test.txt or "
+                         "MODE's copy, see docs/datasets.md), or --split all to score every frame", str(root))
+    split = default_split if split is None else ("" if split == "all" else split)
     dev = resolve_device(device)
     from ..stereo import load_model
     from .stereo import validate_stereo
