@@ -11,7 +11,7 @@ from mcpdepth.geometry.stereo import range_to_cassini_disparity
 from mcpdepth.io.images import read_image, read_npy
 from mcpdepth.rig import load_rig
 from mcpdepth.synth import builtin_rig, make_scene, write_3d60, write_deep360, write_native, write_split
-from mcpdepth.synth.exr import read_exr
+from mcpdepth.io.exr import read_exr
 from mcpdepth.synth.writers import deep360_pairs_of
 
 

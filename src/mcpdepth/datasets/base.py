@@ -15,7 +15,6 @@ images bilinear, disparity and range nearest (never blended across an edge), as 
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -55,28 +54,11 @@ def read_array(path: str | Path) -> np.ndarray:
 
 
 def read_exr(path: str | Path) -> np.ndarray:
-    """A single-channel float EXR (3D60 depth) as float32 ``(H, W)``.
+    """A single-channel float EXR (3D60 depth) as float32 ``(H, W)``, any compression, half or full float
+    (:func:`mcpdepth.io.exr.read_exr`); of a multi-channel file, the first channel."""
+    from ..io.exr import read_exr as read_any_exr
 
-    OpenCV decodes EXR only when ``OPENCV_IO_ENABLE_OPENEXR`` is set before its first EXR use, and some
-    wheels have no EXR codec at all; then uncompressed float files are read by :mod:`mcpdepth.synth.exr`.
-    """
-    import cv2
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("depth file not found", str(path))
-    try:
-        data = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
-    except cv2.error:
-        data = None
-    if data is None:
-        from ..synth.exr import read_exr as read_plain_exr
-
-        hint = "" if os.environ.get("OPENCV_IO_ENABLE_OPENEXR") else " (set OPENCV_IO_ENABLE_OPENEXR=1)"
-        try:
-            data = read_plain_exr(path)
-        except InputError as e:
-            raise InputError(f"cannot read EXR depth{hint}: {str(e).split(': ')[-1]}", str(path)) from None
+    data = read_any_exr(path)
     return np.asarray(data[..., 0] if data.ndim == 3 else data, dtype=np.float32)
 
 

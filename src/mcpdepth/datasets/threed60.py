@@ -9,14 +9,12 @@ written ``./Matterport3D/...`` (MODE) or ``.\\Matterport3D\\...`` (VCL3D's ``spl
 range in meters, invalid = inf, max 20 m. Rig, pairs and baselines (Up-Right 0.26·√2) come from
 :mod:`.frames`.
 
-Depth EXR: OpenCV decodes EXR only when ``OPENCV_IO_ENABLE_OPENEXR=1`` is in the environment when it is
-first asked to; this module sets it (if unset) on import, and :func:`read_depth` also reads the same
-depth as ``.npy``/``.npz`` next to the EXR name (some OpenCV wheels are built without EXR at all).
+Depth EXR is read by the OpenEXR package (any compression, half or full float, :mod:`mcpdepth.io.exr`);
+:func:`read_depth` also reads the same depth as ``.npy``/``.npz`` next to the EXR name.
 """
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 
@@ -25,8 +23,6 @@ import numpy as np
 from ..errors import InputError
 from .base import ErpFrame, ErpRigPairs, read_array, read_exr, require_dir, valid_range
 from .frames import THREED60_FILE_TAGS, THREED60_MAX_DEPTH_M, threed60_pairs
-
-os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
 
 _TAG_TO_VIEW = {tag: view for view, tag in THREED60_FILE_TAGS.items()}
 #: the folder each view's volume unpacks to

@@ -33,19 +33,16 @@ change a Deep360 frame.
                                                          Left_Down (center), Right, Up
 
 Tags Left_Down, Right, Up are the rig's cameras 1, 2, 3 (the triangle rig: center, right, up). The sky
-is invalid. The EXR is written by OpenCV when its build has the codec, else by :mod:`.exr`
-(uncompressed); ``depth_format="npy"`` writes ``.npy`` next to the EXR name instead (what
+is invalid. The EXR is written by the OpenEXR package (:mod:`mcpdepth.io.exr`, ZIP-compressed float32, as
+3D60's own files can be); ``depth_format="npy"`` writes ``.npy`` next to the EXR name instead (what
 :func:`mcpdepth.datasets.threed60.read_depth` reads when the EXR is missing).
 """
 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Iterable
-
-os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")  # must precede OpenCV's first EXR use
 
 import numpy as np  # noqa: E402
 
@@ -55,7 +52,7 @@ from ..geometry.cassini import Cassini  # noqa: E402
 from ..io.atomic import write_text_atomic  # noqa: E402
 from ..io.images import write_image, write_npy, write_npz  # noqa: E402
 from ..rig import Rig, StereoPair, pair_rotation  # noqa: E402
-from .exr import write_exr  # noqa: E402
+from ..io.exr import write_exr  # noqa: E402
 from .ground_truth import render_pair, view_camera  # noqa: E402
 from .raycast import cast  # noqa: E402
 from .render import render_camera, render_rig  # noqa: E402
@@ -146,21 +143,8 @@ def write_deep360(root: str | Path, frame: int | str, scene: Scene, rig: Rig, he
 
 # -------------------------------------------------------------------------------------------- 3D60
 
-def _cv2_writes_exr() -> bool:
-    import cv2
-
-    try:
-        ok, _ = cv2.imencode(".exr", np.zeros((1, 1), np.float32))
-        return bool(ok)
-    except cv2.error:
-        return False
-
-
 def _write_float_exr(path: Path, image: np.ndarray) -> None:
-    if _cv2_writes_exr():
-        write_image(path, image.astype(np.float32))
-    else:
-        write_exr(path, image)
+    write_exr(path, image.astype(np.float32), compression="zip")
 
 
 def render_normals(scene: Scene, camera, projection) -> np.ndarray:
