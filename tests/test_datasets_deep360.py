@@ -85,3 +85,33 @@ def test_bad_trees_raise_input_error(tmp_path):
         Deep360Pairs(tmp_path, "training")
     with pytest.raises(InputError, match="unknown Deep360 split"):
         Deep360Pairs(tmp_path, "train")
+
+
+def test_the_reference_cylindrical_tree_is_refused_not_converted_twice(tmp_path):
+    """MCPDepth's Deep360_Cy has Deep360's file names with npz key 'data': one line, naming the file. The
+    original tree (key arr_0) is read as before (the control)."""
+    import shutil
+
+    root = write_deep360(tmp_path / "orig", splits=(("training", 1),))
+    assert len(Deep360Pairs(root, "training")) == 6
+    cy = tmp_path / "cy"
+    shutil.copytree(root, cy)
+    for p in (cy / "ep1_500frames" / "training" / "disp").glob("*.npz"):
+        write_npz(p, data=np.load(p)["arr_0"])
+    with pytest.raises(InputError, match="Deep360_Cy") as e:
+        Deep360Pairs(cy, "training")
+    assert "_disp.npz" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_the_soiled_variant_is_chosen_by_the_data_config(tmp_path):
+    from mcpdepth.training.config import DataConfig
+    from mcpdepth.training.data import make_pair_dataset
+
+    root = write_deep360(tmp_path / "d", splits=(("training", 1),))
+    split = root / "ep1_500frames" / "training"
+    (split / "rgb_soiled").mkdir()
+    for p in (split / "rgb").glob("*.png"):
+        write_image(split / "rgb_soiled" / p.name, np.zeros((H, W, 3), np.uint8))  # soiled: all black here
+    clean = make_pair_dataset(DataConfig(kind="deep360", root=str(root)), "training")[0]
+    soiled = make_pair_dataset(DataConfig(kind="deep360", root=str(root), soiled=True), "training")[0]
+    assert float(clean["left"].abs().sum()) > 0 and float(soiled["left"].abs().sum()) == 0

@@ -54,6 +54,22 @@ def split_dirs(root: str | Path, split: str) -> list[Path]:
     return dirs
 
 
+def check_cassini_tree(disparity_file: Path) -> None:
+    """Refuse MCPDepth's pre-converted ``Deep360_Cy`` tree: the same file names, but its disparity npz holds
+    key ``data`` (cylindrical pixels), where Deep360's own holds ``arr_0`` (Cassini). Read as Cassini it
+    would be converted a second time, silently wrong."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(disparity_file) as z:
+            keys = {Path(n).stem for n in z.namelist()}
+    except (OSError, zipfile.BadZipFile):
+        return  # read_array reports an unreadable file with its own message
+    if "data" in keys and "arr_0" not in keys:
+        raise InputError("this looks like MCPDepth's pre-converted cylindrical tree (Deep360_Cy: npz key 'data'); "
+                         "point --root at the original Deep360 (Cassini) files", str(disparity_file))
+
+
 def scan_frames(root: str | Path, split: str = "training", soiled: bool = False) -> list[Deep360Frame]:
     """Every complete frame of ``split`` (all 6 pairs with both images and a disparity), sorted by name."""
     frames: list[Deep360Frame] = []
@@ -97,6 +113,7 @@ class Deep360Pairs(Dataset):
         self.frames = scan_frames(root, split, soiled)
         if not self.frames:
             raise InputError(f"no complete Deep360 frame in split {split!r}", str(root))
+        check_cassini_tree(self.frames[0].pairs[pairs[0]][2])
         self.items = apply_limit([(f, p) for f in self.frames for p in pairs], limit)
 
     def __len__(self) -> int:

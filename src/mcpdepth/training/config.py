@@ -41,6 +41,8 @@ class DataConfig:
     workers: int = 2
     #: random horizontal shift of both views along the 360° axis (rows); a pure rotation about the baseline
     ring_shift: bool = False
+    #: Deep360: read the soiled images (``rgb_soiled/``) instead of ``rgb/``
+    soiled: bool = False
 
 
 @dataclass

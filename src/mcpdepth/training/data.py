@@ -19,7 +19,7 @@ def make_pair_dataset(data: DataConfig, split: str) -> Dataset:
     if data.kind == "deep360":
         from ..datasets.deep360 import Deep360Pairs
 
-        return Deep360Pairs(data.root, split, data.projection, limit=data.limit)
+        return Deep360Pairs(data.root, split, data.projection, soiled=data.soiled, limit=data.limit)
     if data.kind == "3d60":
         from ..datasets.threed60 import ThreeD60Pairs
 
