@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import InputError
@@ -17,6 +18,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "reference camera's ERP grid and fuse them. Writes depth.npy (float32 range in m, 0 = unknown), "
                     "depth.png (uint16 mm), confidence.npy, points.ply and colorized PNGs into --out.")
     p.add_argument("images", nargs="*", type=Path, help="one image per camera, in rig order (default: the rig's 'image' paths)")
+    p.add_argument("--frames", nargs="+", type=Path, default=None, metavar="DIR",
+                   help="a recording: one folder of frames per camera, in rig order, matched by file name (or by "
+                        "sorted order where the names differ); writes OUT/<frame>/, skips frames already written")
     p.add_argument("--rig", required=True, type=Path, help="rig JSON file (shared/spec/conventions.md)")
     p.add_argument("--out", required=True, type=Path, help="output folder (created if needed)")
     add_backend_arguments(p)
@@ -129,8 +133,7 @@ def check_backend_arguments(args) -> None:
 
 def run(args) -> int:
     from ..io.atomic import check_writable_dir
-    from ..matching.factory import create_matcher
-    from ..pipeline import PipelineConfig, load_rig_images, output_size, predict, write_outputs
+    from ..pipeline import load_rig_images, predict, write_outputs
     from ..rig import load_rig
 
     for name in ("height", "pair_height"):
@@ -142,8 +145,47 @@ def run(args) -> int:
     check_backend_arguments(args)
     t0 = time.perf_counter()
     rig = load_rig(args.rig)
+    if args.frames and args.images:
+        raise InputError("give the images or --frames, not both")
     out = check_writable_dir(args.out)  # before any work: fail fast, write nothing
+    if args.frames:
+        return run_frames(args, rig, out)
     images = load_rig_images(rig, args.images)
+    setup = _setup(args, rig, images)
+    refinement = None
+    if not args.no_refine:
+        from ..calibration.refine import refine_rig
+
+        refinement = refine_rig(rig, images, pair_height=min(setup.pair_height, 512))
+        rig = refinement.rig
+        if not args.quiet:
+            print(refinement.summary())
+    pred = predict(rig, images, setup.matcher, setup.config, device=args.device, fusion_model=setup.fusion_model,
+                   progress=not args.quiet and sys.stderr.isatty())
+    files = write_outputs(pred, out)
+    if refinement is not None:
+        rig.write(out / "rig_refined.json")
+        files["rig_refined.json"] = out / "rig_refined.json"
+    if not args.quiet:
+        print(_summary(pred, setup, time.perf_counter() - t0))
+        print(f"wrote {', '.join(files)} to {out}")
+    return 0
+
+
+@dataclass
+class _Setup:
+    matcher: object
+    config: object
+    fusion: str
+    fusion_model: object
+    pair_height: int
+
+
+def _setup(args, rig, images) -> _Setup:
+    """The matcher, the pipeline settings and the fusion, from the arguments and one frame's images."""
+    from ..matching.factory import create_matcher
+    from ..pipeline import PipelineConfig, output_size
+
     # the network matches at the pair height it was trained at unless --pair-height says otherwise
     matcher = create_matcher(args.matcher, args.weights, args.device, args.precision, args.flip_average,
                              match_height="trained" if args.pair_height is None else None)
@@ -162,24 +204,44 @@ def run(args) -> int:
     extra.update(fusion_tolerance=args.fusion_tolerance, fusion_precision=args.fusion_precision)
     config = PipelineConfig(height=height, pair_height=pair_height, min_depth=args.min_depth,
                             fusion=fusion, complete=not args.no_complete, **extra)
-    refinement = None
-    if not args.no_refine:
-        from ..calibration.refine import refine_rig
+    return _Setup(matcher, config, fusion, fusion_model, pair_height)
 
-        refinement = refine_rig(rig, images, pair_height=min(pair_height, 512))
-        rig = refinement.rig
-        if not args.quiet:
-            print(refinement.summary())
-    pred = predict(rig, images, matcher, config, device=args.device, fusion_model=fusion_model,
-                   progress=not args.quiet and sys.stderr.isatty())
-    files = write_outputs(pred, out)
-    if refinement is not None:
-        rig.write(out / "rig_refined.json")
-        files["rig_refined.json"] = out / "rig_refined.json"
+
+def _summary(pred, setup: _Setup, seconds: float) -> str:
+    cover = float((pred.depth > 0).mean())
+    measured = "" if pred.measured is None else f" (measured {float(pred.measured.mean()):.1%})"
+    return (f"{len(pred.pairs)} pairs, {describe_matcher(setup.matcher, setup.pair_height)} + {setup.fusion} fusion, "
+            f"{pred.grid.width}x{pred.grid.height} ERP of {pred.reference.name}, coverage {cover:.1%}{measured}, "
+            f"{seconds:.1f} s")
+
+
+def run_frames(args, rig, out: Path) -> int:
+    """``predict --frames``: every frame of the recording into ``out/<frame>/`` (:mod:`mcpdepth.sequence`)."""
+    from ..pipeline import load_rig_images, predict, write_outputs
+    from ..sequence import match_frames, run_sequence
+
+    frames = match_frames(args.frames, rig.names)
+    state: dict = {"rig": rig, "setup": None, "refined": args.no_refine}
+
+    def process(frame, folder: Path) -> None:
+        images = load_rig_images(rig, frame.images)
+        if state["setup"] is None:  # from the first readable frame: sizes, matcher, fusion
+            state["setup"] = _setup(args, rig, images)
+        setup = state["setup"]
+        if not state["refined"]:  # once: the rig does not move on itself between frames
+            from ..calibration.refine import refine_rig
+
+            refinement = refine_rig(rig, images, pair_height=min(setup.pair_height, 512))
+            state["rig"], state["refined"] = refinement.rig, True
+            refinement.rig.write(out / "rig_refined.json")
+            if not args.quiet:
+                print(f"frame {frame.name}: {refinement.summary()} (kept for every frame; rig_refined.json)")
+        pred = predict(state["rig"], images, setup.matcher, setup.config, device=args.device,
+                       fusion_model=setup.fusion_model)
+        write_outputs(pred, folder)
+
+    result = run_sequence(frames, out, process, progress=not args.quiet and sys.stderr.isatty())
     if not args.quiet:
-        cover = float((pred.depth > 0).mean())
-        measured = "" if pred.measured is None else f" (measured {float(pred.measured.mean()):.1%})"
-        print(f"{len(pred.pairs)} pairs, {describe_matcher(matcher, pair_height)} + {fusion} fusion, {pred.grid.width}x{pred.grid.height} "
-              f"ERP of {pred.reference.name}, coverage {cover:.1%}{measured}, {time.perf_counter() - t0:.1f} s")
-        print(f"wrote {', '.join(files)} to {out}")
+        print(f"{len(frames)} frames: {len(result['done'])} written, {len(result['skipped'])} already there, "
+              f"{len(result['failed'])} skipped; {result['seconds_per_frame']:.1f} s per frame; in {out}/<frame>/")
     return 0
