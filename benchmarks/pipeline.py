@@ -119,6 +119,8 @@ def main(argv=None) -> int:
     ap.add_argument("--refine", action="store_true", help="self-calibrate the rig from the images first")
     ap.add_argument("--no-complete", action="store_true", help="leave unmeasured pixels unknown (PipelineConfig.complete)")
     ap.add_argument("--no-tones", action="store_true", help="match without tone mapping (PipelineConfig.match_tones)")
+    ap.add_argument("--matcher", choices=["sgbm", "net"], default="sgbm",
+                    help="stage 1: SGBM, or the shipped network at its trained pair height (classical fusion)")
     args = ap.parse_args(argv)
     from mcpdepth.calibration.refine import rotation_angle_deg
     from mcpdepth.synth.capture import parse_effects
@@ -130,7 +132,12 @@ def main(argv=None) -> int:
     if args.min_confidence is not None:
         config = dataclasses.replace(config, min_confidence=args.min_confidence)
 
-    matcher = SGBMMatcher()
+    if args.matcher == "net":
+        from mcpdepth.matching.factory import create_matcher
+
+        matcher = create_matcher("net", None, "cpu", "auto", False, match_height="trained")
+    else:
+        matcher = SGBMMatcher()
     rows, results = {}, {}
     for name in cases:
         kind, rig_name, baseline, rotate = CASES[name]
