@@ -56,3 +56,49 @@ def test_native_from_writer(tmp_path):
     rng = cylindrical_disparity_to_range(s["disp"].numpy().astype(np.float64), Cylindrical.for_pair(32, 16),
                                          pair.baseline)
     assert (rng > 0).mean() > 0.9 and float(rng.max()) <= scene.max_range * 1.01
+
+
+def _warp_error(left, right, disp):
+    """Median |left(u) - right(u - d)| (gray, 0..1) over textured pixels with a disparity whose match lies in
+    the right image: small when the loader gives the images in the disparity's order and alignment."""
+    import cv2
+
+    gl, gr = (np.asarray(x, np.float32).mean(0) for x in (left, right))
+    h, w = gl.shape
+    u = np.arange(w, dtype=np.float32)[None].repeat(h, 0) - disp
+    v = np.arange(h, dtype=np.float32)[:, None].repeat(w, 1)
+    warped = cv2.remap(gr, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    grad = np.hypot(*np.gradient(gl))
+    ok = (disp > 0) & np.isfinite(warped) & (u >= 1) & (u <= w - 2) & (grad > np.percentile(grad, 50))
+    assert ok.sum() > 100
+    return float(np.median(np.abs(gl[ok] - warped[ok])))
+
+
+def _check_images_match_disparity(sample):
+    left, right, disp = sample["left"].numpy(), sample["right"].numpy(), sample["disp"].numpy()
+    right_ok = _warp_error(left, right, disp)
+    swapped = _warp_error(right, left, disp)  # a loader that swaps left and right
+    rolled = _warp_error(left, np.roll(right, right.shape[1] // 8, axis=1), disp)  # or rolls one along the ring
+    assert right_ok < 0.5 * swapped and right_ok < 0.5 * rolled, (right_ok, swapped, rolled)
+    return right_ok, swapped, rolled
+
+
+@pytest.mark.parametrize("kind", ["deep360", "3d60", "native"])
+def test_loaded_images_match_their_disparity(tmp_path, kind):
+    """left(u) = right(u - d) on the pixels with texture, for every loader, and not with the images swapped or
+    one of them rolled along the 360° axis (issue 23 item 1: before this, swapping the images in
+    datasets/base.py left the suite green)."""
+    if kind == "deep360":
+        rig = builtin_rig("deep360")
+        write_deep360(tmp_path, 0, make_scene(1, "indoor", rig), rig, height=64)
+        ds = Deep360Pairs(tmp_path, "training")
+    elif kind == "3d60":
+        rig = builtin_rig("3d60")
+        write_split(tmp_path, "train", [write_3d60(tmp_path, 0, "scene", make_scene(2, "indoor", rig), rig, height=64)])
+        ds = ThreeD60Pairs(tmp_path, "train.txt")
+    else:
+        rig = builtin_rig("deep360")
+        write_split(tmp_path, "train", [write_native(tmp_path, "s0", make_scene(3, "indoor", rig), rig, height=64)])
+        ds = NativePairs(tmp_path, "train")
+    for i in (0, len(ds) - 1):
+        _check_images_match_disparity(ds[i])
