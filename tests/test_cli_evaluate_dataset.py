@@ -44,3 +44,37 @@ def test_missing_weights_file(tiny_tree, capsys, tmp_path):
     data, _ = tiny_tree
     rc = main(["evaluate", "--data", "native", "--root", str(data), "--weights", str(tmp_path / "none.safetensors")])
     assert rc == 2 and "weights file not found" in capsys.readouterr().err
+
+
+def test_the_protocol_scores_a_known_offset_exactly():
+    """A stub network that returns the ground truth plus a known offset: +0.5 px on half the pixels, +2 on a
+    quarter, +4 on a quarter, and ground truth of 10 px (one pixel beyond max_disp, left out). The metrics are
+    then exact: MAE 1.75, RMSE sqrt(5.125), px1 50 %, px3 25 %, px5 0, D1 25 % (4 px is > 5 % of 10)."""
+    import math
+
+    import torch
+
+    from mcpdepth.training.stereo import validate_stereo
+
+    h, w = 8, 16
+    gt = torch.full((h, w), 10.0)
+    gt[0, 0] = 100.0  # beyond max_disp: not evaluated
+    offset = torch.zeros(h, w)
+    offset[:, : w // 2] = 0.5
+    offset[:, w // 2: 3 * w // 4] = 2.0
+    offset[:, 3 * w // 4:] = 4.0
+
+    class Stub(torch.nn.Module):
+        def forward(self, left, right):
+            return (gt + offset)[None]
+
+    items = [{"left": torch.zeros(3, h, w), "right": torch.zeros(3, h, w), "disp_cassini": gt} for _ in range(2)]
+    m = validate_stereo(Stub(), items, torch.device("cpu"), "cassini", max_disp=50)
+    kept = torch.ones(h, w, dtype=torch.bool)
+    kept[0, 0] = False
+    e = offset[kept]  # what the protocol must score: every pixel but the one beyond max_disp
+    assert math.isclose(m["mae"], float(e.mean()), rel_tol=1e-6) and abs(m["mae"] - 1.75) < 0.01
+    assert math.isclose(m["rmse"], math.sqrt(float((e * e).mean())), rel_tol=1e-6)
+    assert math.isclose(m["px1"], 100 * float((e >= 1).double().mean()), rel_tol=1e-9)
+    assert math.isclose(m["px3"], 100 * float((e >= 3).double().mean()), rel_tol=1e-9) and m["px5"] == 0
+    assert math.isclose(m["d1"], m["px3"], rel_tol=1e-9)
