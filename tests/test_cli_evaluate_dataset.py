@@ -78,3 +78,36 @@ def test_the_protocol_scores_a_known_offset_exactly():
     assert math.isclose(m["px1"], 100 * float((e >= 1).double().mean()), rel_tol=1e-9)
     assert math.isclose(m["px3"], 100 * float((e >= 3).double().mean()), rel_tol=1e-9) and m["px5"] == 0
     assert math.isclose(m["d1"], m["px3"], rel_tol=1e-9)
+
+
+def test_the_reference_protocol_crops_the_columns_of_mcpdepths_test():
+    """Deep360 with cylindrical pairs: the reference scores Cassini columns 93:419 (of 512), the project's
+    protocol every column the cylinder covers (92..419). An error only in columns 92 and 419 shows which."""
+    import torch
+
+    from mcpdepth.training.stereo import reference_columns, to_cassini, validate_stereo
+
+    cols = reference_columns(512).nonzero()[:, 0]
+    assert (int(cols.min()), int(cols.max())) == (93, 418)
+    h, w = 1024, 512
+    pred = torch.full((1, h, w), 10.0)
+
+    class Stub(torch.nn.Module):
+        def forward(self, left, right):
+            return pred
+
+    gt = to_cassini(pred, "cylindrical", w)[0].clone()
+    gt[:, [92, 419]] += 2.0  # the prediction is off there only
+    items = [{"left": torch.zeros(3, h, w), "right": torch.zeros(3, h, w), "disp_cassini": gt}]
+    ref = validate_stereo(Stub(), items, torch.device("cpu"), "cylindrical", 272, columns="reference")
+    own = validate_stereo(Stub(), items, torch.device("cpu"), "cylindrical", 272, columns="central")
+    assert ref["mae"] < 1e-3 and own["mae"] > 0.005, (ref["mae"], own["mae"])
+
+
+def test_an_unknown_protocol_is_one_line(tiny_tree, capsys):
+    from mcpdepth.errors import InputError
+    from mcpdepth.training.evaluate_dataset import evaluate_dataset
+
+    data, weights = tiny_tree
+    with pytest.raises(InputError, match="protocol"):
+        evaluate_dataset("native", data, weights, split="train", protocol="paper")

@@ -30,6 +30,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     d.add_argument("--split", default=None, help="split name or split file (default: the protocol's test split; 3D60 has none: "
                         "give its split file); 'all': every frame")
     d.add_argument("--limit", type=int, default=0, help="evaluate the first N items only (0 = all)")
+    d.add_argument("--protocol", choices=["reference", "project"], default="reference",
+                   help="Deep360, cylindrical pairs: 'reference' is MCPDepth's test (gt <= 272 px, Cassini columns "
+                        "93:419), with which the paper's numbers were made; 'project': gt <= 192 px and every "
+                        "column the cylinder covers (docs/datasets.md)")
     d.add_argument("--device", default="auto", help="auto | cpu | cuda[:N]")
     p.add_argument("--max-depth", type=float, default=None, help="evaluate only gt <= this range (m)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line instead of a table")
@@ -91,7 +95,7 @@ def run_dataset(args) -> int:
         if w is not None and not w.is_file():
             raise InputError("weights file not found", str(w))
     res = evaluate_dataset(args.data, args.root, args.weights, split=args.split, fusion_weights=args.fusion_weights,
-                           device=args.device, limit=args.limit)
+                           device=args.device, limit=args.limit, protocol=args.protocol)
     if args.json:
         print(json.dumps({k: {m: float(v) for m, v in row.items()} for k, row in res.items()}))
     else:

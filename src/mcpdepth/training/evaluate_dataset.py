@@ -23,12 +23,15 @@ from .ddp import DistContext, resolve_device
 #: per dataset: (default test split, max disparity for the disparity metrics, max depth m)
 PROTOCOL = {"deep360": ("testing", 192, 1000.0), "3d60": ("", 256, 20.0), "sd360": ("test", 256, 20.0),
             "native": ("", 256, 100.0), "prepared": ("", 256, 1000.0)}
+#: MCPDepth's test script on Deep360 with a cylindrical model (``test_disparity.sh``): ground truth masked at
+#: ``dispMap <= 272`` (MODE's Cassini test: 192) and the fixed column crop 93:419
+REFERENCE_CYLINDRICAL_MAX_DISP = 272
 
 
 def evaluate_dataset(kind: str, root: str | Path, weights: str | Path, split: str | None = None,
                      fusion_weights: str | Path | None = None, device: str = "auto", limit: int = 0,
                      max_disp: float | None = None, projection: str = "cylindrical",
-                     cache_dir: str | Path | None = None) -> dict[str, dict[str, float]]:
+                     cache_dir: str | Path | None = None, protocol: str = "reference") -> dict[str, dict[str, float]]:
     """Evaluate stereo ``weights`` (and optionally ``fusion_weights``) on ``kind``'s ``split``.
 
     Args:
@@ -40,6 +43,9 @@ def evaluate_dataset(kind: str, root: str | Path, weights: str | Path, split: st
         fusion_weights: stage-2 safetensors; when given, depth metrics are computed too.
         limit: evaluate the first ``limit`` items (stereo) / frames (fusion); 0 = all.
         max_disp: ground-truth disparity limit (Cassini pixels); default the protocol's.
+        protocol: ``"reference"`` (default): on Deep360 with cylindrical pairs, MCPDepth's own test, with which
+            the paper's numbers were made (gt <= 272 px, Cassini columns 93:419); ``"project"``: gt <= 192 px
+            and the columns the cylinder covers (92..419). Other datasets have one protocol.
         cache_dir: where the fusion inputs are cached (default a temporary folder).
 
     Returns:
@@ -58,9 +64,14 @@ def evaluate_dataset(kind: str, root: str | Path, weights: str | Path, split: st
 
     cfg = default_config("stereo")
     cfg.data.kind, cfg.data.root, cfg.data.projection, cfg.data.limit = kind, str(root), projection, limit
+    if protocol not in ("reference", "project"):
+        raise InputError(f"protocol must be 'reference' or 'project', got {protocol!r}")
+    columns = "central"
+    if kind == "deep360" and projection == "cylindrical" and protocol == "reference":
+        default_disp, columns = REFERENCE_CYLINDRICAL_MAX_DISP, "reference"
     model = load_model(weights, dev).eval()
     out = {"disparity": validate_stereo(model, make_pair_dataset(cfg.data, split), dev, projection,
-                                        max_disp or default_disp)}
+                                        max_disp or default_disp, columns=columns)}
     if fusion_weights is not None:
         out["depth"] = _evaluate_fusion(cfg, split, weights, fusion_weights, dev, max_depth, cache_dir)
     return out

@@ -122,10 +122,26 @@ class StereoTask:
         return path
 
 
+#: the Cassini columns MCPDepth's cylindrical test scores, of a 512-column Deep360 image (``dispMap[:, 93:419]``)
+REFERENCE_COLUMNS = (93, 419, 512)
+
+
+def reference_columns(cas_width: int) -> torch.Tensor:
+    """``(W_cas,)`` bool: :data:`REFERENCE_COLUMNS` scaled to ``cas_width`` (the reference's fixed crop; the
+    project's own :func:`central_columns` also keeps columns 92 and 419, whose centres the cylinder covers)."""
+    lo, hi, width = REFERENCE_COLUMNS
+    cols = torch.arange(cas_width)
+    return (cols >= round(lo * cas_width / width)) & (cols < round(hi * cas_width / width))
+
+
 @torch.no_grad()
 def validate_stereo(model: torch.nn.Module, dataset: Dataset, device: torch.device, projection: str,
-                    max_disp: float, limit: int = 0) -> dict[str, float]:
-    """The paper's disparity metrics (Cassini domain, central columns), averaged over the items of ``dataset``."""
+                    max_disp: float, limit: int = 0, columns: str = "central") -> dict[str, float]:
+    """The paper's disparity metrics (Cassini domain, central columns), averaged over the items of ``dataset``.
+
+    ``columns`` (cylindrical pairs only): ``"central"``, the Cassini columns the cylinder covers
+    (:func:`central_columns`), or ``"reference"``, MCPDepth's test script's fixed crop (:func:`reference_columns`).
+    """
     was_training = model.training
     model.eval()
     rows = []
@@ -139,7 +155,8 @@ def validate_stereo(model: torch.nn.Module, dataset: Dataset, device: torch.devi
         mask = None
         if projection == "cylindrical":
             cyl = target_projection("cylindrical", disp.shape[-2], disp.shape[-1])
-            mask = central_columns(gt.shape[-1], cyl).to(device)[None, :].expand_as(gt)
+            keep = reference_columns(gt.shape[-1]) if columns == "reference" else central_columns(gt.shape[-1], cyl)
+            mask = keep.to(device)[None, :].expand_as(gt)
         rows.append(disparity_metrics(pred, gt, max_disparity=max_disp, mask=mask))
     model.train(was_training)
     return {k: v for k, v in mean_metrics(rows).items() if k != "n"}
