@@ -173,3 +173,30 @@ def test_legacy_checkpoint_errors(tmp_path):
     _checkpoint(_psmnet_3d_layout(), tmp_path / "psm3d.tar")
     with pytest.raises(InputError, match="lacks feature_extraction"):
         load_reference_checkpoint(big, tmp_path / "psm3d.tar", parts=("features", "volume"))
+
+
+def test_the_reference_input_shift_is_the_loaders_crop():
+    """input_shift=3 gives exactly the disparity of the unshifted network on images cropped as MCPDepth's
+    Deep360 loader crops them (PIL box (3, 0, W + 3, H): 3 columns gone on the left, black on the right)."""
+    import torch
+
+    from mcpdepth.stereo import create_model
+    from mcpdepth.stereo.weights import REFERENCE_INPUT_SHIFT
+
+    torch.manual_seed(0)
+    plain = create_model("mcp-lite", max_disparity=16).eval()
+    shifted = create_model("mcp-lite", max_disparity=16, input_shift=REFERENCE_INPUT_SHIFT).eval()
+    shifted.load_state_dict(plain.state_dict())
+    left, right = torch.rand(1, 3, 64, 32), torch.rand(1, 3, 64, 32)
+
+    def crop(x, s=REFERENCE_INPUT_SHIFT):  # the loader's crop, written out
+        out = torch.zeros_like(x)
+        out[..., : x.shape[-1] - s] = x[..., s:]
+        return out
+
+    with torch.no_grad():
+        want = plain(crop(left), crop(right))[0]
+        got = shifted(left, right)[0]
+        unshifted = plain(left, right)[0]
+    torch.testing.assert_close(got, want)
+    assert (got - unshifted).abs().mean() > 1e-3  # the shift changes the answer (the control)

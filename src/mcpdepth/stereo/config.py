@@ -45,6 +45,10 @@ class StereoConfig:
         trained_pair_height: ring rows of the pairs the weights were trained on (None: not recorded).
             ``predict --matcher net`` matches at this size by default: the disparity range and receptive
             field are tied to it.
+        input_shift: columns both input images are moved toward column 0 before matching, black entering on
+            the right. MCPDepth's Deep360 loader crops its images with the box ``(3, 0, 516, 1024)`` and
+            leaves the disparity as it is, so its checkpoints learned disparity 3 px off their input: 3
+            (:data:`mcpdepth.stereo.weights.REFERENCE_INPUT_SHIFT`) reproduces that for them; 0 otherwise.
     """
 
     name: str = "custom"
@@ -65,6 +69,7 @@ class StereoConfig:
     regression_tile_rows: int = 32
     attention_chunk: int = 16
     trained_pair_height: int | None = None
+    input_shift: int = 0
 
     def __post_init__(self) -> None:
         self.layer_channels = tuple(int(c) for c in self.layer_channels)
@@ -85,6 +90,8 @@ class StereoConfig:
                                                      or int(self.trained_pair_height) % SIZE_MULTIPLE):
             raise ValueError(f"trained_pair_height must be a positive multiple of {SIZE_MULTIPLE}, "
                              f"got {self.trained_pair_height}")
+        if not 0 <= int(self.input_shift) < 64:
+            raise ValueError(f"input_shift must be in 0..63 columns, got {self.input_shift}")
         if self.regression_tile_rows < 1 or self.attention_span < 1 or self.attention_chunk < 0:
             raise ValueError("regression_tile_rows and attention_span must be >= 1, attention_chunk >= 0")
 

@@ -86,6 +86,9 @@ class MCPStereo(nn.Module):
     def scores(self, left: torch.Tensor, right: torch.Tensor) -> list[torch.Tensor]:
         """Score volumes ``(B, max_disparity/4, H/4, W/4)``, one per hourglass (logits over disparity levels)."""
         self.check_inputs(left, right)
+        shift = int(self.config.input_shift)
+        if shift:  # the reference loader's crop: content moves toward column 0, black comes in on the right
+            left, right = (torch.nn.functional.pad(x[..., shift:], (0, shift)) for x in (left, right))
         # the 3D network may run in another precision than the features (bf16 after prepare_for_inference)
         dtype = self.volume.dres0[0][0].weight.dtype
         if self.training:  # separate BN batch statistics per view, as PSMNet trains

@@ -110,6 +110,11 @@ def map_reference_state_dict(state: Mapping[str, torch.Tensor]) -> dict[str, tor
     return out
 
 
+#: :attr:`~mcpdepth.stereo.config.StereoConfig.input_shift` that reproduces MCPDepth's Deep360 loader for its
+#: checkpoints (its images are cropped to ``(3, 0, 516, 1024)``; the disparity is not)
+REFERENCE_INPUT_SHIFT = 3
+
+
 def load_reference_checkpoint(model: MCPStereo, path: str | Path, parts: tuple[str, ...] | None = None
                               ) -> list[str]:
     """Load a legacy ``.tar``/``.pth`` checkpoint (PSMNet or reference MCPDepth) into ``model``, in place.
@@ -120,6 +125,9 @@ def load_reference_checkpoint(model: MCPStereo, path: str | Path, parts: tuple[s
         parts: which parts to load: any of ``"features"``, ``"attention"``, ``"volume"``. Default: every
             part the checkpoint has (PSMNet has no attention). Pass ``("volume",)`` for the paper's start
             from PSMNet's SceneFlow 3D network.
+
+    The reference's checkpoints expect their loader's 3-px column shift: build ``model`` with
+    ``input_shift=REFERENCE_INPUT_SHIFT`` to check their published numbers (docs/datasets.md).
 
     Returns:
         the model keys that were loaded. Missing BN ``num_batches_tracked`` counters (old PyTorch) are
