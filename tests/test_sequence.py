@@ -130,3 +130,12 @@ def test_predict_frames_end_to_end(tmp_path, capsys):
     assert main(["predict", str(folders[0] / "000.png"), "--rig", str(rig_file), "--out", str(tmp_path / "o2"),
                  "--frames", *map(str, folders)]) == 2  # images and --frames: one line
     assert "not both" in capsys.readouterr().err
+    # --temporal: the same frames, filtered over two; the first frame is its own history
+    code = main(["predict", "--rig", str(rig_file), "--out", str(tmp_path / "t"), "--frames", *map(str, folders),
+                 "--no-refine", "--temporal", "2"])
+    assert code == 0
+    np.testing.assert_array_equal(np.load(tmp_path / "t" / "000" / "depth.npy"), d0)
+    t1 = np.load(tmp_path / "t" / "001" / "depth.npy")
+    assert ((t1 > 0) == (d1 > 0)).all() and not np.array_equal(t1, d1)
+    assert main(["predict", "--rig", str(rig_file), "--out", str(tmp_path / "t2"), "--temporal", "3"]) == 2
+    assert "needs --frames" in capsys.readouterr().err

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass
@@ -41,6 +42,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-refine", action="store_true",
                    help="trust the rig file as it is: no self-calibration of the cameras' rotations and baseline "
                         "directions from the images (default: refine, write rig_refined.json, print the correction)")
+    p.add_argument("--temporal", type=int, default=0, metavar="K",
+                   help="with --frames and a static rig: average each pixel over the last K frames where their "
+                        "ranges agree, weighted by confidence; moving objects keep the current frame's range "
+                        "(mcpdepth.temporal; 0 = off)")
     p.add_argument("--no-complete", action="store_true",
                    help="leave the pixels no two pairs measured unknown (default: fill them by edge-aware plane "
                         "fits from the measured ones, marked in measured.png)")
@@ -147,6 +152,8 @@ def run(args) -> int:
     rig = load_rig(args.rig)
     if args.frames and args.images:
         raise InputError("give the images or --frames, not both")
+    if args.temporal < 0 or (args.temporal and not args.frames):
+        raise InputError("--temporal K (K >= 0) needs --frames")
     out = check_writable_dir(args.out)  # before any work: fail fast, write nothing
     if args.frames:
         return run_frames(args, rig, out)
@@ -222,6 +229,11 @@ def run_frames(args, rig, out: Path) -> int:
 
     frames = match_frames(args.frames, rig.names)
     state: dict = {"rig": rig, "setup": None, "refined": args.no_refine}
+    steady = None
+    if args.temporal > 1:
+        from ..temporal import TemporalFilter
+
+        steady = TemporalFilter(frames=args.temporal)
 
     def process(frame, folder: Path) -> None:
         images = load_rig_images(rig, frame.images)
@@ -238,6 +250,9 @@ def run_frames(args, rig, out: Path) -> int:
                 print(f"frame {frame.name}: {refinement.summary()} (kept for every frame; rig_refined.json)")
         pred = predict(state["rig"], images, setup.matcher, setup.config, device=args.device,
                        fusion_model=setup.fusion_model)
+        if steady is not None:
+            depth, conf = steady.update(pred.depth, pred.confidence)
+            pred = dataclasses.replace(pred, depth=depth, confidence=conf)
         write_outputs(pred, folder)
 
     result = run_sequence(frames, out, process, progress=not args.quiet and sys.stderr.isatty())
