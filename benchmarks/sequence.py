@@ -1,15 +1,20 @@
-"""Per-frame time of ``predict --frames`` (one process, everything warm) against one ``predict`` per frame.
+"""``predict --frames`` on a static rig's recording: per-frame time against one ``predict`` per frame, and
+the flicker with and without ``--temporal``.
 
-Renders ``--frames`` frames of a 4-camera square rig (512 x 1024 ERP, held-out scenes, one per frame) into
-one folder per camera, then times, with the default settings (SGBM, self-calibration, completion):
+Renders ``--frames`` frames of a 4-camera 0.5 m square rig (512 x 1024 ERP) in one held-out indoor scene, as
+a static rig records it: each camera keeps its exposure, white balance and tone curve, and its sensor noise
+and JPEG are new in every frame (capture mode's photometric effects, :func:`mcpdepth.synth.capture.photometric`
+with ``frame``). Then, with the default settings (SGBM, self-calibration, completion):
 
 - ``separate``: ``mcpdepth predict`` once per frame, each a new process (start-up, imports, rig, sampling
   maps, self-calibration and matching every time);
-- ``sequence``: one ``mcpdepth predict --frames`` over all of them.
+- ``sequence``: one ``mcpdepth predict --frames`` over all of them;
+- ``temporal``: the same with ``--temporal 3``.
 
-Prints both per-frame times and their ratio, then one JSON line.
+Prints the per-frame times and their ratio, the flicker (median over the pixels every frame knows of the
+range's temporal standard deviation over its mean), and the AbsRel of the last frame, then one JSON line.
 
-    .venv/bin/python benchmarks/sequence.py --frames 3      # about 2 minutes on 2 cores
+    .venv/bin/python benchmarks/sequence.py --frames 4      # about 4 minutes on 2 cores
 """
 
 from __future__ import annotations
@@ -24,22 +29,30 @@ from pathlib import Path
 
 
 def main(argv=None) -> int:
+    import numpy as np
+
     from mcpdepth.cli.demo import HELD_OUT_SEED
     from mcpdepth.io.images import write_image
+    from mcpdepth.metrics import depth_metrics
     from mcpdepth.synth import builtin_rig, make_scene, render_rig
+    from mcpdepth.synth.capture import CaptureEffects, photometric
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=3)
+    ap.add_argument("--frames", type=int, default=4)
     ap.add_argument("--height", type=int, default=512)
     args = ap.parse_args(argv)
     rig = builtin_rig("square", baseline=0.5)
     exe = [sys.executable, "-m", "mcpdepth"]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        seed = HELD_OUT_SEED + 700
+        rendered = render_rig(make_scene(seed, "indoor", rig), rig, args.height)
+        gt = rendered[rig.reference][1]
+        effects = CaptureEffects().only("exposure", "white_balance", "gamma", "noise", "jpeg")
         for i in range(args.frames):
-            rendered = render_rig(make_scene(HELD_OUT_SEED + 700 + i, "indoor", rig), rig, args.height)
-            for name, (rgb, _) in rendered.items():
-                write_image(tmp / "frames" / name / f"{i:04d}.png", rgb)
+            for k, cam in enumerate(rig.cameras):
+                write_image(tmp / "frames" / cam.name / f"{i:04d}.png",
+                            photometric(rendered[cam.name][0], seed, k, effects, frame=i))
         data = rig.to_json()
         (tmp / "rig.json").write_text(json.dumps(data))
         folders = [str(tmp / "frames" / c.name) for c in rig.cameras]
@@ -56,12 +69,26 @@ def main(argv=None) -> int:
                         *folders, "--quiet"], check=True)
         sequence = (time.perf_counter() - t0) / args.frames
         written = sorted(p.name for p in (tmp / "seq").iterdir() if p.is_dir())
+        subprocess.run([*exe, "predict", "--rig", str(tmp / "rig.json"), "--out", str(tmp / "tmp"), "--frames",
+                        *folders, "--quiet", "--temporal", "3"], check=True)
+        runs = {}
+        for run in ("seq", "tmp"):
+            depths = np.stack([np.load(tmp / run / name / "depth.npy") for name in written])
+            known = (depths > 0).all(0)
+            flicker = float(np.median(depths[:, known].std(0) / depths[:, known].mean(0)))
+            last = depth_metrics(depths[-1], gt, max_depth=20.0)
+            runs[run] = {"flicker": flicker, "absrel_last": last["absrel"], "coverage_last": last["coverage"]}
     print(f"{args.frames} frames, 4 cameras, {2 * args.height}x{args.height} ERP, SGBM: separate predict calls "
           f"{separate:.1f} s per frame, predict --frames {sequence:.1f} s per frame: {separate / sequence:.2f}x "
           f"({len(written)} frame folders written)")
+    for run, label in (("seq", "--frames"), ("tmp", "--frames --temporal 3")):
+        r = runs[run]
+        print(f"{label}: flicker {r['flicker']:.4f} (median temporal std / mean), last frame AbsRel "
+              f"{r['absrel_last']:.4f} at coverage {r['coverage_last']:.2%}")
     print(json.dumps({"benchmark": "sequence", "frames": args.frames, "height": args.height,
                       "separate_seconds_per_frame": separate, "sequence_seconds_per_frame": sequence,
-                      "speedup": separate / sequence, "frames_written": len(written)}))
+                      "speedup": separate / sequence, "frames_written": len(written),
+                      "plain": runs["seq"], "temporal3": runs["tmp"]}))
     return 0
 
 

@@ -79,3 +79,16 @@ def test_synth_cli_writes_the_rig_file_with_the_error_and_the_exact_one(tmp_path
     assert sorted(a > 0.05 for a in angles) == [False, True, True]
     assert main(["synth", "--rig", "triangle", "--out", str(tmp_path / "x"), "--capture", "bogus"]) == 2
     assert "--capture" in capsys.readouterr().err
+
+
+def test_frames_of_a_recording_share_the_tones_and_not_the_noise():
+    import numpy as np
+
+    from mcpdepth.synth.capture import CaptureEffects, photometric
+
+    img = np.full((16, 32, 3), 120, np.uint8)
+    fx = CaptureEffects(jpeg_quality=None)
+    a0, a1, a2 = (photometric(img, 7, 1, fx, frame=f).astype(float) for f in (0, 1, 2))
+    assert np.array_equal(photometric(img, 7, 1, fx), a0.astype(np.uint8))  # frame 0 is the single capture
+    assert abs(a0.mean() - a1.mean()) < 0.5 and abs(a1.mean() - a2.mean()) < 0.5  # same gain and tone curve
+    assert 2.0 < np.std(a1 - a2) / np.sqrt(2) < 3.0  # fresh noise of sigma 2.5 in each frame

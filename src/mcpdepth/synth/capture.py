@@ -67,10 +67,11 @@ class CaptureEffects:
         return [e for e in EFFECTS if on[e]]
 
 
-def camera_rng(seed: int, camera_index: int, effect: str) -> np.random.Generator:
-    """The generator of one effect of one camera: independent of which other effects are on."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, camera_index,
-                                                         sum(map(ord, effect))]))
+def camera_rng(seed: int, camera_index: int, effect: str, frame: int = 0) -> np.random.Generator:
+    """The generator of one effect of one camera (of one frame of a recording, for the noise): independent
+    of which other effects are on."""
+    key = [int(seed) & 0xFFFFFFFF, camera_index, sum(map(ord, effect))] + ([int(frame)] if frame else [])
+    return np.random.default_rng(np.random.SeedSequence(key))
 
 
 def _random_unit(rng: np.random.Generator) -> np.ndarray:
@@ -99,10 +100,13 @@ def calibration_error(rig: Rig, seed: int, effects: CaptureEffects = CaptureEffe
     return Rig(cameras=tuple(cameras), reference=rig.reference, path=rig.path)
 
 
-def photometric(image: np.ndarray, seed: int, camera_index: int, effects: CaptureEffects = CaptureEffects()
-                ) -> np.ndarray:
+def photometric(image: np.ndarray, seed: int, camera_index: int, effects: CaptureEffects = CaptureEffects(),
+                frame: int = 0) -> np.ndarray:
     """``(H, W, 3)`` uint8 RGB as camera ``camera_index`` records it: gain, white balance and gamma on the
-    linear-ish image, then Gaussian sensor noise (gray levels), then JPEG compression and decoding."""
+    linear-ish image, then Gaussian sensor noise (gray levels), then JPEG compression and decoding.
+
+    ``frame`` numbers the frames of a recording: a camera keeps its gain, white balance and gamma from frame
+    to frame, its noise is new in each (frame 0 is the single-frame capture)."""
     x = image.astype(np.float64) / 255.0
     if effects.exposure is not None:
         x = x * camera_rng(seed, camera_index, "exposure").uniform(*effects.exposure)
@@ -113,7 +117,7 @@ def photometric(image: np.ndarray, seed: int, camera_index: int, effects: Captur
         x = x ** camera_rng(seed, camera_index, "gamma").uniform(*effects.gamma)
     x = x * 255.0
     if effects.noise_sigma > 0:
-        x = x + camera_rng(seed, camera_index, "noise").normal(0.0, effects.noise_sigma, size=x.shape)
+        x = x + camera_rng(seed, camera_index, "noise", frame).normal(0.0, effects.noise_sigma, size=x.shape)
     out = np.clip(np.rint(x), 0, 255).astype(np.uint8)
     if effects.jpeg_quality is not None:
         ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(out[..., ::-1]),
