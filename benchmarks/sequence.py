@@ -11,8 +11,10 @@ with ``frame``). Then, with the default settings (SGBM, self-calibration, comple
 - ``sequence``: one ``mcpdepth predict --frames`` over all of them;
 - ``temporal``: the same with ``--temporal 3``.
 
-Prints the per-frame times and their ratio, the flicker (median over the pixels every frame knows of the
-range's temporal standard deviation over its mean), and the AbsRel of the last frame, then one JSON line.
+Prints the per-frame times and their ratio, the flicker (mean |range change| between consecutive frames, the
+pixels both know; every surface is static) and the AbsRel averaged over the frames, with and without
+``--temporal``, then one JSON line with ``speedup_vs_separate_predict``, ``flicker_reduction`` (0.5 = halved)
+and ``absrel_change`` (with minus without).
 
     .venv/bin/python benchmarks/sequence.py --frames 4      # about 4 minutes on 2 cores
 """
@@ -74,20 +76,24 @@ def main(argv=None) -> int:
         runs = {}
         for run in ("seq", "tmp"):
             depths = np.stack([np.load(tmp / run / name / "depth.npy") for name in written])
-            known = (depths > 0).all(0)
-            flicker = float(np.median(depths[:, known].std(0) / depths[:, known].mean(0)))
-            last = depth_metrics(depths[-1], gt, max_depth=20.0)
-            runs[run] = {"flicker": flicker, "absrel_last": last["absrel"], "coverage_last": last["coverage"]}
+            # the issue's flicker: mean |range change| between consecutive frames (m); every surface is static
+            both = (depths[1:] > 0) & (depths[:-1] > 0)
+            flicker = float(np.abs(depths[1:] - depths[:-1])[both].mean())
+            absrel = float(np.mean([depth_metrics(d, gt, max_depth=20.0)["absrel"] for d in depths]))
+            runs[run] = {"flicker_m": flicker, "absrel": absrel}
     print(f"{args.frames} frames, 4 cameras, {2 * args.height}x{args.height} ERP, SGBM: separate predict calls "
           f"{separate:.1f} s per frame, predict --frames {sequence:.1f} s per frame: {separate / sequence:.2f}x "
           f"({len(written)} frame folders written)")
     for run, label in (("seq", "--frames"), ("tmp", "--frames --temporal 3")):
         r = runs[run]
-        print(f"{label}: flicker {r['flicker']:.4f} (median temporal std / mean), last frame AbsRel "
-              f"{r['absrel_last']:.4f} at coverage {r['coverage_last']:.2%}")
+        print(f"{label}: flicker {r['flicker_m'] * 1000:.1f} mm (mean |range change| between consecutive frames), "
+              f"AbsRel {r['absrel']:.4f} (mean over the frames)")
+    reduction = 1.0 - runs["tmp"]["flicker_m"] / runs["seq"]["flicker_m"]
+    print(f"flicker reduction {reduction:.0%}, AbsRel change {runs['tmp']['absrel'] - runs['seq']['absrel']:+.4f}")
     print(json.dumps({"benchmark": "sequence", "frames": args.frames, "height": args.height,
                       "separate_seconds_per_frame": separate, "sequence_seconds_per_frame": sequence,
-                      "speedup": separate / sequence, "frames_written": len(written),
+                      "speedup_vs_separate_predict": separate / sequence, "frames_written": len(written),
+                      "flicker_reduction": reduction, "absrel_change": runs["tmp"]["absrel"] - runs["seq"]["absrel"],
                       "plain": runs["seq"], "temporal3": runs["tmp"]}))
     return 0
 

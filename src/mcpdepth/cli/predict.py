@@ -49,6 +49,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-complete", action="store_true",
                    help="leave the pixels no two pairs measured unknown (default: fill them by edge-aware plane "
                         "fits from the measured ones, marked in measured.png)")
+    p.add_argument("--view", action="store_true", help="open the 3D viewer on the outputs at the end (mcpdepth view)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
     return p
@@ -156,7 +157,8 @@ def run(args) -> int:
         raise InputError("--temporal K (K >= 0) needs --frames")
     out = check_writable_dir(args.out)  # before any work: fail fast, write nothing
     if args.frames:
-        return run_frames(args, rig, out)
+        code = run_frames(args, rig, out)
+        return _view(out) if args.view else code
     images = load_rig_images(rig, args.images)
     setup = _setup(args, rig, images)
     refinement = None
@@ -176,7 +178,13 @@ def run(args) -> int:
     if not args.quiet:
         print(_summary(pred, setup, time.perf_counter() - t0))
         print(f"wrote {', '.join(files)} to {out}")
-    return 0
+    return _view(out) if args.view else 0
+
+
+def _view(out: Path) -> int:
+    from .view import serve
+
+    return serve(out)
 
 
 @dataclass
