@@ -9,7 +9,7 @@ with ``frame``). Then, with the default settings (SGBM, self-calibration, comple
 - ``separate``: ``mcpdepth predict`` once per frame, each a new process (start-up, imports, rig, sampling
   maps, self-calibration and matching every time);
 - ``sequence``: one ``mcpdepth predict --frames`` over all of them;
-- ``temporal``: the same with ``--temporal 3``.
+- ``temporal``: the same with ``--temporal K`` (``--temporal``, default 3).
 
 Prints the per-frame times and their ratio, the flicker (mean |range change| between consecutive frames, the
 pixels both know; every surface is static) and the AbsRel averaged over the frames, with and without
@@ -42,6 +42,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=4)
     ap.add_argument("--height", type=int, default=512)
+    ap.add_argument("--temporal", type=int, default=3, help="K of the --temporal run")
     args = ap.parse_args(argv)
     rig = builtin_rig("square", baseline=0.5)
     exe = [sys.executable, "-m", "mcpdepth"]
@@ -72,7 +73,7 @@ def main(argv=None) -> int:
         sequence = (time.perf_counter() - t0) / args.frames
         written = sorted(p.name for p in (tmp / "seq").iterdir() if p.is_dir())
         subprocess.run([*exe, "predict", "--rig", str(tmp / "rig.json"), "--out", str(tmp / "tmp"), "--frames",
-                        *folders, "--quiet", "--temporal", "3"], check=True)
+                        *folders, "--quiet", "--temporal", str(args.temporal)], check=True)
         runs = {}
         for run in ("seq", "tmp"):
             depths = np.stack([np.load(tmp / run / name / "depth.npy") for name in written])
@@ -84,7 +85,7 @@ def main(argv=None) -> int:
     print(f"{args.frames} frames, 4 cameras, {2 * args.height}x{args.height} ERP, SGBM: separate predict calls "
           f"{separate:.1f} s per frame, predict --frames {sequence:.1f} s per frame: {separate / sequence:.2f}x "
           f"({len(written)} frame folders written)")
-    for run, label in (("seq", "--frames"), ("tmp", "--frames --temporal 3")):
+    for run, label in (("seq", "--frames"), ("tmp", f"--frames --temporal {args.temporal}")):
         r = runs[run]
         print(f"{label}: flicker {r['flicker_m'] * 1000:.1f} mm (mean |range change| between consecutive frames), "
               f"AbsRel {r['absrel']:.4f} (mean over the frames)")
@@ -94,7 +95,7 @@ def main(argv=None) -> int:
                       "separate_seconds_per_frame": separate, "sequence_seconds_per_frame": sequence,
                       "speedup_vs_separate_predict": separate / sequence, "frames_written": len(written),
                       "flicker_reduction": reduction, "absrel_change": runs["tmp"]["absrel"] - runs["seq"]["absrel"],
-                      "plain": runs["seq"], "temporal3": runs["tmp"]}))
+                      "temporal_frames": args.temporal, "plain": runs["seq"], "temporal": runs["tmp"]}))
     return 0
 
 

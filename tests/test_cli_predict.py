@@ -54,8 +54,11 @@ def test_predict_writes_the_spec_outputs(tmp_path, capsys, rig_dir):
 
     measured = read_image(tmp_path / "o" / "measured.png", color=False) == 255
     assert measured.mean() > 0.5 and (depth[measured] > 0).all()
-    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "n", "--no-complete")
+    code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "n", "--no-complete", "--exr")
     assert code == 0 and "measured.png" not in {p.name for p in (tmp_path / "n").iterdir()}, err
+    from mcpdepth.io.exr import read_exr
+
+    np.testing.assert_array_equal(read_exr(tmp_path / "n" / "depth.exr"), np.load(tmp_path / "n" / "depth.npy"))
 
 
 def test_fusion_options_reach_the_pipeline(tmp_path, capsys, rig_dir):

@@ -594,14 +594,18 @@ def depth_to_png(depth: np.ndarray) -> np.ndarray:
     return np.clip(mm, 0, 65535).astype(np.uint16)
 
 
-def write_outputs(prediction: Prediction, out_dir: str | Path, max_depth: float | None = None) -> dict[str, Path]:
+def write_outputs(prediction: Prediction, out_dir: str | Path, max_depth: float | None = None,
+                  exr: bool = False) -> dict[str, Path]:
     """Write the spec's outputs into ``out_dir``, each file atomically; returns ``{name: path}``.
 
     ``depth.npy`` (float32 range, 0 = unknown), ``depth.png`` (uint16 mm), ``confidence.npy``,
     ``points.ply`` (colored, reference camera frame), ``depth_color.png``, ``confidence_color.png``, and
-    where the prediction was completed ``measured.png`` (uint8: 255 measured, 0 inferred or unknown).
+    where the prediction was completed ``measured.png`` (uint8: 255 measured, 0 inferred or unknown); with
+    ``exr`` also ``depth.exr`` (float32 range in metres, 0 = unknown, channel ``Y``, ZIP), which tools that read
+    EXR depth (Blender, Nuke, OpenCV builds with the codec) take as it is.
     """
     from .io.atomic import check_writable_dir
+    from .io.exr import write_exr
     from .io.images import write_image, write_npy
     from .io.ply import write_ply
     from .visualize import colorize_confidence, colorize_depth
@@ -617,4 +621,5 @@ def write_outputs(prediction: Prediction, out_dir: str | Path, max_depth: float 
         "confidence_color.png": write_image(out / "confidence_color.png", colorize_confidence(prediction.confidence)),
         **({} if prediction.measured is None else
            {"measured.png": write_image(out / "measured.png", np.where(prediction.measured, 255, 0).astype(np.uint8))}),
+        **({"depth.exr": write_exr(out / "depth.exr", prediction.depth.astype(np.float32))} if exr else {}),
     }
