@@ -2,8 +2,8 @@
 
 For a rig that does not move, each pixel's range is a fixed surface until something moves through it.
 :class:`TemporalFilter` averages each known pixel of the current frame with the same pixel of the last
-``frames - 1`` frames, where their range agrees with the current one (within ``rel_tolerance``), weighted by
-confidence. A pixel whose history disagrees (an object came or went) keeps the current value alone, so moving
+``frames - 1`` frames, where their range agrees with the current one (within ``rel_tolerance``, 30 %),
+weighted by confidence. A pixel whose history disagrees (an object came or went) keeps the current value alone, so moving
 objects are not smeared; a pixel the current frame does not know stays unknown (the history might show an
 object that has left). It assumes the rig is static: with a moving rig the same pixel sees other surfaces,
 and the filter only averages where ranges happen to agree.
@@ -23,10 +23,14 @@ class TemporalFilter:
 
     Args:
         frames: how many frames the average spans, the current one included (1 = no filtering).
-        rel_tolerance: a past range agrees with the current one within this fraction of it.
+        rel_tolerance: a past range agrees with the current one within this fraction of it. 0.3: on the
+            recording of ``benchmarks/sequence.py`` 1.5 % of the pixel steps change by more than 5 % and carry
+            half the flicker; a tolerance of 0.05 left them alone (flicker -40 % with 5 frames), 0.3 halves it
+            (docs/results.md section k). An object that moves by less than that between frames is averaged
+            with where it was (it lags); one that comes or goes keeps the current range.
     """
 
-    def __init__(self, frames: int = 5, rel_tolerance: float = 0.05):
+    def __init__(self, frames: int = 5, rel_tolerance: float = 0.3):
         if frames < 1 or not rel_tolerance > 0:
             raise ValueError(f"frames must be >= 1 and rel_tolerance > 0, got {frames}, {rel_tolerance}")
         self.frames, self.rel_tolerance = int(frames), float(rel_tolerance)
