@@ -18,7 +18,7 @@ from test_pipeline import TRIANGLE, write_rig
 def out_dir(tmp_path_factory):
     root = tmp_path_factory.mktemp("view")
     rig_file, _ = write_rig(root / "rig", TRIANGLE, height=32)
-    assert main(["predict", "--rig", str(rig_file), "--out", str(root / "out"), "--quiet"]) == 0
+    assert main(["predict", "--rig", str(rig_file), "--out", str(root / "out"), "--quiet", "--pairs"]) == 0
     return root / "out"
 
 
@@ -45,6 +45,15 @@ def test_the_viewer_serves_the_cloud_and_the_cameras(out_dir):
         measured = read_image(out_dir / "measured.png", color=False)[depth > 0] == 255
         assert viewer.shown == int(measured.sum()) and 0 < viewer.shown < len(measured)
         assert not viewer.frame.visible  # one frame: no slider
+        # each pair's own cloud, off until switched on
+        with np.load(out_dir / "pairs.npz") as z:
+            counts = {name: int((z[name] > 0).sum()) for name in z.files}
+        assert sorted(viewer.pair_toggles) == sorted(counts) and len(counts) == 3
+        assert not any(viewer.pairs_shown.values())
+        first = sorted(counts)[0]
+        viewer.pair_toggles[first].value = True
+        viewer.refresh()
+        assert viewer.pairs_shown[first] == counts[first] > 0
     finally:
         viewer.stop()
 

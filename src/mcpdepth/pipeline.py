@@ -595,18 +595,19 @@ def depth_to_png(depth: np.ndarray) -> np.ndarray:
 
 
 def write_outputs(prediction: Prediction, out_dir: str | Path, max_depth: float | None = None,
-                  exr: bool = False) -> dict[str, Path]:
+                  exr: bool = False, pairs: bool = False) -> dict[str, Path]:
     """Write the spec's outputs into ``out_dir``, each file atomically; returns ``{name: path}``.
 
     ``depth.npy`` (float32 range, 0 = unknown), ``depth.png`` (uint16 mm), ``confidence.npy``,
     ``points.ply`` (colored, reference camera frame), ``depth_color.png``, ``confidence_color.png``, and
     where the prediction was completed ``measured.png`` (uint8: 255 measured, 0 inferred or unknown); with
     ``exr`` also ``depth.exr`` (float32 range in metres, 0 = unknown, channel ``Y``, ZIP), which tools that read
-    EXR depth (Blender, Nuke, OpenCV builds with the codec) take as it is.
+    EXR depth (Blender, Nuke, OpenCV builds with the codec) take as it is; with ``pairs`` also ``pairs.npz``,
+    each pair's aligned range in the grid (float32, 0 = none, one array per pair name), what the fusion saw.
     """
     from .io.atomic import check_writable_dir
     from .io.exr import write_exr
-    from .io.images import write_image, write_npy
+    from .io.images import write_image, write_npy, write_npz
     from .io.ply import write_ply
     from .visualize import colorize_confidence, colorize_depth
 
@@ -622,4 +623,6 @@ def write_outputs(prediction: Prediction, out_dir: str | Path, max_depth: float 
         **({} if prediction.measured is None else
            {"measured.png": write_image(out / "measured.png", np.where(prediction.measured, 255, 0).astype(np.uint8))}),
         **({"depth.exr": write_exr(out / "depth.exr", prediction.depth.astype(np.float32))} if exr else {}),
+        **({"pairs.npz": write_npz(out / "pairs.npz", **{r.pair.name: r.range.astype(np.float32)
+                                                         for r in prediction.pairs})} if pairs else {}),
     }

@@ -4,7 +4,8 @@
 ``measured.png`` where the prediction was completed), or a sequence's folder of such frame folders. It shows
 the coloured point cloud in the reference camera's frame (y down, so the viewer's up is -y), the rig's
 cameras as spheres with their names (from ``rig_refined.json`` in the folder, or a rig file), a confidence
-threshold, a measured-only switch and, for a sequence, a frame slider. It binds to ``127.0.0.1`` unless told
+threshold, a measured-only switch, each pair's own cloud to switch on (where ``predict --pairs`` wrote
+``pairs.npz``) and, for a sequence, a frame slider. It binds to ``127.0.0.1`` unless told
 otherwise.
 """
 
@@ -17,6 +18,10 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["Viewer", "frame_folders", "load_frame"]
+
+#: one colour per pair's own cloud, so that overlapping pairs can be told apart
+_PAIR_COLORS = ((230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180), (70, 240, 240),
+                (240, 50, 230), (210, 245, 60))
 
 
 def frame_folders(folder: str | Path) -> list[Path]:
@@ -49,7 +54,15 @@ def load_frame(folder: Path) -> dict[str, np.ndarray]:
                 else np.ones(len(points), bool))
     if colors is None:
         colors = np.full((len(points), 3), 200, np.uint8)
-    return {"points": points, "colors": colors, "confidence": conf.astype(np.float32), "measured": measured}
+    out = {"points": points, "colors": colors, "confidence": conf.astype(np.float32), "measured": measured}
+    if (folder / "pairs.npz").is_file():
+        from .geometry.erp import ERP
+        from .pipeline import range_to_points
+
+        with np.load(folder / "pairs.npz") as z:
+            grid = ERP(*depth.shape)
+            out["pairs"] = {name: range_to_points(z[name], grid)[0] for name in z.files}
+    return out
 
 
 def _rig_for(folder: Path, rig_path: str | Path | None):
@@ -82,7 +95,10 @@ class Viewer:
         self.measured_only = gui.add_checkbox("measured pixels only", False)
         self.point_size = gui.add_slider("point size", 0.002, 0.05, 0.001, 0.01)
         self.info = gui.add_markdown("")
-        for handle in (self.frame, self.threshold, self.measured_only, self.point_size):
+        pair_names = sorted(self.frame_data(0).get("pairs", {}))
+        with gui.add_folder("pairs", visible=bool(pair_names)):
+            self.pair_toggles = {name: gui.add_checkbox(name, False) for name in pair_names}
+        for handle in (self.frame, self.threshold, self.measured_only, self.point_size, *self.pair_toggles.values()):
             handle.on_update(lambda _: self.refresh())
         self.cameras = self._add_cameras(_rig_for(self.folders[0] if len(self.folders) == 1 else Path(folder), rig))
         self.refresh()
@@ -124,6 +140,16 @@ class Viewer:
         name = self.folders[int(self.frame.value)].name
         self.info.content = f"**{name}**: {len(points):,} points shown"
         self.shown = len(points)
+        pairs = self.frame_data(int(self.frame.value)).get("pairs", {})
+        self.pairs_shown = {}
+        for i, (pair, toggle) in enumerate(self.pair_toggles.items()):
+            pts = pairs.get(pair, np.zeros((0, 3), np.float32))
+            if len(pts) > self.max_points:
+                pts = pts[:: int(np.ceil(len(pts) / self.max_points))]
+            color = _PAIR_COLORS[i % len(_PAIR_COLORS)]
+            self.server.scene.add_point_cloud(f"/pairs/{pair}", pts.astype(np.float32), color,
+                                              point_size=float(self.point_size.value), visible=bool(toggle.value))
+            self.pairs_shown[pair] = len(pts) if toggle.value else 0
 
     def stop(self) -> None:
         self.server.stop()

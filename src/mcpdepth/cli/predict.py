@@ -50,6 +50,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="leave the pixels no two pairs measured unknown (default: fill them by edge-aware plane "
                         "fits from the measured ones, marked in measured.png)")
     p.add_argument("--exr", action="store_true", help="also write depth.exr (float32 range in m, 0 = unknown)")
+    p.add_argument("--pairs", action="store_true",
+                   help="also write pairs.npz: each pair's range in the output grid (what mcpdepth view toggles)")
     p.add_argument("--view", action="store_true", help="open the 3D viewer on the outputs at the end (mcpdepth view)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
@@ -172,7 +174,7 @@ def run(args) -> int:
             print(refinement.summary())
     pred = predict(rig, images, setup.matcher, setup.config, device=args.device, fusion_model=setup.fusion_model,
                    progress=not args.quiet and sys.stderr.isatty())
-    files = write_outputs(pred, out, exr=args.exr)
+    files = write_outputs(pred, out, exr=args.exr, pairs=args.pairs)
     if refinement is not None:
         rig.write(out / "rig_refined.json")
         files["rig_refined.json"] = out / "rig_refined.json"
@@ -262,7 +264,7 @@ def run_frames(args, rig, out: Path) -> int:
         if steady is not None:
             depth, conf = steady.update(pred.depth, pred.confidence)
             pred = dataclasses.replace(pred, depth=depth, confidence=conf)
-        write_outputs(pred, folder, exr=args.exr)
+        write_outputs(pred, folder, exr=args.exr, pairs=args.pairs)
 
     result = run_sequence(frames, out, process, progress=not args.quiet and sys.stderr.isatty())
     if not args.quiet:
