@@ -25,7 +25,7 @@ REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 
 
 def captures(root: Path):
-    """``name -> (rig, images)`` of every capture found under ``root``."""
+    """``name -> (rig, images, output height or None)`` of every capture found under ``root``."""
     from mcpdepth.calibration import rig_from_ocamcalib
     from mcpdepth.cli.rig import DEFAULT_TOP_BOTTOM_BASELINE_M, top_bottom_rig
     from mcpdepth.io.images import read_image

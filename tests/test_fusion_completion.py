@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mcpdepth.fusion.completion import complete_range, cross_checked, resolvable_by_pairs, seen_by_another_camera
+from mcpdepth.fusion.completion import complete_range, cross_checked, pairs_covering, seen_by_another_camera
 from mcpdepth.geometry.erp import ERP
 
 GRID = ERP(64, 128)
@@ -149,9 +149,12 @@ def test_a_pair_resolves_nothing_along_its_baseline_and_nothing_too_far():
 
     rig = make_rig({"a": (0, 0, 0), "b": (0.3, 0, 0)})
     pairs = rig.pairs()
-    near = np.full(GRID.shape, 3.0, np.float32)
-    ok = resolvable_by_pairs(near, GRID, rig.reference_camera, pairs, pair_height=1024, min_disparity=1.0)
+    shapes = {c.name: GRID.shape for c in rig.cameras}  # 360° cameras: only the pair geometry can refuse
+
+    def covered(depth):
+        return pairs_covering(depth, GRID, rig.reference_camera, pairs, shapes, pair_height=1024, min_disparity=1.0) > 0
+
+    ok = covered(np.full(GRID.shape, 3.0, np.float32))
     assert ok[_pixel([0, 0, 1])] and ok[_pixel([0, 1, 0])]  # 3 m off the baseline: 16 px of disparity
     assert not ok[_pixel([1, 0, 0])] and not ok[_pixel([-1, 0, 0])]  # on the baseline's line
-    far = np.full(GRID.shape, 100.0, np.float32)  # R B / rho = 0.5 px < 1
-    assert not resolvable_by_pairs(far, GRID, rig.reference_camera, pairs, 1024, 1.0).any()
+    assert not covered(np.full(GRID.shape, 100.0, np.float32)).any()  # R B / rho = 0.5 px < 1

@@ -54,6 +54,9 @@ def test_the_viewer_serves_the_cloud_and_the_cameras(out_dir):
         viewer.pair_toggles[first].value = True
         viewer.refresh()
         assert viewer.pairs_shown[first] == counts[first] > 0
+        viewer.pair_toggles[first].value = False
+        viewer.refresh()
+        assert not any(viewer.pairs_shown.values())
     finally:
         viewer.stop()
 

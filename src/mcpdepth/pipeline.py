@@ -369,7 +369,8 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
             rng, rc = _photo_check(rng, rc, pair, grays, rig, grid, config)
         results.append(PairResult(pair, proj, lp, rp, disp, conf, rng, rc))
     t1 = time.perf_counter()
-    ranges = torch.from_numpy(np.stack([r.range for r in results]))[None].to(device)
+    pair_ranges = np.stack([r.range for r in results])
+    ranges = torch.from_numpy(pair_ranges)[None].to(device)
     confs = torch.from_numpy(np.stack([r.range_confidence for r in results]))[None].to(device)
     tolerance, weighting = fusion_settings(config, matcher)
     relative = None
@@ -405,8 +406,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     if config.complete:
         geometry = RigGeometry(ref, [r.pair for r in results], {c.name: images[c.name].shape[:2] for c in rig.cameras},
                                pair_h, min_resolvable_disparity(matcher, pair_h, config.max_range_error))
-        depth, conf, measured = complete_prediction(depth, conf, np.stack([r.range for r in results]), ref_img, grid,
-                                                    config, geometry)
+        depth, conf, measured = complete_prediction(depth, conf, pair_ranges, ref_img, grid, config, geometry)
     timings = {"pairs": t1 - t0, "fusion": t2 - t1, "completion": time.perf_counter() - t2}
     return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results,
                       measured=measured, timings=timings)

@@ -100,7 +100,8 @@ class Viewer:
             self.pair_toggles = {name: gui.add_checkbox(name, False) for name in pair_names}
         for handle in (self.frame, self.threshold, self.measured_only, self.point_size, *self.pair_toggles.values()):
             handle.on_update(lambda _: self.refresh())
-        self.cameras = self._add_cameras(_rig_for(self.folders[0] if len(self.folders) == 1 else Path(folder), rig))
+        self._pair_clouds: dict = {}
+        self.cameras = self._add_cameras(_rig_for(Path(folder), rig))
         self.refresh()
 
     def _add_cameras(self, rig) -> list[str]:
@@ -143,13 +144,18 @@ class Viewer:
         pairs = self.frame_data(int(self.frame.value)).get("pairs", {})
         self.pairs_shown = {}
         for i, (pair, toggle) in enumerate(self.pair_toggles.items()):
+            if not toggle.value:  # switched off: nothing sent to the browser
+                if pair in self._pair_clouds:
+                    self._pair_clouds.pop(pair).remove()
+                self.pairs_shown[pair] = 0
+                continue
             pts = pairs.get(pair, np.zeros((0, 3), np.float32))
             if len(pts) > self.max_points:
                 pts = pts[:: int(np.ceil(len(pts) / self.max_points))]
-            color = _PAIR_COLORS[i % len(_PAIR_COLORS)]
-            self.server.scene.add_point_cloud(f"/pairs/{pair}", pts.astype(np.float32), color,
-                                              point_size=float(self.point_size.value), visible=bool(toggle.value))
-            self.pairs_shown[pair] = len(pts) if toggle.value else 0
+            self._pair_clouds[pair] = self.server.scene.add_point_cloud(
+                f"/pairs/{pair}", pts.astype(np.float32), _PAIR_COLORS[i % len(_PAIR_COLORS)],
+                point_size=float(self.point_size.value))
+            self.pairs_shown[pair] = len(pts)
 
     def stop(self) -> None:
         self.server.stop()

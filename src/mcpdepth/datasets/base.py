@@ -53,15 +53,6 @@ def read_array(path: str | Path) -> np.ndarray:
     return np.asarray(read_npy(path), dtype=np.float32)
 
 
-def read_exr(path: str | Path) -> np.ndarray:
-    """A single-channel float EXR (3D60 depth) as float32 ``(H, W)``, any compression, half or full float
-    (:func:`mcpdepth.io.exr.read_exr`); of a multi-channel file, the first channel."""
-    from ..io.exr import read_exr as read_any_exr
-
-    data = read_any_exr(path)
-    return np.asarray(data[..., 0] if data.ndim == 3 else data, dtype=np.float32)
-
-
 def cassini_of(height: int, width: int | None = None) -> Cassini:
     return Cassini(height=height, width=width if width is not None else height // 2)
 

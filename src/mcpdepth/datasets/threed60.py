@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .base import ErpFrame, ErpRigPairs, read_array, read_exr, require_dir, valid_range
+from ..io.exr import read_exr
+from .base import ErpFrame, ErpRigPairs, read_array, require_dir, valid_range
 from .frames import THREED60_FILE_TAGS, THREED60_MAX_DEPTH_M, threed60_pairs
 
 _TAG_TO_VIEW = {tag: view for view, tag in THREED60_FILE_TAGS.items()}
@@ -93,6 +94,7 @@ def read_depth(path: str | Path, camera: str = "") -> np.ndarray:
         if path.suffix == ".exr" and not path.is_file() and alt.is_file():
             path = alt
     data = read_exr(path) if path.suffix == ".exr" else read_array(path)
+    data = data[..., 0] if data.ndim == 3 else data  # a multi-channel EXR: its first channel
     return valid_range(data, THREED60_MAX_DEPTH_M)
 
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..geometry.erp import ERP
 
-__all__ = ["complete_range", "cross_checked", "pairs_covering", "resolvable_by_pairs", "seen_by_another_camera"]
+__all__ = ["complete_range", "cross_checked", "pairs_covering", "seen_by_another_camera"]
 
 #: the normal equations' 6 distinct entries (i <= j) of the symmetric 3x3 ray outer product
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -47,6 +47,13 @@ def cross_checked(ranges: np.ndarray, fused: np.ndarray, rel_tolerance: float = 
 
 
 def _pair_resolves(points: np.ndarray, pair, radius: float, min_disparity: float) -> np.ndarray:
+    """``(...)`` bool: world ``points`` ``(..., 3)`` the cylinder pair ``pair`` (radius ``radius``) resolves.
+
+    A pair of baseline ``B`` measures a point at distance ``rho`` from its baseline line with disparity
+    ``R B / rho``, inside its pair image (``|tan|`` of the angle off the plane normal to the baseline at most
+    ``pi / 2``, the cylinder's half width over its radius); it resolves the point when that disparity is at
+    least ``min_disparity``. Along a 2-camera rig's baseline no pair resolves anything.
+    """
     left, right = (np.asarray(c.position, np.float64) for c in (pair.left, pair.right))
     axis = (right - left) / np.linalg.norm(right - left)
     v = points - left
@@ -67,7 +74,7 @@ def pairs_covering(depth: np.ndarray, grid: ERP, reference, pairs, image_shapes,
     """``(H, W)`` int: how many pairs could have measured each pixel's point (``depth`` along the reference rays).
 
     A pair covers a point that both its cameras' images contain (``image_shapes``: camera name -> ``(H, W)``)
-    and that it resolves (:func:`resolvable_by_pairs`' test). Where one pair covers a pixel, its match is all
+    and that it resolves (disparity at least ``min_disparity`` inside its pair image). Where one pair covers a pixel, its match is all
     the rig can give there (a fisheye rig's pairs overlap little): cross-checking asks for no second pair.
     """
     from ..cameras import camera_projection
@@ -86,25 +93,6 @@ def pairs_covering(depth: np.ndarray, grid: ERP, reference, pairs, image_shapes,
             inside &= seen[cam.name]
         count += inside
     return np.where(np.asarray(depth) > 0, count, 0)
-
-
-def resolvable_by_pairs(depth: np.ndarray, grid: ERP, reference, pairs, pair_height: int,
-                        min_disparity: float) -> np.ndarray:
-    """``(H, W)`` bool: pixels whose point (``depth`` along the reference camera's rays) some pair could measure.
-
-    A pair of baseline ``B`` measures a point at distance ``rho`` from its baseline line with disparity
-    ``R B / rho`` (``R = pair_height / 2 pi``), inside its pair image (``|tan|`` of the angle off the plane
-    normal to the baseline at most ``pi / 2``, the cylinder's half width over its radius). A point is
-    resolvable when, for at least one pair, it lies in the image with a disparity of at least
-    ``min_disparity``. Along a 2-camera rig's baseline no pair resolves anything: a completion must not claim
-    to have measured it.
-    """
-    points = _points(depth, grid, reference)
-    radius = pair_height / (2 * np.pi)
-    ok = np.zeros(grid.shape, bool)
-    for pair in pairs:
-        ok |= _pair_resolves(points, pair, radius, min_disparity)
-    return ok & (np.asarray(depth) > 0)
 
 
 def seen_by_another_camera(depth: np.ndarray, grid: ERP, reference, centers, query: np.ndarray | None = None,
