@@ -1,18 +1,22 @@
 """Sequences: one ``predict`` per frame of a rig's recording, with everything loaded once, resumable.
 
-Each camera's frames are a folder of images. Frames are matched across cameras by file name (stem), or,
-where the names differ but every folder holds as many images, by their sorted order. Everything built for
+Each camera's frames are a folder of images, or a video file. Frames are matched across cameras by file name
+(stem), or, where the names differ but every folder holds as many images, by their sorted order; video frames
+by their index (frame ``k`` of every file, named ``000123``). Everything built for
 the first frame stays warm for the next: the rig (self-calibrated once, on the first frame that allows it),
 the matcher or network, and the sampling maps of every pair (cached by :mod:`mcpdepth.geometry.remap`).
 
 Each frame is written to ``OUT/<frame>/`` through a temporary ``OUT/.<frame>.partial/`` folder renamed at
 the end, so a frame folder exists only when complete. A rerun skips the frames already there, and a killed
 run loses at most the frame in flight. A frame whose image is missing or unreadable is reported in one line
-and skipped.
+and skipped. Frame counts that differ between the cameras, an unreadable video, or a video frame size that
+does not fit its camera are errors before any work.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import os
 import shutil
 import sys
@@ -22,18 +26,21 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from .errors import InputError
+from .io.video import VIDEO_SUFFIXES, VideoReader, probe_video
 
-__all__ = ["Frame", "match_frames", "run_sequence", "IMAGE_SUFFIXES"]
+__all__ = ["Frame", "match_frames", "FrameLoader", "run_sequence", "IMAGE_SUFFIXES"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 
 
 @dataclass(frozen=True)
 class Frame:
-    """One frame of a recording: its name (the output folder) and one image path per camera, in rig order."""
+    """One frame of a recording: its name (the output folder) and one path per camera, in rig order: the
+    image files, or the video files whose frame ``index`` (0-based) it is."""
 
     name: str
     images: tuple[Path, ...]
+    index: int | None = None
 
 
 def _images(folder: Path) -> list[Path]:
@@ -42,16 +49,54 @@ def _images(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def match_frames(folders: Sequence[str | Path], cameras: Sequence[str]) -> list[Frame]:
-    """The frames of ``folders`` (one per camera of ``cameras``, in that order), matched by name or index.
+def _is_video(path: Path) -> bool:
+    return not path.is_dir() and (path.is_file() or path.suffix.lower() in VIDEO_SUFFIXES)
 
-    Raises :class:`InputError` when the folder count is not the camera count, a folder has no images, or the
-    folders hold different numbers of images under different names (which frame goes with which is unknown).
+
+@functools.lru_cache(maxsize=256)
+def _probe_file(path: Path, mtime_ns: int, size: int):
+    return probe_video(path)
+
+
+def _probe(path: Path):
+    """:func:`probe_video`, once per file and version of it (the frame loader asks again for the sizes)."""
+    try:
+        st = path.stat()
+    except OSError:
+        return probe_video(path)  # its one-line error
+    return _probe_file(path, st.st_mtime_ns, st.st_size)
+
+
+def _frame_name(index: int, count: int) -> str:
+    return f"{index:0{max(6, len(str(count)))}d}"
+
+
+def _count_error(cameras: Sequence[str], counts: Sequence[int], sources: Sequence[Path], what: str) -> InputError:
+    detail = ", ".join(f"{c}: {n}" for c, n in zip(cameras, counts))
+    return InputError(f"the cameras' frame counts differ{what} ({detail})", str(sources[counts.index(min(counts))]))
+
+
+def match_frames(folders: Sequence[str | Path], cameras: Sequence[str]) -> list[Frame]:
+    """The frames of ``folders`` (one folder or video file per camera of ``cameras``, in that order), matched
+    by name or index.
+
+    Raises :class:`InputError` when the count is not the camera count, folders and videos are mixed, a folder
+    has no images, a video cannot be read, the videos' frame counts differ, or the folders hold different
+    numbers of images under different names (which frame goes with which is unknown).
     """
     folders = [Path(f) for f in folders]
     if len(folders) != len(cameras):
-        raise InputError(f"--frames needs one folder per camera in rig order ({', '.join(cameras)}), "
+        raise InputError(f"--frames needs one folder per camera, or one video per camera, in rig order ({', '.join(cameras)}), "
                          f"got {len(folders)}")
+    videos = [_is_video(f) for f in folders]
+    if any(videos) and not all(videos):
+        raise InputError("--frames takes a folder per camera or a video per camera, not both",
+                         str(folders[videos.index(True)]))
+    if all(videos):
+        counts = [_probe(f).frames for f in folders]
+        if len(set(counts)) > 1:
+            raise _count_error(cameras, counts, folders, "")
+        return [Frame(_frame_name(i, counts[0]), tuple(folders), i) for i in range(counts[0])]
     lists = [_images(f) for f in folders]
     for folder, files in zip(folders, lists):
         if not files:
@@ -62,11 +107,60 @@ def match_frames(folders: Sequence[str | Path], cameras: Sequence[str]) -> list[
         return [Frame(n, tuple(s[n] for s in stems)) for n in names]
     counts = [len(files) for files in lists]
     if len(set(counts)) > 1:
-        detail = ", ".join(f"{c}: {n}" for c, n in zip(cameras, counts))
-        raise InputError(f"the cameras' frame counts differ and their file names do not match ({detail})",
-                         str(folders[counts.index(min(counts))]))
-    width = max(6, len(str(counts[0])))
-    return [Frame(f"{i:0{width}d}", tuple(files[i] for files in lists)) for i in range(counts[0])]
+        raise _count_error(cameras, counts, folders, " and their file names do not match")
+    return [Frame(_frame_name(i, counts[0]), tuple(files[i] for files in lists)) for i in range(counts[0])]
+
+
+class FrameLoader:
+    """``loader(frame)`` -> ``{camera name: (H, W, 3) uint8 RGB}``: the frame's images, read from its files
+    (:func:`mcpdepth.pipeline.load_rig_images`, with its checks) or decoded from the cameras' videos.
+
+    For videos, the frame sizes are checked against the cameras once, here (an :class:`InputError` naming the
+    file before any work), as ``load_rig_images`` checks image files: an ERP frame is 2:1, a rig's ERP frames
+    have one size, and each fits its camera model. The decoders stay open between frames (frames are read in
+    order); :meth:`close` closes them.
+    """
+
+    def __init__(self, rig, frames: Sequence[Frame]):
+        from .cameras import MODELS, camera_projection
+
+        self.rig = rig
+        self.readers: list[VideoReader] = []
+        self.sizes: list[tuple[int, int]] = []
+        if not frames or frames[0].index is None:
+            return
+        erp = None
+        for cam, path in zip(rig.cameras, frames[0].images):
+            info = _probe(path)
+            h, w = info.height, info.width
+            if MODELS[cam.model].panoramic:
+                if w != 2 * h:
+                    raise InputError(f"an ERP video's frames must be 2:1 (width = 2 x height), got {w}x{h}", str(path))
+                if erp is not None and (h, w) != erp[0]:
+                    raise InputError(f"frames are {w}x{h} but {erp[1]}'s are {erp[0][1]}x{erp[0][0]}: ERP frames of "
+                                     "one rig must have one size", str(path))
+                erp = erp or ((h, w), path)
+            camera_projection(dataclasses.replace(cam, image=str(path)), h, w)
+            self.readers.append(VideoReader(path))
+            self.sizes.append((h, w))
+
+    def __call__(self, frame: Frame) -> dict:
+        if frame.index is None:
+            from .pipeline import load_rig_images
+
+            return load_rig_images(self.rig, frame.images)
+        images = {}
+        for cam, reader, size in zip(self.rig.cameras, self.readers, self.sizes):
+            img = reader.read(frame.index)
+            if img.shape[:2] != size:
+                raise InputError(f"frame {frame.index} is {img.shape[1]}x{img.shape[0]}, the video's first "
+                                 f"{size[1]}x{size[0]}", str(reader.path))
+            images[cam.name] = img
+        return images
+
+    def close(self) -> None:
+        for reader in self.readers:
+            reader.close()
 
 
 def run_sequence(frames: Sequence[Frame], out: str | Path, process: Callable[[Frame, Path], None],

@@ -19,9 +19,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "reference camera's ERP grid and fuse them. Writes depth.npy (float32 range in m, 0 = unknown), "
                     "depth.png (uint16 mm), confidence.npy, points.ply and colorized PNGs into --out.")
     p.add_argument("images", nargs="*", type=Path, help="one image per camera, in rig order (default: the rig's 'image' paths)")
-    p.add_argument("--frames", nargs="+", type=Path, default=None, metavar="DIR",
+    p.add_argument("--frames", nargs="+", type=Path, default=None, metavar="DIR|VIDEO",
                    help="a recording: one folder of frames per camera, in rig order, matched by file name (or by "
-                        "sorted order where the names differ); writes OUT/<frame>/, skips frames already written")
+                        "sorted order where the names differ), or one video file per camera (frame k of each, "
+                        "written to OUT/<k, 6 digits>/); writes OUT/<frame>/, skips frames already written")
     p.add_argument("--rig", required=True, type=Path, help="rig JSON file (shared/spec/conventions.md)")
     p.add_argument("--out", required=True, type=Path, help="output folder (created if needed)")
     add_backend_arguments(p)
@@ -235,10 +236,11 @@ def _summary(pred, setup: _Setup, seconds: float) -> str:
 
 def run_frames(args, rig, out: Path) -> int:
     """``predict --frames``: every frame of the recording into ``out/<frame>/`` (:mod:`mcpdepth.sequence`)."""
-    from ..pipeline import load_rig_images, predict, write_outputs
-    from ..sequence import match_frames, run_sequence
+    from ..pipeline import predict, write_outputs
+    from ..sequence import FrameLoader, match_frames, run_sequence
 
     frames = match_frames(args.frames, rig.names)
+    load = FrameLoader(rig, frames)  # video frame sizes checked here, before any work
     state: dict = {"rig": rig, "setup": None, "refined": args.no_refine}
     steady = None
     if args.temporal > 1:
@@ -247,7 +249,7 @@ def run_frames(args, rig, out: Path) -> int:
         steady = TemporalFilter(frames=args.temporal)
 
     def process(frame, folder: Path) -> None:
-        images = load_rig_images(rig, frame.images)
+        images = load(frame)
         if state["setup"] is None:  # from the first readable frame: sizes, matcher, fusion
             state["setup"] = _setup(args, rig, images)
         setup = state["setup"]
@@ -266,7 +268,10 @@ def run_frames(args, rig, out: Path) -> int:
             pred = dataclasses.replace(pred, depth=depth, confidence=conf)
         write_outputs(pred, folder, exr=args.exr, pairs=args.pairs)
 
-    result = run_sequence(frames, out, process, progress=not args.quiet and sys.stderr.isatty())
+    try:
+        result = run_sequence(frames, out, process, progress=not args.quiet and sys.stderr.isatty())
+    finally:
+        load.close()
     if not args.quiet:
         print(f"{len(frames)} frames: {len(result['done'])} written, {len(result['skipped'])} already there, "
               f"{len(result['failed'])} skipped; {result['seconds_per_frame']:.1f} s per frame; in {out}/<frame>/")
