@@ -187,3 +187,72 @@ def test_within_the_fine_limit_the_full_resolution_answer_is_kept():
     ok = (fine > 0) & (both > 0)
     assert ok.mean() > 0.8
     assert np.mean(both[ok] == fine[ok]) > 0.95
+
+
+def _plate_before_wall(d_wall: int = 4, d_plate: int = 16):
+    """A fronto-parallel plate (constant disparity ``d_plate``, columns 70..119, rows 24..71 of the left image) in
+    front of a far wall (``d_wall``), each with its own texture, rendered exactly (whole-pixel shifts).
+
+    Returns left, right, the label of each left pixel (1: wall seen by both cameras; 2: wall hidden from the
+    right camera by the plate, the ``d_plate - d_wall`` columns left of the plate; 3: plate) and the true disparity.
+    """
+    h, w, (a, b), (r0, r1) = 96, 160, (70, 120), (24, 72)
+    wall, plate = _u8(_texture(21, h, w + d_plate)), _u8(_texture(22, h, w + d_plate))
+    cols = np.arange(w)
+    left, right = wall[:, cols + d_plate - d_wall].copy(), wall[:, cols + d_plate].copy()
+    left[r0:r1, a:b] = plate[r0:r1, a:b]  # left(u) = right(u - d) on every pixel both see
+    right[r0:r1, a - d_plate:b - d_plate] = plate[r0:r1, a:b]
+    label = np.ones((h, w), np.uint8)
+    label[r0:r1, a - (d_plate - d_wall):a] = 2
+    label[r0:r1, a:b] = 3
+    return left, right, label, np.where(label == 3, d_plate, d_wall).astype(np.float32)
+
+
+def _occlusion_edge_errors(d: np.ndarray, label: np.ndarray, truth: np.ndarray, d_wall: float, d_plate: float,
+                           reach: int) -> dict:
+    """Counts of wrong estimates farther than ``reach`` px (Chebyshev) from any edge between the labels."""
+    k = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)
+    far = cv2.dilate(label, k) == cv2.erode(label, k)
+    far[:, :int(d_wall) + reach] = False  # the leftmost columns' matches lie off the right image
+    seen, hidden = far & (label != 2), far & (label == 2)
+    est = d > 0
+    return {"right": int((seen & (np.abs(d - truth) <= 1)).sum()), "seen": int(seen.sum()),
+            # a pixel both cameras see, estimated as the other surface or in between
+            "wrong": int((seen & est & (np.abs(d - truth) > 1)).sum()),
+            # a wall pixel the right camera cannot see has no match: only no estimate or the wall is right
+            "hidden": int((hidden & est & (np.abs(d - d_wall) > 1)).sum()),
+            "between": int((far & est & (np.abs(d - d_wall) > 1) & (np.abs(d - d_plate) > 1)).sum())}
+
+
+def test_occlusion_edge_is_the_plate_or_the_wall_not_a_smear():
+    """At a depth edge each estimate must be one surface's disparity, the plate's or the wall's, except within a
+    derived reach of the edge; the wall strip the plate hides from the right camera gets no match.
+
+    The reach: SGBM scores a pixel over a block_size x block_size window of images its 3 x 3 Sobel prefilter
+    has already spread by 1 px, so a pixel farther than block_size // 2 + 1 px from an edge is scored on one
+    surface only; its sub-pixel fit (a parabola through integer costs) moves it by less than 1 px from that
+    surface's whole-pixel disparity, hence the 1 px tolerance. The surfaces are 12 px apart: an in-between
+    smear cannot hide in the tolerance.
+
+    Measured when written: 12807 of 12864 pixels both cameras see right, none wrong, none in the hidden strip.
+    Controls: the left-right check switched off (``lr_max`` 1e9) leaves 7 matches in the hidden strip, all in
+    between; the default output smeared over 9 columns (normalized over the estimates, one column beyond the
+    reach each side) gives 77 wrong, in-between pixels both cameras see (over 7 columns: 5). The reach is not
+    slack: 1 px less (2) fails the real SGBM with 4 matches in the hidden strip.
+    """
+    d_wall, d_plate = 4, 16
+    left, right, label, truth = _plate_before_wall(d_wall, d_plate)
+    config = SGBMConfig()  # the pipeline's
+    reach = config.block_size // 2 + 1
+    d, _ = SGBMMatcher(config).match_numpy(left, right, 32)
+    e = _occlusion_edge_errors(d, label, truth, d_wall, d_plate, reach)
+    assert e["right"] > 0.95 * e["seen"], e
+    assert e["wrong"] == 0 and e["hidden"] == 0 and e["between"] == 0, e
+    # controls: the checks reject a matcher without its left-right check, and one that smears the edge
+    no_lr, _ = SGBMMatcher(SGBMConfig(lr_max=1e9)).match_numpy(left, right, 32)
+    assert _occlusion_edge_errors(no_lr, label, truth, d_wall, d_plate, reach)["hidden"] > 0
+    valid = (d > 0).astype(np.float32)
+    smeared = np.where(d > 0, cv2.blur(d, (2 * reach + 3, 1)) / np.maximum(cv2.blur(valid, (2 * reach + 3, 1)), 1e-6),
+                       0.0)
+    s = _occlusion_edge_errors(smeared, label, truth, d_wall, d_plate, reach)
+    assert s["wrong"] > 0 and s["between"] > 0, s
