@@ -5,6 +5,10 @@ Scene i of a run uses a seed derived from ``--seed`` and i, so the output is the
 camera and a rig.json per scene), ``deep360`` (a 4-camera rig; 6 Cassini pairs of 2H x H per frame),
 ``3d60`` (a 3-camera rig; ERP color, EXR depth and normals per view). ``--height`` is the cameras'
 ERP height (default 256; 512 for deep360, giving its 1024 x 512 pairs).
+
+``--frames N`` renders a recording instead: one scene, N frames, ``--motion static`` (nothing moves) or
+``walk`` (a person walks around the rig), in the layout ``predict --frames`` reads, with ground truth
+(:mod:`mcpdepth.synth.recording`, :mod:`mcpdepth.synth.motion`).
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.atomic import check_writable_dir
+from ..synth.motion import MOTIONS
 
 LAYOUTS = ("native", "deep360", "3d60")
 KINDS = ("indoor", "outdoor", "mixed")
@@ -47,6 +52,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "plain, exposure, white_balance, gamma, noise, jpeg, calibration, or photometric / all "
                         "(shared/spec/capture-mode.md); rig.json then carries the calibration error, "
                         "rig_exact.json and the range files the exact rig")
+    p.add_argument("--frames", type=int, default=None, metavar="N",
+                   help="render a recording of one scene: N frames in OUT/frames/<cam>/<frame>.png with ground truth "
+                        "in OUT/range/<cam>/<frame>.npy (native layout only; --scenes 1)")
+    p.add_argument("--motion", choices=MOTIONS, default="static",
+                   help="with --frames: static (nothing moves) or walk (a person walks a circle around the rig, "
+                        "1.2 m/s at 10 frames/s); default static")
     p.set_defaults(func=run)
     return p
 
@@ -92,9 +103,65 @@ def _render_one(task: tuple) -> str:
     return write_3d60(out, index, f"synth{opts['seed']}", scene, rig, height, supersample=ss)
 
 
-def run(args) -> int:
+def _render_frame(task: tuple) -> str:
+    """Render and write frame ``index`` of a recording; returns its name."""
+    import cv2
+
+    from ..rig import rig_from_json
+    from ..synth.recording import frame_name, write_recording_frame
+
+    cv2.setNumThreads(1)
+    index, rig_json, scene, walk, opts = task
+    write_recording_frame(opts["out"], index, scene, rig_from_json(rig_json), opts["height"], opts["motion"], walk,
+                          opts["capture"], opts["supersample"])
+    return frame_name(index)
+
+
+def _map(function, tasks: list, workers: int, desc: str, unit: str) -> list:
+    """``[function(t) for t in tasks]``, in order, in ``workers`` processes, with a progress bar."""
     from tqdm import tqdm
 
+    bar = tqdm(total=len(tasks), desc=desc, unit=unit)
+    results = []
+    if workers == 1:
+        for t in tasks:
+            results.append(function(t))
+            bar.update()
+    else:
+        with multiprocessing.get_context("spawn").Pool(min(workers, len(tasks))) as pool:
+            for r in pool.imap(function, tasks):  # imap keeps the task order
+                results.append(r)
+                bar.update()
+    bar.close()
+    return results
+
+
+def run_recording(args, rig, height: int, out: Path) -> int:
+    """``synth --frames N``: one scene (the seed's scene 0) as a recording (:mod:`mcpdepth.synth.recording`)."""
+    from ..synth import make_scene
+    from ..synth.capture import parse_effects
+    from ..synth.motion import plan_walk
+    from ..synth.recording import write_recording_rig
+
+    seed = scene_seed(args.seed, 0)
+    scene = make_scene(seed, args.kind, rig)
+    try:
+        walk = plan_walk(scene, rig, args.frames, seed) if args.motion == "walk" else None
+    except ValueError as e:
+        raise InputError(f"--motion walk: {e} (try another --seed)") from None
+    capture = parse_effects(args.capture)
+    scene = write_recording_rig(out, scene, rig, height, args.frames, args.motion, walk, capture)
+    opts = {"out": str(out), "height": height, "motion": args.motion, "capture": capture,
+            "supersample": args.supersample}
+    tasks = [(k, rig.to_json(), scene, walk, opts) for k in range(args.frames)]
+    names = _map(_render_frame, tasks, args.workers, "synth frames", "frame")
+    print(f"wrote {len(names)} frame(s) ({scene.kind} scene, motion {args.motion}) to {out}: "
+          f"mcpdepth predict --rig {out / 'rig.json'} --out OUT --frames "
+          + " ".join(str(out / "frames" / c.name) for c in rig.cameras))
+    return 0
+
+
+def run(args) -> int:
     if args.scenes < 1:
         raise InputError(f"--scenes must be >= 1, got {args.scenes}")
     if args.workers < 1 or args.supersample < 1:
@@ -115,24 +182,20 @@ def run(args) -> int:
         raise InputError(f"--capture: {e}") from None
     if args.capture and args.layout != "native":
         raise InputError("--capture is for the native layout")
+    if args.frames is not None:
+        if args.frames < 1:
+            raise InputError(f"--frames must be >= 1, got {args.frames}")
+        if args.layout != "native" or args.scenes != 1:
+            raise InputError("--frames renders one scene in the recording layout: leave out --layout and --scenes")
+        return run_recording(args, rig, height, check_writable_dir(args.out))
+    if args.motion != "static":
+        raise InputError("--motion is for --frames")
     out = check_writable_dir(args.out)
     split = args.split or DEFAULT_SPLIT[args.layout]
     opts = {"kind": args.kind, "out": str(out), "height": height, "supersample": args.supersample, "split": split,
             "layout": args.layout, "episode": args.episode, "seed": args.seed, "capture": args.capture}
     tasks = [(i, scene_seed(args.seed, i), rig.to_json(), opts) for i in range(args.scenes)]
-    bar = tqdm(total=len(tasks), desc=f"synth {args.layout}", unit="scene")
-    if args.workers == 1:
-        lines = []
-        for t in tasks:
-            lines.append(_render_one(t))
-            bar.update()
-    else:
-        with multiprocessing.get_context("spawn").Pool(min(args.workers, len(tasks))) as pool:
-            lines = []
-            for line in pool.imap(_render_one, tasks):  # imap keeps the task order
-                lines.append(line)
-                bar.update()
-    bar.close()
+    lines = _map(_render_one, tasks, args.workers, f"synth {args.layout}", "scene")
     if args.layout != "deep360":
         from ..synth import write_split
 
