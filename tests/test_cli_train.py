@@ -1,4 +1,6 @@
-"""`mcpdepth train` as users run it: SIGKILL mid-epoch then --resume, and 2 gloo processes (torchrun) vs 1.
+"""`mcpdepth train` as users run it: SIGKILL mid-epoch then --resume (both stages), and 2 gloo processes
+(torchrun) vs 1. The killed runs are forked children of this process and the others run in it (on one thread,
+as the torchrun workers do): only torchrun needs fresh interpreters (issue 23 item 9).
 
 Both must end with the weights of the uninterrupted single-process run with the same global batch.
 Adam's epsilon is raised to 0.1, above the float noise of any gradient: a gradient that is 0 in exact
@@ -8,14 +10,19 @@ by 5 % of the update on an AVX2 CPU, 0.1 % with 0.1); a real gradient still move
 and per-process batch statistics would legitimately differ from the single-process ones.
 """
 
+import io
 import os
+import signal
 import subprocess
 import sys
+import traceback
+from contextlib import contextmanager, redirect_stdout
 from pathlib import Path
 
 import pytest
 import torch
 
+from mcpdepth.cli import main
 from mcpdepth.training.checkpoint import load_model_state
 from test_datasets_deep360 import write_deep360
 from test_training_loop import MICRO
@@ -31,6 +38,39 @@ def train(tree, out, *extra, launcher=(sys.executable, "-m", "mcpdepth")):
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
 
 
+@contextmanager
+def one_thread():
+    """Runs in this process on one thread, as the subprocesses do (OMP_NUM_THREADS=1)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def train_here(*argv: str) -> int:
+    """``mcpdepth train ...`` in this process (an interpreter start-up less, issue 23 item 9), on one thread."""
+    with one_thread():
+        return main(["train", *map(str, argv)])
+
+
+def train_killed(*argv: str) -> int:
+    """``mcpdepth train ...`` in a forked child (a process of its own to kill, without a fresh interpreter's
+    start-up); returns the signal that ended it (0 when it exited instead)."""
+    with one_thread():
+        pid = os.fork()
+        if pid == 0:  # the child: run.kill_after_steps must SIGKILL it mid-run
+            try:
+                main(["train", *map(str, argv)])
+            except BaseException:
+                traceback.print_exc()
+            finally:
+                os._exit(3)
+    _, status = os.waitpid(pid, 0)
+    return os.WTERMSIG(status) if os.WIFSIGNALED(status) else 0
+
+
 def final_weights(out: Path) -> dict:
     return load_model_state(out / "stereo.safetensors")
 
@@ -39,9 +79,10 @@ def final_weights(out: Path) -> dict:
 def baseline(tmp_path_factory):
     tree = write_deep360(tmp_path_factory.mktemp("deep360"), splits=(("training", 1),))
     out = tmp_path_factory.mktemp("baseline")
-    r = train(tree, out)
-    assert r.returncode == 0, r.stderr
-    assert "trained stereo: epoch 1, step 2" in r.stdout
+    printed = io.StringIO()
+    with redirect_stdout(printed):
+        assert train_here("stereo", f"data.root={tree}", f"run.out={out}", *ARGS) == 0
+    assert "trained stereo: epoch 1, step 2" in printed.getvalue()
     return tree, final_weights(out), out
 
 
@@ -54,12 +95,11 @@ def assert_same(a: dict, b: dict, atol: float) -> None:
 
 def test_sigkill_mid_epoch_then_resume(baseline, tmp_path):
     tree, expected, _ = baseline
-    r = train(tree, tmp_path, "run.kill_after_steps=2")
-    assert r.returncode == -9, r.stderr  # SIGKILL after step 2, whose checkpoint never got written
+    run = ["stereo", f"data.root={tree}", f"run.out={tmp_path}", *ARGS]
+    assert train_killed(*run, "run.kill_after_steps=2") == signal.SIGKILL  # after step 2, never checkpointed
     assert (tmp_path / "checkpoints" / "latest").read_text().strip() == "step_00000001"
     assert not (tmp_path / "stereo.safetensors").exists()
-    r = train(tree, tmp_path, "--resume")
-    assert r.returncode == 0, r.stderr
+    assert train_here(*run, "--resume") == 0
     assert_same(final_weights(tmp_path), expected, atol=0)
 
 
@@ -105,8 +145,7 @@ def test_two_gloo_processes_match_one(baseline, tmp_path):
 
 
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
-    from mcpdepth.cli import main  # in-process: two interpreter start-ups less (issue 23, item 9)
-
+    # in-process: two interpreter start-ups less (issue 23, item 9)
     assert main(["train", "stereo", "optim.lr=oops"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "optim.lr" in err and "Traceback" not in err
@@ -116,7 +155,48 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
 
 
 def test_overrides_may_follow_options(capsys):
-    from mcpdepth.cli import main
-
     assert main(["train", "stereo", "--print-config", "optim.lr=0.0007"]) == 0
     assert "0.0007" in capsys.readouterr().out
+
+
+#: stage 2 on SGBM's cache of a 2-frame Deep360 tree: 2 steps of one frame, a checkpoint after each
+FUSION_ARGS = ["data.workers=0", "data.limit=2", "data.val_split=", "model.matcher=sgbm", "model.max_disp=16",
+               "model.fusion_channels=[4,8]", "optim.epochs=1", "optim.batch_size=1", "run.progress=false",
+               "run.device=cpu", "run.checkpoint_every=1", "run.log_every=1"]
+
+
+def test_fusion_stage_sigkill_mid_epoch_then_resume(tmp_path, monkeypatch):
+    """Stage 2 killed after step 2 of 2 (its checkpoint never written), then ``--resume``: the weights of the
+    uninterrupted run, bit for bit. The runs share one cache (the cache step's own resume is tested in
+    test_training_loop).
+
+    Control, in the test: the same resume with a restore that leaves Adam's moments fresh (as a checkpoint
+    without the optimizer would) must end elsewhere: it did, by up to 3.3e-4 in some weight (0 for the real one).
+    """
+    import shutil
+
+    import mcpdepth.training.loop as loop
+
+    tree = write_deep360(tmp_path / "deep360", splits=(("training", 2),))
+    common = [f"data.root={tree}", f"model.cache_dir={tmp_path / 'cache'}", *FUSION_ARGS]
+    assert train_here("fusion", f"run.out={tmp_path / 'full'}", *common) == 0
+    run = ["fusion", f"run.out={tmp_path / 'part'}", *common]
+    assert train_killed(*run, "run.kill_after_steps=2") == signal.SIGKILL
+    assert (tmp_path / "part" / "checkpoints" / "latest").read_text().strip() == "step_00000001"
+    assert not (tmp_path / "part" / "fusion.safetensors").exists()
+    shutil.copytree(tmp_path / "part", tmp_path / "control")
+    assert train_here(*run, "--resume") == 0
+    expected = load_model_state(tmp_path / "full" / "fusion.safetensors")
+    assert_same(load_model_state(tmp_path / "part" / "fusion.safetensors"), expected, atol=0)
+
+    real_restore = loop.restore
+
+    def restore_without_optimizer(folder, model, optimizer, *rest):
+        fresh = torch.optim.Adam([torch.nn.Parameter(p.detach().clone()) for g in optimizer.param_groups
+                                  for p in g["params"]], lr=optimizer.param_groups[0]["lr"])
+        return real_restore(folder, model, fresh, *rest)
+
+    monkeypatch.setattr(loop, "restore", restore_without_optimizer)
+    assert train_here("fusion", f"run.out={tmp_path / 'control'}", *common, "--resume") == 0
+    with pytest.raises(AssertionError, match="max |difference|"):
+        assert_same(load_model_state(tmp_path / "control" / "fusion.safetensors"), expected, atol=0)
