@@ -129,6 +129,23 @@ def apply_limit(items: list, limit: int) -> list:
 
 
 @dataclass(frozen=True)
+class MirroredPair:
+    """The second direction of ``pair`` as the reference trains it (MCPDepth's 3D60 loader): the right view
+    becomes the left, and both pair images and the disparity (of the right view) are mirrored left-right.
+
+    Mirroring the columns (``phi -> -phi``, rows unchanged) turns the pair (L, R) into a pair whose left camera
+    is R and whose right camera, L, again lies toward increasing columns, so every sample keeps
+    ``left(u) = right(u - d)`` with ``d >= 0``.
+    """
+
+    pair: StereoPair
+
+    @property
+    def name(self) -> str:
+        return f"{self.pair.name}-mirrored"
+
+
+@dataclass(frozen=True)
 class ErpFrame:
     """One frame of a rig of ERP cameras: ``images[camera]`` and ``ranges[camera]`` (the files holding range)."""
 
@@ -146,26 +163,46 @@ class ErpRigPairs(Dataset):
         read_range: ``(path, camera name) -> (H, W)`` float range in meters, 0 = unknown.
         projection: "cylindrical" or "cassini"; pair images have as many rows as the ERP has columns.
         limit: keep the first ``limit`` items (0 = all).
+        both_directions: after every (frame, pair) item, also its :class:`MirroredPair` where the frame has the
+            right camera's range (the reference's 3D60 training); items are then (frame, pair or mirrored pair).
     """
 
     def __init__(self, frames: list[ErpFrame], pairs: list[StereoPair],
-                 read_range: Callable[[Path, str], np.ndarray], projection: str = "cylindrical", limit: int = 0):
+                 read_range: Callable[[Path, str], np.ndarray], projection: str = "cylindrical", limit: int = 0,
+                 both_directions: bool = False):
         self.frames, self.pairs, self.read_range, self.projection = frames, pairs, read_range, projection
-        self.items = apply_limit([(f, p) for f in frames for p in pairs
-                                  if p.left.name in f.ranges and {p.left.name, p.right.name} <= set(f.images)], limit)
+        items: list = []
+        for f in frames:
+            for p in pairs:
+                if not {p.left.name, p.right.name} <= set(f.images):
+                    continue
+                if p.left.name in f.ranges:
+                    items.append((f, p))
+                if both_directions and p.right.name in f.ranges:
+                    items.append((f, MirroredPair(p)))
+        self.items = apply_limit(items, limit)
 
     def __len__(self) -> int:
         return len(self.items)
 
     def __getitem__(self, index: int) -> dict:
-        frame, pair = self.items[index]
+        frame, item = self.items[index]
+        mirrored = isinstance(item, MirroredPair)
+        pair = item.pair if mirrored else item
+        view = pair.right if mirrored else pair.left  # whose range gives the disparity
         left, right = read_rgb(frame.images[pair.left.name]), read_rgb(frame.images[pair.right.name])
-        rng = self.read_range(frame.ranges[pair.left.name], pair.left.name)
+        rng = self.read_range(frame.ranges[view.name], view.name)
         if left.shape != right.shape or rng.shape != left.shape[:2]:
             raise InputError(f"pair {pair.name}: images {left.shape[:2]} / {right.shape[:2]} and range {rng.shape} "
-                             "differ in size", str(frame.ranges[pair.left.name]))
+                             "differ in size", str(frame.ranges[view.name]))
         width = left.shape[1]
-        dst = target_projection(self.projection, width)
-        li, ri, d = erp_pair_to_projection(left, right, rng, pair, dst)
-        d_cas = erp_range_to_cassini_disparity(rng, pair, cassini_of(width))
-        return pair_sample(li, ri, d, d_cas, pair.baseline, pair.name, f"{frame.name}_{pair.name}")
+        dst, cas = target_projection(self.projection, width), cassini_of(width)
+        if not mirrored:
+            li, ri, d = erp_pair_to_projection(left, right, rng, pair, dst)
+            d_cas = erp_range_to_cassini_disparity(rng, pair, cas)
+            return pair_sample(li, ri, d, d_cas, pair.baseline, pair.name, f"{frame.name}_{pair.name}")
+        li, ri = rectify(left, pair.left, pair, dst), rectify(right, pair.right, pair, dst)
+        r64 = np.asarray(rng, np.float64)
+        d = range_to_disparity(rectify(r64, view, pair, dst, mode="nearest")[:, ::-1], dst, pair.baseline)
+        d_cas = range_to_disparity(rectify(r64, view, pair, cas, mode="nearest")[:, ::-1], cas, pair.baseline)
+        return pair_sample(ri[:, ::-1], li[:, ::-1], d, d_cas, pair.baseline, item.name, f"{frame.name}_{item.name}")

@@ -15,6 +15,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from torch.utils.data import Dataset
 
 from ..errors import InputError
@@ -123,6 +124,7 @@ class Deep360Pairs(Dataset):
         frame, code = self.items[index]
         left_p, right_p, disp_p = frame.pairs[code]
         left, right, disp = read_rgb(left_p), read_rgb(right_p), read_array(disp_p)
+        disp = known_disparity(disp)
         if disp.ndim != 2 or left.shape[:2] != disp.shape or right.shape != left.shape:
             raise InputError(f"pair {code}: images {left.shape[:2]} / {right.shape[:2]} and disparity "
                              f"{disp.shape} differ in size", str(disp_p))
@@ -131,10 +133,16 @@ class Deep360Pairs(Dataset):
         return pair_sample(li, ri, d, disp, DEEP360_BASELINES[code], code, f"{frame.name}_{code}")
 
 
+def known_disparity(disp: np.ndarray) -> np.ndarray:
+    """Deep360's disparity with its unknown pixels (NaN, inf, <= 0; the reference masks them the same way)
+    set to 0, the samples' "unknown"."""
+    return np.where(np.isfinite(disp) & (disp > 0), disp, 0.0).astype(np.float32)
+
+
 def read_frame(frame: Deep360Frame) -> dict:
     """All of a frame as numpy: ``images[code] = (left, right)``, ``disp[code]`` (Cassini), ``depth`` or None."""
     images = {c: (read_rgb(l), read_rgb(r)) for c, (l, r, _) in frame.pairs.items()}
-    disp = {c: read_array(d) for c, (_, _, d) in frame.pairs.items()}
+    disp = {c: known_disparity(read_array(d)) for c, (_, _, d) in frame.pairs.items()}
     depth = read_array(frame.depth) if frame.depth is not None else None
     return {"images": images, "disp": disp, "depth": depth}
 

@@ -56,6 +56,7 @@ def read_range(path: str | Path, camera: str = "") -> np.ndarray:
 class NativePairs(ErpRigPairs):
     """Stage-1 items of the native layout (see :class:`~.base.ErpRigPairs`); ``self.rig`` is the first frame's rig."""
 
-    def __init__(self, root: str | Path, split: str = "", projection: str = "cylindrical", limit: int = 0):
+    def __init__(self, root: str | Path, split: str = "", projection: str = "cylindrical", limit: int = 0,
+                 both_directions: bool = False):
         frames, self.rig = scan_frames(root, split)
-        super().__init__(frames, native_pairs(self.rig), read_range, projection, limit)
+        super().__init__(frames, native_pairs(self.rig), read_range, projection, limit, both_directions)

@@ -2,7 +2,7 @@
 
 Output layout, one folder per (frame, pair) item::
 
-    OUT/<split>/<item>/left.png  right.png      the pair images (uint8 RGB)
+    OUT/<split>/<item>/left.png  right.png      the pair images (uint8 RGB); <split>: see split_folder
     OUT/<split>/<item>/disp.npy                 float32 disparity of the left image (pixels, 0 = unknown)
     OUT/<split>/<item>/disp_cassini.npy         float32 the same in the Cassini domain (for evaluation)
     OUT/<split>/<item>/meta.json                baseline, pair, source item name — written last
@@ -34,6 +34,16 @@ DEFAULT_SPLITS = {"deep360": ("training", "validation", "testing"), "3d60": ("",
 
 def item_folder_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name)
+
+
+def split_folder(split: str) -> str:
+    """The folder under OUT that holds ``split``'s items: ``all`` for every frame, a split file's stem
+    (``splits/test.txt`` -> ``test``, so an absolute split path never leads outside OUT), else the split name."""
+    if not split:
+        return "all"
+    if "/" in split or "\\" in split or split.endswith(".txt"):
+        return Path(split.replace("\\", "/")).stem
+    return split
 
 
 def source_dataset(kind: str, root: str | Path, split: str, projection: str = "cylindrical") -> Dataset:
@@ -76,7 +86,7 @@ def prepare_split(kind: str, root: str | Path, out: str | Path, split: str, proc
                   projection: str = "cylindrical", progress: bool = True) -> tuple[int, int]:
     """Convert every item of ``split``; returns ``(converted now, skipped as already done)``."""
     ds = source_dataset(kind, root, split, projection)
-    base = Path(out) / (split or "all")
+    base = Path(out) / split_folder(split)
     jobs = [(i, str(base / item_folder_name(name))) for i, name in enumerate(_item_names(ds))]
     todo = [j for j in jobs if not (Path(j[1]) / META).is_file()]
     from tqdm import tqdm

@@ -102,8 +102,10 @@ class ThreeD60Pairs(ErpRigPairs):
     """Stage-1 items of 3D60: (frame, pair) for pairs lr, ud, ur (see :class:`~.base.ErpRigPairs`).
 
     ``split`` is a split file (absolute or relative to ``root``) or None for every frame under ``root``.
+    ``both_directions``: each pair also the other way round, mirrored, as the reference trains
+    (:class:`~.base.MirroredPair`; the reference's ``lr_r``, ``ud_d``, ``ur_r`` items).
     """
 
     def __init__(self, root: str | Path, split: str | Path | None = None, projection: str = "cylindrical",
-                 limit: int = 0):
-        super().__init__(scan_frames(root, split), threed60_pairs(), read_depth, projection, limit)
+                 limit: int = 0, both_directions: bool = False):
+        super().__init__(scan_frames(root, split), threed60_pairs(), read_depth, projection, limit, both_directions)

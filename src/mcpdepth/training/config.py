@@ -43,6 +43,9 @@ class DataConfig:
     ring_shift: bool = False
     #: Deep360: read the soiled images (``rgb_soiled/``) instead of ``rgb/``
     soiled: bool = False
+    #: 3D60 / native, stage 1: also each pair the other way round, both images mirrored (the reference's 3D60
+    #: training); the fusion always uses the pairs one way
+    both_directions: bool = False
 
 
 @dataclass

@@ -16,6 +16,8 @@ def make_pair_dataset(data: DataConfig, split: str) -> Dataset:
     """The stage-1 dataset of ``data.kind`` for ``split`` (a split folder name, or a split file for 3D60)."""
     if not data.root:
         raise InputError("data.root is not set (the dataset folder)")
+    if data.both_directions and data.kind not in ("3d60", "native"):
+        raise InputError(f"data.both_directions needs the right view's range (3d60, native), not {data.kind!r}")
     if data.kind == "deep360":
         from ..datasets.deep360 import Deep360Pairs
 
@@ -23,7 +25,8 @@ def make_pair_dataset(data: DataConfig, split: str) -> Dataset:
     if data.kind == "3d60":
         from ..datasets.threed60 import ThreeD60Pairs
 
-        return ThreeD60Pairs(data.root, split or None, data.projection, limit=data.limit)
+        return ThreeD60Pairs(data.root, split or None, data.projection, limit=data.limit,
+                             both_directions=data.both_directions)
     if data.kind == "sd360":
         from ..datasets.sd360 import SD360Pairs
 
@@ -31,7 +34,7 @@ def make_pair_dataset(data: DataConfig, split: str) -> Dataset:
     if data.kind == "native":
         from ..datasets.native import NativePairs
 
-        return NativePairs(data.root, split, data.projection, limit=data.limit)
+        return NativePairs(data.root, split, data.projection, limit=data.limit, both_directions=data.both_directions)
     if data.kind == "prepared":
         from ..datasets.prepare import PreparedPairs
 

@@ -101,17 +101,33 @@ def _safe_name(name: str) -> str:
 
 
 def _panorama_deep360(images: dict[str, np.ndarray], layout: FusionLayout) -> np.ndarray:
-    """Each camera's colors in the Cassini grid: from a pair image it appears in, turned into the grid frame."""
+    """Each camera's colors in the Cassini grid, from the pair image of it whose pair frame is closest to the
+    grid's (smallest rotation), turned into the grid frame.
+
+    For Deep360 that is pair 12 for cameras 1 and 2 and pair 34 (the same rectifying rotation as 12) for
+    cameras 3 and 4: ``12_rgb1, 12_rgb2, 34_rgb1, 34_rgb2`` as they are, the images MCPDepth's and MODE's
+    fusion loaders take, with no resampling.
+    """
     out = []
     rg = layout.rotation_to_grid if layout.rotation_to_grid is not None else np.eye(3)
+    ref = np.asarray(layout.reference.rotation)
     for cam in layout.cameras:
-        pair, side = next((p, s) for p in layout.pairs for s, c in (("left", p.left), ("right", p.right))
-                          if c.name == cam.name)
+        def grid_to_image(p):  # grid rays -> reference camera -> rig -> the pair frame of the image
+            return np.asarray(p.rotation).T @ ref @ rg.T
+
+        def angle(p):
+            return float(np.arccos(np.clip((np.trace(grid_to_image(p)) - 1) / 2, -1, 1)))
+
+        candidates = [(p, s) for p in layout.pairs for s, c in (("left", p.left), ("right", p.right))
+                      if c.name == cam.name]
+        pair, side = min(candidates, key=lambda ps: angle(ps[0]))  # the first of equals: dataset order
         img = images[f"{pair.name}:{side}"]
         src = Cassini(img.shape[0], img.shape[1])
-        # grid rays -> reference camera -> rig -> the pair frame of the image (its origin offset is ignored)
-        rot = np.asarray(pair.rotation).T @ np.asarray(layout.reference.rotation) @ rg.T
-        out.append(remap(img, build_map(src, layout.grid, rotation=rot)))
+        rot = grid_to_image(pair)
+        if src == layout.grid and np.allclose(rot, np.eye(3), atol=1e-9):
+            out.append(np.asarray(img))  # already in the grid's frame (its origin offset is ignored)
+        else:
+            out.append(remap(img, build_map(src, layout.grid, rotation=rot)))
     return np.stack(out).transpose(0, 3, 1, 2)
 
 
@@ -288,9 +304,10 @@ def build_fusion_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_dir
 
 
 def _unlimited(data):
+    """All of the split, each pair one way (the fusion's frames are the pairs' left views)."""
     from dataclasses import replace
 
-    return replace(data, limit=0)
+    return replace(data, limit=0, both_directions=False)
 
 
 def _frame_name(pairs_ds, f: int, n_pairs: int) -> str:
