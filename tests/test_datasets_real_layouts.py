@@ -382,3 +382,19 @@ def test_3d60_evaluate_with_a_split_line_naming_a_missing_file_is_one_line(three
                "--no-progress"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "split file not found" in err and len(err.splitlines()) == 1
+
+
+def test_both_directions_trains_both_ways_and_validates_one_way(threed60):
+    """The 3D60 stereo config trains as the reference does (both directions); validation, like evaluate, scores
+    each pair one way."""
+    from pathlib import Path
+
+    from mcpdepth.training.config import load_config
+    from mcpdepth.training.stereo import StereoTask
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "3d60_stereo.json"
+    cfg = load_config("stereo", config, [f"data.root={threed60}", "data.train_split=splits/test.txt",
+                                         "data.val_split=splits/test.txt"])
+    assert cfg.data.both_directions
+    task = StereoTask(cfg)
+    assert len(task.train_dataset()) == 6 and len(task.val_dataset()) == 3

@@ -10,6 +10,8 @@ columns the cylinder covers (FoV ``2 atan(W / 2R)``, ≈115° for W = H/2), with
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from pathlib import Path
 
@@ -84,7 +86,10 @@ class StereoTask:
         return make_pair_dataset(self.cfg.data, self.cfg.data.train_split)
 
     def val_dataset(self) -> Dataset | None:
-        return make_pair_dataset(self.cfg.data, self.cfg.data.val_split) if self.cfg.data.val_split else None
+        """The validation split, each pair one way (as ``evaluate`` scores it) even with ``data.both_directions``."""
+        if not self.cfg.data.val_split:
+            return None
+        return make_pair_dataset(dataclasses.replace(self.cfg.data, both_directions=False), self.cfg.data.val_split)
 
     def augment(self, sample: dict, generator: torch.Generator) -> dict:
         """A random roll along the ring (a rotation of the pair frame about its baseline), when enabled."""
