@@ -352,10 +352,10 @@ def test_3d60_prepare_train_evaluate(threed60, tmp_path, capsys, monkeypatch):
     prepared = tmp_path / "prepared"
     split = threed60 / "splits" / "test.txt"  # an absolute split path: the items still land under OUT
     out = run_cli(["prepare", "3d60", threed60, prepared, "--split", split, "--split", "splits/train.txt",
-                   "-j", "1", "--no-progress"], capsys)
-    assert "converted 3" in out and "converted 6" in out
+                   "-j", "1", "--no-progress", "--both-directions"], capsys)
+    assert f"-> {prepared / 'test'}: converted 6" in out and f"-> {prepared / 'train'}: converted 12" in out
     assert sorted(p.name for p in prepared.iterdir()) == ["test", "train"]
-    assert len(list((prepared / "test").glob("*/meta.json"))) == 3
+    assert len(list((prepared / "test").glob("*-mirrored/meta.json"))) == 3
 
     run_cli(["train", "stereo", "data.kind=3d60", f"data.root={threed60}", "data.train_split=splits/train.txt",
              "data.val_split=splits/test.txt", "data.both_directions=true", f"run.out={tmp_path / 'stereo'}",

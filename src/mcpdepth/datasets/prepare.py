@@ -46,12 +46,14 @@ def split_folder(split: str) -> str:
     return split
 
 
-def source_dataset(kind: str, root: str | Path, split: str, projection: str = "cylindrical") -> Dataset:
+def source_dataset(kind: str, root: str | Path, split: str, projection: str = "cylindrical",
+                   both_directions: bool = False) -> Dataset:
     """The on-the-fly loader of ``kind`` (deep360 | 3d60 | sd360 | native) for ``split``."""
     from ..training.config import DataConfig
     from ..training.data import make_pair_dataset
 
-    return make_pair_dataset(DataConfig(kind=kind, root=str(root), projection=projection), split)
+    return make_pair_dataset(DataConfig(kind=kind, root=str(root), projection=projection,
+                                        both_directions=both_directions), split)
 
 
 def _to_uint8(image: torch.Tensor) -> np.ndarray:
@@ -71,9 +73,9 @@ def write_item(sample: dict, folder: Path) -> None:
 _WORKER: dict = {}
 
 
-def _init_worker(kind: str, root: str, split: str, projection: str) -> None:
+def _init_worker(kind: str, root: str, split: str, projection: str, both_directions: bool = False) -> None:
     torch.set_num_threads(1)  # the processes already use the cores
-    _WORKER["ds"] = source_dataset(kind, root, split, projection)
+    _WORKER["ds"] = source_dataset(kind, root, split, projection, both_directions)
 
 
 def _convert(job: tuple[int, str]) -> str:
@@ -83,9 +85,10 @@ def _convert(job: tuple[int, str]) -> str:
 
 
 def prepare_split(kind: str, root: str | Path, out: str | Path, split: str, processes: int = 2,
-                  projection: str = "cylindrical", progress: bool = True) -> tuple[int, int]:
+                  projection: str = "cylindrical", progress: bool = True,
+                  both_directions: bool = False) -> tuple[int, int]:
     """Convert every item of ``split``; returns ``(converted now, skipped as already done)``."""
-    ds = source_dataset(kind, root, split, projection)
+    ds = source_dataset(kind, root, split, projection, both_directions)
     base = Path(out) / split_folder(split)
     jobs = [(i, str(base / item_folder_name(name))) for i, name in enumerate(_item_names(ds))]
     todo = [j for j in jobs if not (Path(j[1]) / META).is_file()]
@@ -93,13 +96,14 @@ def prepare_split(kind: str, root: str | Path, out: str | Path, split: str, proc
 
     bar = tqdm(total=len(todo), desc=f"prepare {kind} {split or 'all'}", disable=not progress, dynamic_ncols=True)
     if processes <= 1 or len(todo) <= 1:
-        _init_worker(kind, str(root), split, projection)
+        _init_worker(kind, str(root), split, projection, both_directions)
         for j in todo:
             _convert(j)
             bar.update()
     else:
         ctx = mp.get_context("spawn")  # no fork of a process that may hold threads (torch, OpenCV)
-        with ctx.Pool(processes, initializer=_init_worker, initargs=(kind, str(root), split, projection)) as pool:
+        with ctx.Pool(processes, initializer=_init_worker, initargs=(kind, str(root), split, projection,
+                                                                                 both_directions)) as pool:
             for _ in pool.imap_unordered(_convert, todo, chunksize=4):
                 bar.update()
     bar.close()
