@@ -3,6 +3,7 @@
 Layout: ``ROOT/ep<k>_500frames/<split>/{rgb,disp,depth}/`` with ``<frame>_<pair>_rgb1.png`` /
 ``_rgb2.png`` (left/right), ``<frame>_<pair>_disp.npz`` and ``<frame>_depth.npz`` (``arr_0``);
 pairs ``12 13 14 23 24 34`` with baselines ``1 1 √2 √2 1 1`` m (:mod:`.frames`). ``rgb_soiled/`` holds the soiled variant.
+NaN, inf and non-positive disparities are unknown (0 in the samples). ``docs/datasets.md`` has the exact tree.
 
 Frames (derived in :mod:`.frames`): a Deep360 Cassini pixel (row, col) *is* our Cassini pixel (row, col)
 of the same pair, and its disparity is our Cassini disparity: no flip or shift is needed. The cylindrical copy keeps
