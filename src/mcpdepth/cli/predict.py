@@ -51,6 +51,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="leave the pixels no two pairs measured unknown (default: fill them by edge-aware plane "
                         "fits from the measured ones, marked in measured.png)")
     p.add_argument("--exr", action="store_true", help="also write depth.exr (float32 range in m, 0 = unknown)")
+    p.add_argument("--glb", action="store_true",
+                   help="also write points.glb: the coloured point cloud as binary glTF, y up (what web viewers, "
+                        "Blender and most 3D tools open; mcpdepth.io.glb)")
     p.add_argument("--pairs", action="store_true",
                    help="also write pairs.npz: each pair's range in the output grid (what mcpdepth view toggles)")
     p.add_argument("--view", action="store_true", help="open the 3D viewer on the outputs at the end (mcpdepth view)")
@@ -176,6 +179,7 @@ def run(args) -> int:
     pred = predict(rig, images, setup.matcher, setup.config, device=args.device, fusion_model=setup.fusion_model,
                    progress=not args.quiet and sys.stderr.isatty())
     files = write_outputs(pred, out, exr=args.exr, pairs=args.pairs)
+    files.update(write_glb_output(pred, out) if args.glb else {})
     if refinement is not None:
         rig.write(out / "rig_refined.json")
         files["rig_refined.json"] = out / "rig_refined.json"
@@ -183,6 +187,14 @@ def run(args) -> int:
         print(_summary(pred, setup, time.perf_counter() - t0))
         print(f"wrote {', '.join(files)} to {out}")
     return _view(out) if args.view else 0
+
+
+def write_glb_output(pred, out: Path) -> dict[str, Path]:
+    """``points.glb`` beside ``points.ply``: the same points and colours (:mod:`mcpdepth.io.glb`)."""
+    from ..io.glb import write_glb
+    from ..pipeline import range_to_points
+
+    return {"points.glb": write_glb(out / "points.glb", *range_to_points(pred.depth, pred.grid, pred.image))}
 
 
 def _view(out: Path) -> int:
@@ -267,6 +279,8 @@ def run_frames(args, rig, out: Path) -> int:
             depth, conf = steady.update(pred.depth, pred.confidence)
             pred = dataclasses.replace(pred, depth=depth, confidence=conf)
         write_outputs(pred, folder, exr=args.exr, pairs=args.pairs)
+        if args.glb:
+            write_glb_output(pred, folder)
 
     try:
         result = run_sequence(frames, out, process, progress=not args.quiet and sys.stderr.isatty())

@@ -1,7 +1,9 @@
-"""Colored point clouds as PLY files (binary little-endian, float32 xyz + uint8 rgb), written atomically.
+"""Colored point clouds as PLY files (binary little-endian, float32 xyz + uint8 rgb), through plyfile, atomically.
 
-The writer packs the vertices with a numpy structured array (no per-point loop); the reader handles the
-files this module writes and ASCII PLY with the same vertex layout (enough for tests and round trips).
+plyfile (maintained, any PLY flavour) rather than the project's former writer: on a 512 x 1024 cloud it
+wrote the same bytes but for the comment line in 29-33 ms against 63-109 ms, and each reads the other's file
+back exactly (``benchmarks/pointcloud.py``, docs/results.md section k). The reader takes any PLY whose vertex
+element has ``x``, ``y``, ``z`` (and ``red``, ``green``, ``blue``), binary or ASCII.
 """
 
 from __future__ import annotations
@@ -15,11 +17,13 @@ from .atomic import atomic_path
 
 __all__ = ["write_ply", "read_ply"]
 
+_RGB = ("red", "green", "blue")
+
 
 def _vertex_dtype(colored: bool) -> np.dtype:
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
     if colored:
-        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+        fields += [(c, "u1") for c in _RGB]
     return np.dtype(fields)
 
 
@@ -28,6 +32,8 @@ def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = 
 
     Non-finite points are dropped (with their colors). The file appears only when complete.
     """
+    from plyfile import PlyData, PlyElement
+
     pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
     if colors is not None:
         colors = np.asarray(colors).reshape(-1, 3)
@@ -35,51 +41,43 @@ def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = 
             raise ValueError(f"{pts.shape[0]} points but {colors.shape[0]} colors")
         if colors.dtype != np.uint8:
             colors = np.clip(np.rint(colors), 0, 255).astype(np.uint8)
-    keep = np.isfinite(pts).all(axis=1)
-    vertex = np.empty(int(keep.sum()), dtype=_vertex_dtype(colors is not None))
+    # per column: numpy's .all(axis=1) over 3 columns is ~10x slower on half a million points
+    keep = np.isfinite(pts[:, 0]) & np.isfinite(pts[:, 1]) & np.isfinite(pts[:, 2])
+    if not keep.all():
+        pts = pts[keep]
+        colors = colors[keep] if colors is not None else None
+    vertex = np.empty(len(pts), dtype=_vertex_dtype(colors is not None))
     for i, axis in enumerate("xyz"):
-        vertex[axis] = pts[keep, i]
+        vertex[axis] = pts[:, i]
     if colors is not None:
-        for i, channel in enumerate(("red", "green", "blue")):
-            vertex[channel] = colors[keep, i]
-    props = "".join(f"property float {a}\n" for a in "xyz")
-    if colors is not None:
-        props += "".join(f"property uchar {c}\n" for c in ("red", "green", "blue"))
-    header = (f"ply\nformat binary_little_endian 1.0\ncomment mcpdepth point cloud, meters\n"
-              f"element vertex {vertex.shape[0]}\n{props}end_header\n").encode("ascii")
+        for i, channel in enumerate(_RGB):
+            vertex[channel] = colors[:, i]
+    data = PlyData([PlyElement.describe(vertex, "vertex")], byte_order="<",
+                   comments=["mcpdepth point cloud, meters"])
     path = Path(path)
     with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(header)
-            f.write(vertex.tobytes())
+        data.write(str(tmp))
     return path
 
 
 def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
-    """Read a vertex-only PLY: ``(points (N, 3) float32, colors (N, 3) uint8 or None)``."""
+    """Read a PLY's vertices: ``(points (N, 3) float32, colors (N, 3) uint8 or None)``."""
+    from plyfile import PlyData, PlyParseError
+
     path = Path(path)
+    if not path.is_file():
+        raise InputError("point cloud not found", str(path))
     try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise InputError(f"cannot read point cloud ({e.strerror or e})", str(path)) from None
-    end = data.find(b"end_header\n")
-    if not data.startswith(b"ply\n") or end < 0:
-        raise InputError("not a PLY file", str(path))
-    lines = data[:end].decode("ascii", "replace").splitlines()
-    fmt = next((ln.split()[1] for ln in lines if ln.startswith("format ")), "")
-    count = next((int(ln.split()[2]) for ln in lines if ln.startswith("element vertex")), 0)
-    names = [ln.split()[-1] for ln in lines if ln.startswith("property ")]
-    colored = {"red", "green", "blue"} <= set(names)
-    body = data[end + len(b"end_header\n"):]
-    if fmt == "binary_little_endian":
-        vertex = np.frombuffer(body, dtype=_vertex_dtype(colored), count=count)
-        pts = np.stack([vertex[a] for a in "xyz"], axis=1)
-        cols = np.stack([vertex[c] for c in ("red", "green", "blue")], axis=1) if colored else None
-    elif fmt == "ascii":
-        table = np.loadtxt(body.decode("ascii").splitlines(), ndmin=2)[:count]
-        idx = {n: i for i, n in enumerate(names)}
-        pts = table[:, [idx[a] for a in "xyz"]].astype(np.float32)
-        cols = table[:, [idx[c] for c in ("red", "green", "blue")]].astype(np.uint8) if colored else None
-    else:
-        raise InputError(f"unsupported PLY format {fmt!r}", str(path))
-    return np.ascontiguousarray(pts), (np.ascontiguousarray(cols) if cols is not None else None)
+        data = PlyData.read(str(path))
+        vertex = data["vertex"].data
+    except KeyError:
+        raise InputError("no vertex element in the PLY file", str(path)) from None
+    except (PlyParseError, ValueError, EOFError, OSError) as e:
+        raise InputError(f"not a readable PLY file ({str(e).splitlines()[0] if str(e) else type(e).__name__})",
+                         str(path)) from None
+    names = set(vertex.dtype.names or ())
+    if not {"x", "y", "z"} <= names:
+        raise InputError("the PLY's vertices have no x, y, z", str(path))
+    pts = np.stack([vertex[a] for a in "xyz"], axis=1).astype(np.float32)
+    cols = np.stack([vertex[c] for c in _RGB], axis=1).astype(np.uint8) if set(_RGB) <= names else None
+    return np.ascontiguousarray(pts), cols
