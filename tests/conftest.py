@@ -1,8 +1,15 @@
 """Shared test helpers."""
 
-import torch
+import os
 
-from mcpdepth.stereo import create_model
+# OpenMP threads that spin while they wait stall everything when the CPU is shared or oversubscribed (the
+# 2-core test machine runs several jobs): tests/test_cli_predict.py took 121 s with spinning threads and 38 s
+# with passive ones (both 2 threads, load 4, issue 23 item 9). Set before torch loads; a value of yours is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch  # noqa: E402
+
+from mcpdepth.stereo import create_model  # noqa: E402
 
 
 def calibrated_stereo(name="mcp-lite", batch=2, height=64, width=48, shift=3, max_disparity=32, **kw):
