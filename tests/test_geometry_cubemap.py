@@ -17,8 +17,13 @@ from mcpdepth.geometry import ERP, Cubemap, build_map, remap
 from mcpdepth.geometry.base import Projection
 from mcpdepth.geometry.cubemap import FACE_NAMES
 
-py360 = pytest.importorskip("py360convert")
-from py360convert import utils as py360_utils  # noqa: E402
+
+
+@pytest.fixture
+def py360():
+    """py360convert, for the cross-checks only: without it they skip (reason printed) and the rest still run."""
+    return pytest.importorskip("py360convert", reason="py360convert (a test dependency: pip install -e .[test]) "
+                                                      "is not installed")
 
 PY_TO_OURS = np.diag([1.0, -1.0, 1.0])
 
@@ -100,15 +105,17 @@ class Py360Horizon(Projection):
     """py360convert's horizontal cube (S rows x 6S columns) as a destination: its own sample rays."""
 
     def pixel_to_ray(self, u, v):
-        xyz = np.asarray(py360_utils.xyzcube(self.height), dtype=np.float64)
+        from py360convert import utils
+
+        xyz = np.asarray(utils.xyzcube(self.height), dtype=np.float64)
         rays = xyz[np.asarray(v, dtype=np.int64), np.asarray(u, dtype=np.int64)] @ PY_TO_OURS
         return rays / np.linalg.norm(rays, axis=-1, keepdims=True), np.ones(np.shape(u), bool)
 
 
 @pytest.mark.parametrize("s", [8, 15])
-def test_py360_faces_land_on_our_faces(s):
+def test_py360_faces_land_on_our_faces(s, py360):
     """Its face k sample (row r, col c) is our face k at fractional (c S/(S-1) - 0.5, r S/(S-1) - 0.5)."""
-    xyz = np.asarray(py360_utils.xyzcube(s), dtype=np.float64) @ PY_TO_OURS
+    xyz = np.asarray(py360.utils.xyzcube(s), dtype=np.float64) @ PY_TO_OURS
     rays = xyz / np.linalg.norm(xyz, axis=-1, keepdims=True)
     ours = Cubemap.from_face_size(s, "horizontal")
     u, v, ok = ours.ray_to_pixel(rays)
@@ -126,11 +133,11 @@ def test_py360_faces_land_on_our_faces(s):
                   | interior)
 
 
-def test_py360_erp_pixel_convention_is_ours():
+def test_py360_erp_pixel_convention_is_ours(py360):
     s, h, w = 12, 24, 48
-    xyz = np.asarray(py360_utils.xyzcube(s), dtype=np.float64)
-    uv = py360_utils.xyz2uv(xyz)
-    cx, cy = (c[..., 0] for c in py360_utils.uv2coor(*uv, h, w))
+    xyz = np.asarray(py360.utils.xyzcube(s), dtype=np.float64)
+    uv = py360.utils.xyz2uv(xyz)
+    cx, cy = (c[..., 0] for c in py360.utils.uv2coor(*uv, h, w))
     u, v, ok = ERP(h, w).ray_to_pixel(xyz @ PY_TO_OURS)
     du = np.abs(u - cx)
     np.testing.assert_allclose(np.minimum(du, w - du), 0, atol=1e-5)
@@ -138,7 +145,7 @@ def test_py360_erp_pixel_convention_is_ours():
 
 
 @pytest.mark.parametrize("layout, py_format", [("dice", "dice"), ("horizontal", "horizon")])
-def test_e2c_values_match_py360convert(layout, py_format):
+def test_e2c_values_match_py360convert(layout, py_format, py360):
     """Our remap at py360convert's sample rays gives its e2c values; our own cubemap agrees in the face interiors."""
     s, h = 16, 48
     img = smooth_erp(h)
