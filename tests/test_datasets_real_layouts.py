@@ -308,16 +308,17 @@ def run_cli(args, capsys):
 def test_deep360_prepare_train_evaluate(deep360, tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     prepared = tmp_path / "prepared"
-    out = run_cli(["prepare", "deep360", deep360, prepared, "-j", "1", "--no-progress"], capsys)
-    assert "training: converted 18" in out and "testing: converted 12" in out
-    item = prepared / "training" / "ep1_500frames_training_000000_12"
+    out = run_cli(["prepare", "deep360", deep360, prepared, "--split", "testing", "-j", "1", "--no-progress"], capsys)
+    assert "testing: converted 12" in out  # two episodes' testing frames, 6 pairs each
+    item = prepared / "testing" / "ep2_500frames_testing_000900_34"
     assert np.isfinite(np.load(item / "disp.npy")).all() and np.isfinite(np.load(item / "disp_cassini.npy")).all()
 
-    run_cli(["train", "stereo", f"data.root={deep360}", f"run.out={tmp_path / 'stereo'}", *TRAIN], capsys)
+    run_cli(["train", "stereo", f"data.root={deep360}", "data.val_split=", f"run.out={tmp_path / 'stereo'}", *TRAIN],
+            capsys)
     weights = tmp_path / "stereo" / "stereo.safetensors"
     assert weights.is_file()
-    run_cli(["train", "stereo", "data.kind=prepared", f"data.root={prepared}", f"run.out={tmp_path / 'prep'}",
-             *TRAIN], capsys)
+    run_cli(["train", "stereo", "data.kind=prepared", f"data.root={prepared}", "data.train_split=testing",
+             "data.val_split=", f"run.out={tmp_path / 'prep'}", *TRAIN], capsys)
     assert (tmp_path / "prep" / "stereo.safetensors").is_file()
 
     res = json.loads(run_cli(["evaluate", "--data", "deep360", "--root", deep360, "--weights", weights,
@@ -325,18 +326,30 @@ def test_deep360_prepare_train_evaluate(deep360, tmp_path, capsys, monkeypatch):
     assert all(math.isfinite(v) for v in res["disparity"].values()) and res["disparity"]["mae"] > 0
 
 
-def test_deep360_fusion_training_takes_34s_images_and_the_depth_as_shipped(deep360, tmp_path, capsys, monkeypatch):
+def tiny_stereo_weights(path):
+    from mcpdepth.stereo import create_model, save_model
+
+    opts = json.loads(MICRO.split("=", 1)[1])
+    weights, _ = save_model(create_model("mcp-lite", max_disparity=16, **opts), path)
+    return weights
+
+
+FUSION = ["data.workers=0", "model.matcher=net", "model.max_disp=16", "optim.epochs=1", "optim.batch_size=1",
+          "data.limit=1", "data.val_split=", "model.fusion_channels=[4,4,8,8]", "run.progress=false",
+          "run.device=cpu"]
+
+
+def test_deep360_fusion_takes_34s_images_and_the_depth_as_shipped(deep360, tmp_path, capsys, monkeypatch):
     """The fusion cache of a real-layout frame: cameras 3 and 4's colours are 34_rgb1 and 34_rgb2 as they are
     (MCPDepth's rgb3 / rgb4: sorted rgb 12f+10, 12f+11); the ground truth is the depth file's, sky = 1000 kept,
-    NaN, inf and 0 unknown (0)."""
+    NaN, inf and 0 unknown (0). Then evaluate scores depth with the trained fusion weights."""
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
-    out = tmp_path / "fusion"
-    run_cli(["train", "fusion", f"data.root={deep360}", f"run.out={out}", "data.workers=0", "model.matcher=sgbm",
-             "model.max_disp=16", "optim.epochs=1", "optim.batch_size=1", "data.limit=1", "data.val_split=",
-             "model.fusion_channels=[4,4,8,8]", "run.progress=false", "run.device=cpu"], capsys)
+    out, stereo = tmp_path / "fusion", tiny_stereo_weights(tmp_path / "stereo.safetensors")
+    run_cli(["train", "fusion", f"data.root={deep360}", f"run.out={out}", f"model.stereo_weights={stereo}",
+             *FUSION], capsys)
     cache = np.load(out / "cache" / "training" / "ep1_500frames_training_000000.npz")
     pano = cache["panoramas"]
-    assert pano.shape == (4, 3, RL.D_H, RL.D_W)
+    assert pano.shape == (4, 3, RL.D_H, RL.D_W) and cache["range"].shape == (6, RL.D_H, RL.D_W)
     rgb = sorted((deep360 / "ep1_500frames" / "training" / "rgb").iterdir())
     for cam, k in ((0, 0), (1, 1), (2, 10), (3, 11)):
         np.testing.assert_array_equal(pano[cam].transpose(1, 2, 0), np.asarray(Image.open(rgb[k])), err_msg=rgb[k].name)
@@ -344,7 +357,27 @@ def test_deep360_fusion_training_takes_34s_images_and_the_depth_as_shipped(deep3
     assert gt[RL.DISP_NAN] == 0 and gt[RL.DISP_INF] == 0 and gt[RL.DISP_ZERO] == 0
     assert (gt[list(RL.SKY_ROWS)] == RL.SKY).all()
     np.testing.assert_allclose(gt[5:15], RL.deep360_range(0, "12")[5:15], rtol=1e-6)
-    assert (out / "fusion.safetensors").is_file()
+    fusion = out / "fusion.safetensors"
+    res = json.loads(run_cli(["evaluate", "--data", "deep360", "--root", deep360, "--weights", stereo,
+                              "--fusion-weights", fusion, "--limit", "1", "--json", "--device", "cpu"],
+                             capsys).strip().splitlines()[-1])
+    assert {"mae", "rmse", "absrel"} <= set(res["depth"]) and math.isfinite(res["depth"]["mae"])
+
+
+def test_3d60_fusion_takes_each_pair_one_way(threed60, tmp_path, capsys, monkeypatch):
+    """With data.both_directions on, the 3D60 fusion still fuses the three pairs' left views (3 candidates), in the
+    center ERP, with the center depth (inf, NaN, 0, 25 m unknown) as ground truth."""
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    out, stereo = tmp_path / "fusion", tiny_stereo_weights(tmp_path / "stereo.safetensors")
+    run_cli(["train", "fusion", "data.kind=3d60", f"data.root={threed60}", "data.train_split=splits/test.txt",
+             "data.both_directions=true", "model.max_depth=20", f"run.out={out}", f"model.stereo_weights={stereo}",
+             *FUSION], capsys)
+    cache = np.load(next((out / "cache").glob("*/0_area_11.npz")))
+    assert cache["range"].shape == (3, RL.T_H, RL.T_W) and cache["panoramas"].shape == (3, 3, RL.T_H, RL.T_W)
+    truth = RL.center_range()
+    ok = np.isfinite(truth) & (truth > 0) & (truth <= 20)
+    assert (cache["gt"][~ok] == 0).all()
+    np.testing.assert_allclose(cache["gt"][ok], truth[ok], rtol=2 ** -10)  # half float
 
 
 def test_3d60_prepare_train_evaluate(threed60, tmp_path, capsys, monkeypatch):

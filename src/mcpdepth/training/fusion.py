@@ -185,6 +185,11 @@ def build_cache(cfg: TrainConfig, split: str, ctx: DistContext, cache_dir: str |
     for f in todo:
         ranges, confs, images = [], [], {}
         for k, pair in enumerate(layout.pairs):
+            from ..datasets.base import MirroredPair
+
+            frame_k, item_k = pairs_ds.items[f * n_pairs + k]
+            if isinstance(item_k, MirroredPair):  # the cache takes items as (frame, pair) in the layout's order
+                raise InputError(f"the fusion takes each pair one way, got {item_k.name}", str(frame_k.name))
             s = pairs_ds[f * n_pairs + k]
             proj = pair_projection(s["disp"].shape[0], cfg.data.projection, width=s["disp"].shape[1])
             disp, conf = matcher(s["left"], s["right"])
