@@ -120,7 +120,7 @@ def test_occluder_in_front_of_one_camera_fused():
 
 
 def test_synthetic_scene_through_the_stage():
-    synth = pytest.importorskip("mcpdepth.synth")
+    from mcpdepth import synth  # the project's own module: missing is a failure, not a skip
     from mcpdepth.pairs import pair_projection
 
     scene, rig = synth.make_scene(0, "indoor"), synth.builtin_rig("square")

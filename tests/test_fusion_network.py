@@ -102,8 +102,8 @@ def test_load_errors_name_the_file(tmp_path):
 
 
 def test_onnx_export_matches_onnxruntime(tmp_path):
-    ort = pytest.importorskip("onnxruntime")
-    onnx = pytest.importorskip("onnx")
+    import onnx  # dependencies of the package (the export): missing fails, not skips
+    import onnxruntime as ort
     net = _net().eval()
     # perturbed weights: the untrained net's output spans only 9.52-9.54 m, which a tolerance could swallow
     torch.manual_seed(1)
@@ -209,8 +209,8 @@ def test_select_head_save_load_round_trip(tmp_path):
 
 
 def test_select_head_onnx_export_matches_onnxruntime(tmp_path):
-    ort = pytest.importorskip("onnxruntime")
-    onnx = pytest.importorskip("onnx")
+    import onnx  # dependencies of the package (the export): missing fails, not skips
+    import onnxruntime as ort
 
     class Positional(torch.nn.Module):  # torch.onnx passes positional inputs
         def __init__(self, net):

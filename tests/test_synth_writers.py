@@ -57,7 +57,7 @@ def test_deep360_layout_round_trip(tmp_path):
 
 
 def test_deep360_pairs_are_the_datasets_frames():
-    frames = pytest.importorskip("mcpdepth.datasets.frames")
+    from mcpdepth.datasets import frames  # the project's own module: missing fails
     ours = deep360_pairs_of(builtin_rig("square", rotate=True, seed=3))  # orientations do not matter
     for (code, pair), ref in zip(ours, frames.deep360_pairs()):
         assert (pair.left.name, pair.right.name) == frames.DEEP360_PAIRS[code]
@@ -91,7 +91,7 @@ def test_3d60_layout_round_trip(tmp_path):
 
 
 def test_3d60_npy_depth_is_what_the_loader_reads(tmp_path):
-    threed60 = pytest.importorskip("mcpdepth.datasets.threed60")
+    from mcpdepth.datasets import threed60  # the project's own module: missing fails
     rig = builtin_rig("triangle")
     line = write_3d60(tmp_path, 0, "s", make_scene(1, "indoor", rig), rig, height=8, depth_format="npy")
     depth_exr_name = tmp_path / line.split()[3]
