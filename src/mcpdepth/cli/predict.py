@@ -254,6 +254,17 @@ def run_frames(args, rig, out: Path) -> int:
     frames = match_frames(args.frames, rig.names)
     load = FrameLoader(rig, frames)  # video frame sizes checked here, before any work
     state: dict = {"rig": rig, "setup": None, "refined": args.no_refine}
+    earlier = out / "rig_refined.json"
+    if not args.no_refine and earlier.is_file() and any((out / f.name).is_dir() for f in frames):
+        # a resumed run: the frames already there were made with this calibration, the rest must be too
+        from ..rig import load_rig
+
+        refined = load_rig(earlier)
+        if (refined.names, refined.reference) == (rig.names, rig.reference):
+            state["rig"], state["refined"] = refined, True
+            if not args.quiet:
+                print(f"resuming with {earlier}, the calibration of the frames already there (delete it to "
+                      "calibrate again)")
     steady = None
     if args.temporal > 1:
         from ..temporal import TemporalFilter
