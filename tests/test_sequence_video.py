@@ -174,3 +174,23 @@ def test_predict_refuses_a_bad_video_in_one_line_writing_nothing(recording, tmp_
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "short.mkv" in err and "a: 3, b: 3, c: 2" in err
     assert list((tmp_path / "out").iterdir()) == []
+
+
+def test_a_resumed_run_keeps_the_calibration_of_the_frames_already_there(recording, tmp_path, capsys):
+    import json
+    import shutil
+
+    rig_file, _, videos = recording
+    out = tmp_path / "out"
+    assert main(["predict", "--rig", str(rig_file), "--out", str(out), "--frames", *map(str, videos), "--quiet"]) == 0
+    plain = np.load(out / "000002" / "depth.npy")
+    # as if the earlier run had calibrated camera b 2 cm further out: the frames left must use that too
+    data = json.loads((out / "rig_refined.json").read_text())
+    data["cameras"][1]["position"][0] += 0.02
+    (out / "rig_refined.json").write_text(json.dumps(data))
+    shutil.rmtree(out / "000002")
+    capsys.readouterr()
+    assert main(["predict", "--rig", str(rig_file), "--out", str(out), "--frames", *map(str, videos)]) == 0
+    assert "resuming with" in capsys.readouterr().out
+    assert json.loads((out / "rig_refined.json").read_text()) == data  # not calibrated again
+    assert not np.array_equal(np.load(out / "000002" / "depth.npy"), plain)
