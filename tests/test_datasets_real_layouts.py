@@ -160,14 +160,32 @@ def test_3d60_split_lines_in_the_real_column_order(threed60):
 
     train = ThreeD60Pairs(threed60, "splits/train.txt")
     test = ThreeD60Pairs(threed60, threed60 / "splits" / "test.txt")
-    assert [f.name for f in train.frames] == [f for _, f in sorted(RL.FRAMES_3D60["train"])]  # by folder, stem
-    assert [f.name for f in test.frames] == ["0_area_11"] and len(test) == 3
+    assert [f.name for f in train.frames] == [f"{s}/{f}" for s, f in sorted(RL.FRAMES_3D60["train"])]
+    assert [f.name for f in test.frames] == ["Stanford2D3D/area1/0_area_11"] and len(test) == 3
     for frame in train.frames + test.frames:
-        subset = next(s for s, f in RL.FRAMES_3D60["train"] + RL.FRAMES_3D60["test"] if f == frame.name)
+        subset, frame_id = frame.name.rsplit("/", 1)
         for view in RL.VOLUME:
             folder = threed60 / RL.VOLUME[view] / subset
-            assert frame.images[view] == folder / f"{frame.name}_color_0_{RL.TAG[view]}_0.0.png"
-            assert frame.ranges[view] == folder / f"{frame.name}_depth_0_{RL.TAG[view]}_0.0.exr"
+            assert frame.images[view] == folder / f"{frame_id}_color_0_{RL.TAG[view]}_0.0.png"
+            assert frame.ranges[view] == folder / f"{frame_id}_depth_0_{RL.TAG[view]}_0.0.exr"
+
+
+def test_3d60_the_same_id_in_two_folders_is_two_frames(threed60, tmp_path):
+    """Frame names carry their folder: an id that repeats in another area is another frame, and prepare writes
+    both (with the id alone as the name, the second would overwrite the first's items)."""
+    from mcpdepth.datasets.prepare import prepare_split
+    from mcpdepth.datasets.threed60 import ThreeD60Pairs
+
+    root = tmp_path / "3D60"
+    shutil.copytree(threed60, root)
+    for view in RL.VOLUME:
+        shutil.copytree(root / RL.VOLUME[view] / "Stanford2D3D/area1", root / RL.VOLUME[view] / "Stanford2D3D/area2")
+    line = (root / "splits" / "test.txt").read_text()
+    (root / "splits" / "two.txt").write_text(line + line.replace("area1", "area2"))
+    ds = ThreeD60Pairs(root, "splits/two.txt")
+    assert [f.name for f in ds.frames] == ["Stanford2D3D/area1/0_area_11", "Stanford2D3D/area2/0_area_11"]
+    assert prepare_split("3d60", root, tmp_path / "out", "splits/two.txt", processes=1, progress=False) == (6, 0)
+    assert len(list((tmp_path / "out" / "two").glob("*/meta.json"))) == 6
 
 
 def test_3d60_lr_cassini_disparity_is_the_references_formula(threed60):
@@ -208,7 +226,7 @@ def test_3d60_lr_cylindrical_disparity_is_the_range(threed60):
     from mcpdepth.datasets.threed60 import ThreeD60Pairs
 
     s = ThreeD60Pairs(threed60, "splits/train.txt")[3]  # the second frame's lr
-    assert s["pair"] == "center-right" and s["name"].startswith("00a2a04a")
+    assert s["pair"] == "center-right" and s["name"].startswith("SunCG/00a2a04a")
     d = s["disp"].numpy().astype(np.float64)
     r, phi = cylinder_range(d, 0.26)
     ok = np.sin(phi) < RL.INVALID_CAP - 0.04
@@ -372,7 +390,7 @@ def test_3d60_fusion_takes_each_pair_one_way(threed60, tmp_path, capsys, monkeyp
     run_cli(["train", "fusion", "data.kind=3d60", f"data.root={threed60}", "data.train_split=splits/test.txt",
              "data.both_directions=true", "model.max_depth=20", f"run.out={out}", f"model.stereo_weights={stereo}",
              *FUSION], capsys)
-    cache = np.load(next((out / "cache").glob("*/0_area_11.npz")))
+    cache = np.load(next((out / "cache").glob("*/Stanford2D3D_area1_0_area_11.npz")))
     assert cache["range"].shape == (3, RL.T_H, RL.T_W) and cache["panoramas"].shape == (3, 3, RL.T_H, RL.T_W)
     truth = RL.center_range()
     ok = np.isfinite(truth) & (truth > 0) & (truth <= 20)

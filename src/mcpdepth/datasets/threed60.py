@@ -61,13 +61,24 @@ def _split_path(root: Path, token: str) -> Path:
     return root / VOLUMES[_TAG_TO_VIEW[m["tag"]]] / rel
 
 
+def _frame_name(key: str, root: Path | None) -> str:
+    """A frame's name: its folder below the volume and its id (``Stanford2D3D/area1/0_area_11``), unique in the
+    dataset (ids repeat across subsets' folders); the id alone where the frame lies outside ``root``."""
+    if root is not None:
+        try:
+            return Path(key).relative_to(root).as_posix()
+        except ValueError:
+            pass
+    return Path(key).name
+
+
 def _frames_from_paths(paths: list[Path], where: str, root: Path | None = None) -> list[ErpFrame]:
     frames: dict[str, dict[str, dict[str, Path]]] = {}
     for p in paths:
         c = _classify(p, root)
         if c is not None and c[1] in ("color", "depth"):
             frames.setdefault(c[0], {"color": {}, "depth": {}})[c[1]][c[2]] = p
-    out = [ErpFrame(name=Path(k).name, images=v["color"], ranges=v["depth"]) for k, v in sorted(frames.items())
+    out = [ErpFrame(name=_frame_name(k, root), images=v["color"], ranges=v["depth"]) for k, v in sorted(frames.items())
            if len(v["color"]) == len(THREED60_FILE_TAGS)]
     if not out:
         raise InputError("no complete 3D60 frame (color of Left_Down, Right and Up)", where)
