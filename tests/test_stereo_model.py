@@ -1,5 +1,7 @@
 """The stereo network over every registered config: shapes, sizes, gradients, determinism, circularity."""
 
+import copy
+
 import pytest
 import torch
 
@@ -137,18 +139,61 @@ def test_config_round_trips_through_json():
         StereoConfig.from_dict({**cfg.to_dict(), "bogus": 1})
 
 
+def _bf16_modules(model):
+    """The modules ``prepare_for_inference(..., "bf16")`` stores in bfloat16: the 3D network, the features after the stem."""
+    yield model.volume
+    yield from (c for n, c in model.feature_extraction.named_children() if n != "firstconv")
+
+
+def _round_significand(t: torch.Tensor, bits: int) -> torch.Tensor:
+    """``t`` rounded to ``bits`` significant bits (bfloat16 keeps 8), kept in its dtype."""
+    mantissa, exponent = torch.frexp(t.float())
+    return torch.ldexp(torch.round(mantissa * 2 ** bits) / 2 ** bits, exponent).to(t.dtype)
+
+
 def test_bf16_inference_is_close_to_fp32():
+    """The bf16 path's error is bounded by what bf16 itself costs, not by a number measured from the path.
+
+    Reference: the fp32 model with the weights of exactly the bf16 modules rounded to bf16 and run in fp32,
+    the error of storing them in bf16 alone. The bf16 path also rounds the other operand of each product, the
+    activations, to the same 8 significant bits: to first order the two roundings add, so its error is at most
+    twice the reference's, on the mean and on the share of pixels off by more than 1 px (random weights make the
+    soft-argmin nearly one-hot, so a few pixels flip between candidates: the mean is not float noise alone).
+
+    Measured when written: reference 0.0385 px mean (0.52 % of pixels > 1 px), the bf16 path 0.0516 px (0.65 %).
+    Control, in the test: the bf16 path with its weights rounded to 7 significant bits (half bf16's precision)
+    gives 0.110 px and fails the bound; the old bound of 0.5 px passed even 5 bits (0.248 px).
+    """
     torch.manual_seed(0)
     left, right = _pair(1, 64, 48)
     model = _calibrate(create_model("mcp-lite", **TINY), left, right)
     with torch.no_grad():
-        d32, c32 = model(left, right)
-        prepare_for_inference(model, "bf16")
-        assert model.volume.dres0[0][0].weight.dtype == torch.bfloat16
-        assert model.feature_extraction.firstconv[0][0].weight.dtype == torch.float32
-        d16, c16 = model(left, right)
+        fp32 = prepare_for_inference(copy.deepcopy(model), "fp32")  # the same BN folding as the bf16 path
+        d32, _ = fp32(left, right)
+        for module in _bf16_modules(fp32):
+            for p in module.parameters():
+                p.copy_(p.bfloat16().float())
+        d_ref, _ = fp32(left, right)
+        low = prepare_for_inference(copy.deepcopy(model), "bf16")
+        assert low.volume.dres0[0][0].weight.dtype == torch.bfloat16
+        assert low.feature_extraction.firstconv[0][0].weight.dtype == torch.float32
+        d16, c16 = low(left, right)
+        for module in _bf16_modules(low):
+            for p in module.parameters():
+                p.copy_(_round_significand(p, 7))
+        d_coarse, _ = low(left, right)
+
+    def error(d):
+        e = (d - d32).abs()
+        return float(e.mean()), float((e > 1).float().mean())
+
+    def within_bound(d):
+        return all(x <= 2 * r for x, r in zip(error(d), error(d_ref)))
+
     assert d16.dtype == torch.float32 and d16.shape == d32.shape
-    assert (d16 - d32).abs().mean() < 0.5  # random weights are far more sensitive than trained ones
+    assert error(d_ref)[0] > 0  # bf16 storage changes the output: the bound is not zero
+    assert within_bound(d16), (error(d16), error(d_ref))
+    assert not within_bound(d_coarse), (error(d_coarse), error(d_ref))  # the control
     assert c16.min() >= 0 and c16.max() <= 1 + 1e-6
     with pytest.raises(ValueError):
         prepare_for_inference(model, "fp8")
