@@ -25,8 +25,8 @@ center, right, up; normal of center, right, up (``name[0..5]`` in MCPDepth's loa
 
 The 3D60 ranges are chosen so that the reference's formulas give them without knowing the row (theta)
 convention: the center view's range is ``3 + x`` (x the ray's component toward the right camera, so in the lr
-pair it depends on phi alone), with an invalid cap ``x > 0.9`` (inf, NaN, 0 and 25 m by quadrant); the up and
-right views have constant ranges.
+pair it depends on phi alone), with an invalid cap ``x > 0.9`` (inf, NaN, 0 and 25 m by quadrant); the up
+view's is constant, the right view's ``2 + 0.5 x``.
 """
 
 from __future__ import annotations
@@ -153,9 +153,13 @@ def center_range() -> np.ndarray:
 
 
 def view_range(view: str) -> np.ndarray:
+    """Center: :func:`center_range`; up: constant ``R_UP``; right: ``R_RIGHT + 0.5 x`` (x toward the right camera,
+    so in lr's mirrored item, whose left view is the right camera's, it is ``R_RIGHT + 0.5 sin(phi_M)``)."""
     if view == "center":
         return center_range()
-    return np.full((T_H, T_W), R_UP if view == "up" else R_RIGHT)
+    if view == "up":
+        return np.full((T_H, T_W), R_UP)
+    return R_RIGHT + 0.5 * erp_rays()[..., 0]
 
 
 def _write_exr(path: Path, channels: dict[str, np.ndarray], compression: str) -> None:

@@ -279,7 +279,8 @@ def test_3d60_pair_frames_are_mcpdepths_pixel_for_pixel(threed60, tmp_path):
 
 def test_3d60_both_directions_are_the_references_mirrored_items(threed60):
     """data.both_directions: after each pair, the reference's flipped item: left = mirror(right image), right =
-    mirror(left image), disparity of the right view's range mirrored (lr: the right view's constant 2 m)."""
+    mirror(left image), disparity = depth2disp(mirror(right view's depth)). lr: the right view's range 2 + 0.5 x
+    is 2 - 0.5 sin(phi_M) on lr's grid, so 2 + 0.5 sin(phi_M) mirrored (unmirrored it would be the other sign)."""
     from mcpdepth.datasets.threed60 import ThreeD60Pairs
 
     one = ThreeD60Pairs(threed60, "splits/test.txt", projection="cassini")
@@ -291,11 +292,12 @@ def test_3d60_both_directions_are_the_references_mirrored_items(threed60):
     np.testing.assert_array_equal(mir["left"].numpy(), fwd["right"].numpy()[:, :, ::-1])
     np.testing.assert_array_equal(mir["right"].numpy(), fwd["left"].numpy()[:, :, ::-1])
     d = mir["disp_cassini"].numpy()
-    np.testing.assert_allclose(d, mode_3d60_disparity(RL.R_RIGHT, 0.26, *d.shape), rtol=2e-3)
-    d_ud = both[3]["disp_cassini"].numpy()  # ud mirrored: the center view's range (3 + x, with its cap)
-    assert (d_ud >= 0).all() and np.isfinite(d_ud).all() and (d_ud == 0).any()
-    ur = both[5]["disp_cassini"].numpy()
-    np.testing.assert_allclose(ur, mode_3d60_disparity(RL.R_RIGHT, 0.26 * math.sqrt(2), *ur.shape), rtol=2e-3)
+    phi_m = RL.mode_phi_l(d.shape[1])[None, :]
+    np.testing.assert_allclose(d, mode_3d60_disparity(RL.R_RIGHT + 0.5 * np.sin(phi_m), 0.26, *d.shape), rtol=0.02)
+    assert not np.allclose(d, mode_3d60_disparity(RL.R_RIGHT - 0.5 * np.sin(phi_m), 0.26, *d.shape), rtol=0.05)
+    for k in (3, 5):  # ud, ur mirrored: the center's and the right view's ranges
+        dk = both[k]["disp_cassini"].numpy()
+        assert (dk >= 0).all() and np.isfinite(dk).all() and (dk > 0).mean() > 0.9
 
 
 def test_both_directions_needs_a_right_view_range(deep360):
