@@ -295,6 +295,9 @@ def test_3d60_both_directions_are_the_references_mirrored_items(threed60):
     phi_m = RL.mode_phi_l(d.shape[1])[None, :]
     np.testing.assert_allclose(d, mode_3d60_disparity(RL.R_RIGHT + 0.5 * np.sin(phi_m), 0.26, *d.shape), rtol=0.02)
     assert not np.allclose(d, mode_3d60_disparity(RL.R_RIGHT - 0.5 * np.sin(phi_m), 0.26, *d.shape), rtol=0.05)
+    cyl = ThreeD60Pairs(threed60, "splits/test.txt", both_directions=True)[1]  # cylindrical: phi' toward the center
+    r, phi = cylinder_range(cyl["disp"].numpy().astype(np.float64), 0.26)
+    np.testing.assert_allclose(r, RL.R_RIGHT - 0.5 * np.sin(phi), rtol=0.02)
     for k in (3, 5):  # ud, ur mirrored: the center's and the right view's ranges
         dk = both[k]["disp_cassini"].numpy()
         assert (dk >= 0).all() and np.isfinite(dk).all() and (dk > 0).mean() > 0.9
