@@ -29,8 +29,10 @@ in pair 12's Cassini image (:data:`DEEP360_DEPTH_PAIR`).
 Three ERP views, Center (file tag ``Left_Down``), Right and Up, 0.26 m apart on our +x and -y axes.
 Pairs (MODE/MCPDepth): ``lr`` Center→Right, ``ud`` Up→Center, ``ur`` Up→Right (baseline 0.26·√2, where
 the reference code wrongly uses 0.26). 3D60 ships ERP images, so its pair images are made here in our
-pair frames; MODE's own 3D60 Cassini frames are not needed (and not known). That 3D60's ERP pixels
-follow ``conventions.md`` is assumed (unconfirmed).
+pair frames. They coincide with MCPDepth's (``erp2rect_cassini`` with ``cv2.Rodrigues((0, 0, a))``,
+``a = 0, -π/2, -π/4`` for lr, ud, ur, in MODE's camera frame, which is ours turned by π about z): the same
+pixel grid, row for row (``tests/test_datasets_real_layouts.py``). That 3D60's ERP pixels follow
+``conventions.md`` is assumed (unconfirmed).
 """
 
 from __future__ import annotations

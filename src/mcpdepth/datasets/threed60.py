@@ -3,11 +3,12 @@
 Layout (``shared/spec/datasets.md``, ``docs/datasets.md``): per view ``<idx>_<scene>_color_0_<tag>_0.0.png``
 and ``<idx>_<scene>_depth_0_<tag>_0.0.exr`` with tags Left_Down (center), Right, Up. 3D60 ships as three
 volumes, one per view (``ROOT/Center_Left_Down/``, ``ROOT/Right/``, ``ROOT/Up/``, each with
-``Matterport3D/``, ``Stanford2D3D/``, ``SunCG/``); all three views in one tree are read too. Split files
-list 9 paths per line (color, depth, normal of each view), relative to the root or to the view's volume,
-written ``./Matterport3D/...`` (MODE) or ``.\\Matterport3D\\...`` (VCL3D's ``splits/3dv19``). Depth is
-range in meters, invalid = inf, max 20 m. Rig, pairs and baselines (Up-Right 0.26·√2) come from
-:mod:`.frames`.
+``Matterport3D/``, ``Stanford2D3D/area<N>/``, ``SunCG/``); all three views in one tree are read too. Split
+files list 9 paths per line (colour of center, right, up; depth of the three; normal of the three; each path is
+classified by its name), relative to the root or to the view's volume, written ``./Matterport3D/...`` (MODE) or
+``.\\Matterport3D\\...`` (VCL3D's ``splits/3dv19``). A frame's name is its folder below the volume and its id.
+Depth is range in meters, invalid = inf, max 20 m. Rig, pairs and baselines (Up-Right 0.26·√2) come from
+:mod:`.frames`; the pair images are MCPDepth's own, pixel for pixel (``docs/datasets.md``).
 
 Depth EXR is read by the OpenEXR package (any compression, half or full float, :mod:`mcpdepth.io.exr`);
 :func:`read_depth` also reads the same depth as ``.npy``/``.npz`` next to the EXR name.
