@@ -27,6 +27,7 @@ Images are numpy ``(H, W, 3)`` uint8 RGB as read by :func:`mcpdepth.io.images.re
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -41,7 +42,9 @@ from tqdm import tqdm
 from .cameras import MODELS, camera_projection
 from .errors import InputError
 from .fusion.classical import fuse_classical
-from .fusion.completion import complete_range, cross_checked, pairs_covering, seen_by_another_camera
+from .fusion.completion import _points, complete_range, cross_checked, pairs_covering, seen_by_another_camera
+from .fusion.planes import segment_image, segment_planes
+from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
 from .geometry.cylindrical import Cylindrical
@@ -106,6 +109,12 @@ class PipelineConfig:
         10 %, :func:`~mcpdepth.fusion.completion.cross_checked`). The other pixels take the completion's
         value (on plain surfaces one pair's lone match is often wrong). A rig of one pair is not completed:
         all its pixels are measured.
+    measured_confidence: only pair candidates at least this confident count toward that agreement. On plain
+        slanted walls two pairs' weak SGBM matches can agree with each other and both be 10-30 % too far
+        (the disparity of the wall's rim, spread by the smoothness penalty): docs/results.md section l.
+    segment_planes: fill each colour segment of the reference image whose measured pixels fit one plane
+        with that plane (:mod:`~mcpdepth.fusion.planes`), before the local fits; a wall measured only along
+        its rim is then the plane of its rim, not a fit that tilts from one side.
     single_cover_confidence: where only one pair could see a point (a fisheye rig's pairs overlap little;
         near another pair's baseline), its match is measured when at least this confident.
     single_pair_weight: weight (times their confidence) of the pixels one pair alone saw in the completion.
@@ -143,6 +152,8 @@ class PipelineConfig:
     match_tones: bool = True
     complete: bool = True
     measured_agreement: int = 2
+    measured_confidence: float = 0.15
+    segment_planes: bool = True
     single_pair_weight: float = 0.1
     single_cover_confidence: float = 0.5
     inferred_confidence: float = 0.25
@@ -405,8 +416,11 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     t2 = time.perf_counter()
     if config.complete:
         geometry = RigGeometry(ref, [r.pair for r in results], {c.name: images[c.name].shape[:2] for c in rig.cameras},
-                               pair_h, min_resolvable_disparity(matcher, pair_h, config.max_range_error))
-        depth, conf, measured = complete_prediction(depth, conf, pair_ranges, ref_img, grid, config, geometry)
+                               pair_h, min_resolvable_disparity(matcher, pair_h, config.max_range_error),
+                               [PairView(r.pair, r.projection, r.disparity, r.confidence) for r in results
+                                if isinstance(r.projection, Cylindrical)])
+        depth, conf, measured = complete_prediction(depth, conf, pair_ranges, ref_img, grid, config, geometry,
+                                                    np.stack([r.range_confidence for r in results]))
     timings = {"pairs": t1 - t0, "fusion": t2 - t1, "completion": time.perf_counter() - t2}
     return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results,
                       measured=measured, timings=timings)
@@ -426,9 +440,40 @@ class RigGeometry:
         return pairs_covering(depth, grid, self.reference, self.pairs, self.image_shapes, self.pair_height,
                               self.min_disparity)
 
+    #: each pair's matches (:class:`~mcpdepth.fusion.visibility.PairView`), for occlusion from its own cameras
+    views: Sequence[PairView] = ()
+
     def observers(self) -> list[np.ndarray]:
+        return [np.asarray(c.position) for c in self._others()]
+
+    def blockers(self) -> list:
+        """Per observer (as :meth:`observers`), a function of world points: True where that camera's own pairs
+        see a nearer surface in their direction (None for a camera without pair views)."""
+        out = []
+        for cam in self._others():
+            mine = [v for v in self.views if cam.name in (v.pair.left.name, v.pair.right.name)]
+            out.append(functools.partial(_blocked_in_any, mine, cam) if mine else None)
+        return out
+
+    def seen_past(self, points: np.ndarray) -> np.ndarray:
+        """``(N,)`` bool: world points some non-reference camera's pair confidently sees past (free space there)."""
+        out = np.zeros(len(points), bool)
+        for cam in self._others():
+            for view in self.views:
+                if cam.name in (view.pair.left.name, view.pair.right.name):
+                    out |= view.sees_past(cam, points)
+        return out
+
+    def _others(self) -> list[Camera]:
         names = {c.name: c for p in self.pairs for c in (p.left, p.right)}
-        return [np.asarray(c.position) for n, c in names.items() if n != self.reference.name]
+        return [c for n, c in names.items() if n != self.reference.name]
+
+
+def _blocked_in_any(views: Sequence[PairView], camera: Camera, points: np.ndarray) -> np.ndarray:
+    blocked = np.zeros(len(points), bool)
+    for view in views:
+        blocked |= view.blocks(camera, points)
+    return blocked
 
 
 def _gap_degrees(measured: np.ndarray) -> np.ndarray:
@@ -443,14 +488,16 @@ def _gap_degrees(measured: np.ndarray) -> np.ndarray:
 
 
 def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: np.ndarray, image: np.ndarray,
-                        grid: ERP, config: PipelineConfig, geometry: RigGeometry | None = None
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                        grid: ERP, config: PipelineConfig, geometry: RigGeometry | None = None,
+                        pair_confidences: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(range, confidence, measured)`` of a fused map completed by :func:`complete_range`.
 
     Measured pixels keep their range and confidence: ``config.measured_agreement`` pairs of ``pair_ranges``
-    ``(N, H, W)`` agree there, or, with ``geometry``, only one pair could have measured the point
+    ``(N, H, W)`` agree there (counting only candidates of ``pair_confidences`` ``(N, H, W)`` at least
+    ``config.measured_confidence``, when given), or, with ``geometry``, only one pair could have measured the point
     (:func:`pairs_covering`) and its match has at least ``config.single_cover_confidence``. The rest take
-    the completion's range and its support, capped at ``config.inferred_confidence``, within
+    the completion's range (a segment's plane where ``config.segment_planes`` and its measured pixels fit
+    one, else the local fits) and its support, capped at ``config.inferred_confidence``, within
     ``config.max_gap_deg`` of a measured pixel, and, with ``geometry``, where some pair could have measured
     that range and some other camera sees it (:func:`pairs_covering`, :func:`seen_by_another_camera`);
     elsewhere they stay unknown (the rig cannot observe them: a fill there would be a guess).
@@ -458,18 +505,28 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     if len(pair_ranges) < 2:  # one pair: nothing to cross-check, and a fill from its lone matches was worse
         return depth, confidence, depth > 0
     agree = cross_checked(pair_ranges, depth)
-    measured = (depth > 0) & (agree >= config.measured_agreement)
+    confident = pair_ranges
+    if pair_confidences is not None:
+        confident = np.where(np.asarray(pair_confidences) >= config.measured_confidence, pair_ranges, 0.0)
+    measured = (depth > 0) & (cross_checked(confident, depth) >= config.measured_agreement)
     if geometry is not None:  # where one pair alone could see the point, its confident match is the measurement
         lone = (geometry.covering(depth, grid) <= 1) & (agree >= 1) & (confidence >= config.single_cover_confidence)
         measured |= (depth > 0) & lone
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(depth, weight, image, grid, smoothness=config.completion_smoothness)
+    if config.segment_planes:
+        plane, _ = segment_planes(depth, measured, segment_image(image), grid)
+        fit = np.where(plane > 0, plane, fit)
     if geometry is not None:
         fit = np.where(geometry.covering(fit, grid) > 0, fit, 0.0)
     fit = np.where(_gap_degrees(measured) <= config.max_gap_deg, fit, 0.0)
     out = np.where(measured, depth, fit).astype(np.float32)
     if geometry is not None:  # a fill no other camera sees is a guess: left unknown
-        seen = seen_by_another_camera(out, grid, geometry.reference, geometry.observers(), query=~measured)
+        seen = seen_by_another_camera(out, grid, geometry.reference, geometry.observers(), query=~measured,
+                                      blockers=geometry.blockers())
+        if geometry.views:  # a fill some camera confidently sees through is not there
+            filled = ~measured & seen & (out > 0)
+            seen[filled] = ~geometry.seen_past(_points(out, grid, geometry.reference)[filled])
         out = np.where(~measured & ~seen, 0.0, out).astype(np.float32)
     conf = np.where(measured, confidence, np.minimum(support, config.inferred_confidence)).astype(np.float32)
     return out, np.where(out > 0, conf, 0.0).astype(np.float32), measured

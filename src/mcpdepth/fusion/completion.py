@@ -21,6 +21,8 @@ elsewhere. Its ``support`` output, the smoothed weight, says how much measured e
 
 from __future__ import annotations
 
+from typing import Callable, Sequence
+
 import cv2
 import numpy as np
 
@@ -96,7 +98,8 @@ def pairs_covering(depth: np.ndarray, grid: ERP, reference, pairs, image_shapes,
 
 
 def seen_by_another_camera(depth: np.ndarray, grid: ERP, reference, centers, query: np.ndarray | None = None,
-                           samples: int = 8, tolerance: float = 0.03, chunk: int = 65536) -> np.ndarray:
+                           samples: int = 8, tolerance: float = 0.03, chunk: int = 65536,
+                           blockers: Sequence[Callable[[np.ndarray], np.ndarray]] | None = None) -> np.ndarray:
     """``(H, W)`` bool: pixels whose point some camera at ``centers`` (world, m) sees, by the range map itself.
 
     The range map ``depth`` (the reference camera's view of the scene, 0 = unknown) is the only surface at
@@ -105,6 +108,11 @@ def seen_by_another_camera(depth: np.ndarray, grid: ERP, reference, centers, que
     reference pixel it projects to (inside what the reference sees as solid). A hole behind a near object
     (only the reference sees there) is thus told from a hole in a wall the others see. Only ``query`` pixels
     (default: all known ones) are tested; the rest are False.
+
+    ``blockers`` (one per center, optional) adds what each camera's own matches say: a function of world
+    points ``(n, 3)`` returning ``(n,)`` bool, True where that camera sees a nearer surface in their
+    direction (:meth:`~mcpdepth.fusion.visibility.PairView.blocks`). A camera sees a point when neither
+    the range map nor its blocker says otherwise.
     """
     depth = np.asarray(depth, np.float32)
     query = (depth > 0) if query is None else (np.asarray(query, bool) & (depth > 0))
@@ -122,7 +130,8 @@ def seen_by_another_camera(depth: np.ndarray, grid: ERP, reference, centers, que
         r, c = rows[s:s + chunk], cols[s:s + chunk]
         p_ref = rays[r, c].astype(np.float64) * depth[r, c, None].astype(np.float64)  # reference frame
         seen = np.zeros(len(r), bool)
-        for center in centers:
+        world = p_ref @ rot.T + origin if blockers is not None else None
+        for k, center in enumerate(centers):
             c_ref = (np.asarray(center, np.float64) - origin) @ rot  # the camera center in the reference frame
             q = p_ref[:, None] + t * (c_ref - p_ref)[:, None]  # (n, samples, 3)
             u, v, _ = grid.ray_to_pixel(q)
@@ -130,7 +139,10 @@ def seen_by_another_camera(depth: np.ndarray, grid: ERP, reference, centers, que
             vi = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
             surface = depth[vi, ui]
             behind = (surface > 0) & (np.linalg.norm(q, axis=-1) > surface * (1 + tolerance))
-            seen |= ~behind.any(axis=1)
+            sees = ~behind.any(axis=1)
+            if blockers is not None and blockers[k] is not None:
+                sees &= ~np.asarray(blockers[k](world), bool)
+            seen |= sees
         out[r, c] = seen
     return out
 

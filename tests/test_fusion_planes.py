@@ -1,0 +1,112 @@
+"""Segment planes: a plane measured only along its rim is filled as that plane; segments whose measurements do
+not fit one plane (outliers, two surfaces, too little data) are left alone; labels and bad inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mcpdepth.fusion.planes import segment_image, segment_planes
+from mcpdepth.geometry.erp import ERP
+
+GRID = ERP(128, 256)
+
+
+def _plane_range(normal, distance: float) -> np.ndarray:
+    rays = GRID.rays()[0]
+    n = np.asarray(normal, np.float64) / np.linalg.norm(normal)
+    cos = rays @ n
+    return np.where(cos > 1e-3, distance / np.where(cos > 1e-3, cos, 1.0), 0.0).astype(np.float32)
+
+
+def _one_segment() -> np.ndarray:
+    return np.zeros(GRID.shape, np.int32)
+
+
+def _rim(width: int = 6) -> np.ndarray:
+    """Measured pixels along the border of the lower half's centre block only (a wall's corners and edges)."""
+    m = np.zeros(GRID.shape, bool)
+    m[70:110, 60:200] = True
+    m[70 + width:110 - width, 60 + width:200 - width] = False
+    return m
+
+
+def test_a_plane_measured_on_its_rim_is_filled_exactly_inside():
+    floor = _plane_range([0, 1, 0], 1.5)
+    rim = _rim() & (floor > 0)
+    fill, accepted = segment_planes(np.where(rim, floor, 0.0), rim, _one_segment(), GRID)
+    inside = np.zeros(GRID.shape, bool)
+    inside[80:100, 70:190] = True
+    assert accepted.all()
+    rel = np.abs(fill[inside] / floor[inside] - 1)
+    assert rel.max() < 1e-4, rel.max()
+    # above the horizon the floor's plane is behind the camera: no range there
+    assert (fill[floor == 0] == 0).all()
+
+
+def test_outliers_below_the_inlier_fraction_are_ignored_above_it_the_segment_is_refused():
+    floor = _plane_range([0, 1, 0], 1.5)
+    rim = _rim() & (floor > 0)
+    rng = np.random.default_rng(3)
+    bad = rim & (rng.random(GRID.shape) < 0.3)
+    noisy = np.where(bad, floor * rng.uniform(1.3, 3.0, GRID.shape), floor)
+    fill, accepted = segment_planes(np.where(rim, noisy, 0.0), rim, _one_segment(), GRID)
+    inside = np.zeros(GRID.shape, bool)
+    inside[80:100, 70:190] = True
+    assert accepted.all() and np.abs(fill[inside] / floor[inside] - 1).max() < 1e-4  # 30 % outliers: refit on inliers
+    # control: with 50 % outliers fewer than min_inlier_fraction (0.6) fit the plane, and nothing is filled
+    bad = rim & (rng.random(GRID.shape) < 0.5)
+    noisy = np.where(bad, floor * rng.uniform(1.3, 3.0, GRID.shape), floor)
+    fill, accepted = segment_planes(np.where(rim, noisy, 0.0), rim, _one_segment(), GRID)
+    assert not accepted.any() and not fill.any()
+
+
+def test_two_surfaces_in_one_segment_are_not_fitted_as_one_plane():
+    floor, wall = _plane_range([0, 1, 0], 1.5), _plane_range([0, 0, 1], 2.0)
+    rim = _rim() & (floor > 0)
+    half = np.zeros(GRID.shape, bool)
+    half[:, :130] = True  # the segment's left half measured on the floor, its right half on a wall
+    depth = np.where(rim, np.where(half, floor, wall), 0.0)
+    _, accepted = segment_planes(depth, rim & (depth > 0), _one_segment(), GRID)
+    assert not accepted.any()
+    # each half as its own segment: both accepted, each with its own plane
+    labels = np.where(half, 0, 1).astype(np.int32)
+    fill, accepted = segment_planes(depth, rim & (depth > 0), labels, GRID)
+    assert accepted.all()
+    assert abs(fill[90, 100] / floor[90, 100] - 1) < 1e-4 and abs(fill[90, 160] / wall[90, 160] - 1) < 1e-4
+
+
+def test_too_little_data_leaves_a_segment_alone_and_rim_pixels_are_not_data():
+    floor = _plane_range([0, 1, 0], 1.5)
+    rim = _rim() & (floor > 0)
+    # the same data cover under min_data_fraction of the segment: a plane from a corner would be extrapolated
+    _, accepted = segment_planes(np.where(rim, floor, 0.0), rim, _one_segment(), GRID, min_data_fraction=0.2)
+    assert not accepted.any()
+    # data only within `margin` of another segment (a rim pixel's range may be its neighbour's): not used
+    labels = np.zeros(GRID.shape, np.int32)
+    labels[:, 128:] = 1
+    near_edge = (floor > 0) & (np.abs(np.arange(GRID.width) - 128) <= 1)[None, :] & (np.arange(GRID.height) > 70)[:, None]
+    _, accepted = segment_planes(np.where(near_edge, floor, 0.0), near_edge, labels, GRID, min_inliers=10)
+    assert not accepted.any()
+
+
+def test_segments_follow_colour_and_results_are_deterministic():
+    image = np.zeros(GRID.shape + (3,), np.uint8)
+    image[:, :128] = (200, 40, 40)
+    image[:, 128:] = (40, 40, 200)
+    labels = segment_image(image)
+    assert labels.shape == GRID.shape and labels.dtype == np.int32
+    assert len(np.unique(labels[:, 4:120])) == 1 and len(np.unique(labels[:, 136:252])) == 1
+    assert labels[0, 60] != labels[0, 200]
+    floor = _plane_range([0, 1, 0], 1.5)
+    rim = _rim() & (floor > 0)
+    a = segment_planes(np.where(rim, floor, 0.0), rim, _one_segment(), GRID)
+    b = segment_planes(np.where(rim, floor, 0.0), rim, _one_segment(), GRID)
+    np.testing.assert_array_equal(a[0], b[0])
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="uint8"):
+        segment_image(np.zeros((8, 16, 3), np.float32))
+    with pytest.raises(ValueError, match="grid"):
+        segment_planes(np.zeros((8, 16), np.float32), np.zeros((8, 16), bool), np.zeros((8, 16), np.int32), GRID)
