@@ -180,6 +180,9 @@ def test_backend_errors(tmp_path, capsys, rig_dir):
     _one_line_error(code, err, "none.safetensors")
     code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--weights", tmp_path / "w.safetensors")
     _one_line_error(code, err, "--weights")
+    # a missing fusion net given with SGBM (which takes the classical fusion) was ignored: exit 0 (issue 23)
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--fusion-weights", tmp_path / "f.safetensors")
+    _one_line_error(code, err, "f.safetensors", "not found")
     import torch
 
     if not torch.cuda.is_available():

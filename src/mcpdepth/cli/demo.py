@@ -22,7 +22,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InputError
-from .predict import add_backend_arguments, check_backend_arguments, check_precision, describe_matcher, resolve_fusion
+from .predict import (add_backend_arguments, check_backend_arguments, check_device, check_precision, describe_matcher,
+                      resolve_fusion)
 
 if TYPE_CHECKING:
     from ..pipeline import Prediction
@@ -162,10 +163,11 @@ def run(args) -> int:
         raise InputError(f"--baseline must be positive, got {args.baseline}")
     if args.matcher != "auto":
         check_backend_arguments(args)
-    out = check_writable_dir(args.out)
+    check_device(args)  # "auto" too: it ran on and failed with a traceback
     matcher = _backend(args)
     rig = builtin_rig(args.rig, baseline=args.baseline, rotate=args.rotate, seed=args.seed)
     fusion, fusion_model = resolve_fusion(args, matcher.name, rig, args.height)
+    out = check_writable_dir(args.out)  # after the backend's errors: a refused run leaves no folder
     config = PipelineConfig(fusion=fusion)
     what = f"{args.kind} scene, {args.rig} rig ({len(rig.cameras)} cameras{', rotated' if args.rotate else ''})"
 

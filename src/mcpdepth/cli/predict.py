@@ -92,6 +92,10 @@ def resolve_fusion(args, matcher: str, rig, height: int) -> tuple[str, object]:
     from ..weights import FUSION_GRID, shipped_fusion_weights
 
     weights, fusion = args.fusion_weights, args.fusion
+    if weights is not None:  # a file given is checked even where the classical fusion leaves it unused
+        from ..io.weights import check_weights_file
+
+        check_weights_file(weights)
     if fusion == "auto":
         if weights is None and height == FUSION_GRID[0]:
             weights = shipped_fusion_weights(len(rig.cameras), len(rig.pairs()))
@@ -131,12 +135,16 @@ def warn_pair_height(matcher, pair_height: int | None) -> None:
               file=sys.stderr)
 
 
-def check_backend_arguments(args) -> None:
+def check_device(args) -> None:
     if args.device == "cuda":
         import torch
 
         if not torch.cuda.is_available():
             raise InputError("--device cuda: no CUDA device is available here")
+
+
+def check_backend_arguments(args) -> None:
+    check_device(args)
     check_precision(args)
     if args.flip_average and args.matcher != "net":
         raise InputError("--flip-average is for --matcher net")
