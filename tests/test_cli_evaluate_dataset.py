@@ -111,3 +111,46 @@ def test_an_unknown_protocol_is_one_line(tiny_tree, capsys):
     data, weights = tiny_tree
     with pytest.raises(InputError, match="protocol"):
         evaluate_dataset("native", data, weights, split="train", protocol="paper")
+
+
+#: bad input to the dataset protocol, and what its one line must say (the option or file, and the problem)
+BAD_DATASET_INPUT = {
+    "weights junk": (["--weights", "{tmp}/junk.safetensors"], ["junk.safetensors", "not a safetensors file"]),
+    "weights pickle": (["--weights", "{tmp}/evil.pth"], ["evil.pth", "legacy pickle checkpoint"]),
+    "fusion weights junk": (["--fusion-weights", "{tmp}/junk.safetensors"], ["junk.safetensors", "not a safetensors"]),
+    "root empty": (["--root", "{tmp}/empty"], ["empty", "no <frame>/rig.json"]),
+    "root a file": (["--root", "{tmp}/evil.pth"], ["evil.pth", "not a folder"]),
+    "limit": (["--limit", "-1"], ["--limit", ">= 0"]),
+    "device": (["--device", "tpu"], ["'tpu'", "not a device"]),
+    "cuda": (["--device", "cuda"], ["cuda", "CUDA is not available"]),
+    "3d60 without split": (["--data", "3d60", "--split", None], ["no default test split", "--split"]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_DATASET_INPUT))
+def test_bad_dataset_input_is_one_line_exit_2(tiny_tree, tmp_path, capsys, case):
+    """Each case: exit 2, one line naming the option or file and the problem, no traceback, no table.
+
+    Controls (the code before this test): ``--device tpu`` ended in torch's RuntimeError traceback, and
+    ``--limit -1`` scored every item with exit 0."""
+    import torch
+
+    if case == "cuda" and torch.cuda.is_available():
+        pytest.skip("this machine has CUDA: --device cuda is not bad input here (tests/test_cuda.py runs it)")
+    data, weights = tiny_tree
+    (tmp_path / "junk.safetensors").write_bytes(bytes(range(256)) * 4)
+    (tmp_path / "evil.pth").write_bytes(b"\x80\x04pickle")
+    (tmp_path / "empty").mkdir()
+    given = {"--data": "native", "--root": str(data), "--weights": str(weights), "--split": "train", "--limit": "1"}
+    changes, words = BAD_DATASET_INPUT[case]
+    for key, value in zip(changes[::2], changes[1::2]):
+        given[key] = value if value is None else value.format(tmp=tmp_path)
+    argv = [x for key, value in given.items() if value is not None for x in (key, value)]
+    code = main(["evaluate", *argv, "--json"])
+    captured = capsys.readouterr()
+    assert code == 2, captured
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mcpdepth evaluate: error: "), captured.err
+    assert "Traceback" not in captured.err and captured.out == ""
+    for w in words:
+        assert w in lines[0], (w, lines[0])

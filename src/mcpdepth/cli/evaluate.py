@@ -91,6 +91,8 @@ def run_dataset(args) -> int:
         raise InputError("--data needs --root and --weights")
     if not args.root.is_dir():
         raise InputError("dataset root is not a folder", str(args.root))
+    if args.limit < 0:
+        raise InputError(f"--limit must be >= 0 (0 = every item), got {args.limit}")
     for w in (args.weights, args.fusion_weights):
         if w is not None and not w.is_file():
             raise InputError("weights file not found", str(w))
