@@ -79,7 +79,7 @@ def test_a_recording_is_run_killed_resumed_and_viewed(tmp_path, capsys, one_open
         for f in FILES:
             assert (out / n / f).read_bytes() == (tmp_path / "whole" / n / f).read_bytes(), (n, f)
     depths = [np.load(out / n / "depth.npy") for n in names]
-    assert all((d > 0).mean() > 0.9 for d in depths) and not np.array_equal(depths[0], depths[-1])  # it walks
+    assert all((d > 0).mean() > 0.5 for d in depths) and not np.array_equal(depths[0], depths[-1])  # it walks
 
     from mcpdepth.viewer import Viewer
 

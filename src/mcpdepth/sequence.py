@@ -28,7 +28,7 @@ from typing import Callable, Sequence
 from .errors import InputError
 from .io.video import VIDEO_SUFFIXES, VideoReader, probe_video
 
-__all__ = ["Frame", "match_frames", "FrameLoader", "run_sequence", "IMAGE_SUFFIXES"]
+__all__ = ["Frame", "match_frames", "FrameLoader", "run_sequence", "run_pipelined", "IMAGE_SUFFIXES"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 
@@ -172,33 +172,114 @@ def run_sequence(frames: Sequence[Frame], out: str | Path, process: Callable[[Fr
 
     Returns ``{"done": [...], "skipped": [...], "failed": [...], "seconds_per_frame": float}``.
     """
+    return run_pipelined(frames, out, lambda frame: frame, _inline(lambda frame: None),
+                         lambda frame, _, folder: process(frame, folder), progress=progress, log=log)
+
+
+class _Done:
+    """A finished future's face for work done at once in this process (``run_pipelined`` with one worker)."""
+
+    def __init__(self, fn: Callable, payload):
+        try:
+            self._value, self._error = fn(payload), None
+        except Exception as e:  # noqa: BLE001 - raised again by result(), as a pool's future does
+            self._value, self._error = None, e
+
+    def result(self):
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+    def cancel(self) -> bool:
+        return False
+
+
+def _inline(fn: Callable) -> Callable:
+    return lambda payload: _Done(fn, payload)
+
+
+def run_pipelined(frames: Sequence[Frame], out: str | Path, load: Callable, submit: Callable, finish: Callable,
+                  in_flight: int = 1, progress: bool = True, log=None) -> dict[str, object]:
+    """Every frame not yet in ``out``, in three stages: ``load(frame)`` here, ``submit(payload)`` (a future:
+    the frame's computation, here or in a worker process), and ``finish(frame, result, folder)`` here, in frame
+    order, into a fresh temporary folder renamed to ``out/<frame.name>`` when it returns.
+
+    Up to ``in_flight`` frames are loaded and submitted ahead of the one being finished (1: one frame at a
+    time), so that workers compute the next frames while this process writes; a killed run loses at most
+    those. An :class:`InputError` from any stage is one line on ``log`` (default standard error) and the
+    frame is skipped; anything else stops the run, cancels what was submitted and leaves no partial folder.
+
+    Returns ``{"done": [...], "skipped": [...], "failed": [...], "seconds_per_frame": float}`` (wall time
+    from the first load to the last frame written, per frame written).
+    """
+    from collections import deque
+
     from tqdm import tqdm
 
     log = sys.stderr if log is None else log
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    done, skipped, failed, times = [], [], [], []
+    done, skipped, failed = [], [], []
     todo = []
     for f in frames:
         (skipped if (out / f.name).is_dir() else todo).append(f)
-    bar = tqdm(todo, desc="frames", unit="frame", disable=not progress, file=log)
-    for frame in bar:
-        partial = out / f".{frame.name}.partial"
-        shutil.rmtree(partial, ignore_errors=True)  # what a killed run left
-        partial.mkdir()
-        t0 = time.perf_counter()
-        try:
-            process(frame, partial)
-        except InputError as e:
+    bar = tqdm(total=len(todo), desc="frames", unit="frame", disable=not progress, file=log)
+    queue = iter(todo)
+    pending: deque = deque()
+
+    def fail(frame: Frame, error: InputError) -> None:
+        failed.append(frame.name)
+        bar.update()
+        tqdm.write(f"frame {frame.name}: skipped: {error}", file=log)
+
+    def fill() -> None:
+        while len(pending) < max(1, in_flight):
+            frame = next(queue, None)
+            if frame is None:
+                return
+            try:
+                pending.append((frame, submit(load(frame))))
+            except InputError as e:
+                fail(frame, e)
+
+    t0 = time.perf_counter()
+    partial = None
+    try:
+        fill()
+        while pending:
+            frame, future = pending.popleft()
+            try:
+                result = future.result()
+            except InputError as e:
+                fail(frame, e)
+                fill()
+                continue
+            if in_flight > 1:
+                fill()  # the next frames start while this one is written
+            partial = out / f".{frame.name}.partial"
+            shutil.rmtree(partial, ignore_errors=True)  # what a killed run left
+            partial.mkdir()
+            try:
+                finish(frame, result, partial)
+            except InputError as e:
+                shutil.rmtree(partial, ignore_errors=True)
+                partial = None
+                fail(frame, e)
+                fill()
+                continue
+            os.replace(partial, out / frame.name)
+            partial = None
+            done.append(frame.name)
+            bar.update()
+            fill()
+    except BaseException:
+        if partial is not None:
             shutil.rmtree(partial, ignore_errors=True)
-            failed.append(frame.name)
-            tqdm.write(f"frame {frame.name}: skipped: {e}", file=log)
-            continue
-        except BaseException:
-            shutil.rmtree(partial, ignore_errors=True)
-            raise
-        os.replace(partial, out / frame.name)
-        times.append(time.perf_counter() - t0)
-        done.append(frame.name)
+        for _, future in pending:
+            future.cancel()
+        raise
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - t0
     return {"done": done, "skipped": [f.name for f in skipped], "failed": failed,
-            "seconds_per_frame": sum(times) / len(times) if times else float("nan")}
+            "seconds_per_frame": seconds / len(done) if done else float("nan")}

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from dataclasses import dataclass
@@ -43,6 +42,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-refine", action="store_true",
                    help="trust the rig file as it is: no self-calibration of the cameras' rotations and baseline "
                         "directions from the images (default: refine, write rig_refined.json, print the correction)")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="with --frames: predict N frames at a time in N worker processes (each as a separate "
+                        "predict call would, so the outputs are the same; the time per frame falls where cores "
+                        "are free; default 1)")
     p.add_argument("--temporal", type=int, default=0, metavar="K",
                    help="with --frames and a static rig: average each pixel over the last K frames where their "
                         "ranges agree, weighted by confidence; moving objects keep the current frame's range "
@@ -172,6 +175,10 @@ def run(args) -> int:
         raise InputError("--temporal K (K >= 0) needs --frames")
     out = check_writable_dir(args.out)  # before any work: fail fast, write nothing
     if args.frames:
+        from .predict_frames import run_frames
+
+        if args.workers < 1:
+            raise InputError(f"--workers must be >= 1, got {args.workers}")
         code = run_frames(args, rig, out)
         return _view(out) if args.view else code
     images = load_rig_images(rig, args.images)
@@ -252,60 +259,3 @@ def _summary(pred, setup: _Setup, seconds: float) -> str:
     return (f"{len(pred.pairs)} pairs, {describe_matcher(setup.matcher, setup.pair_height)} + {setup.fusion} fusion, "
             f"{pred.grid.width}x{pred.grid.height} ERP of {pred.reference.name}, coverage {cover:.1%}{measured}, "
             f"{seconds:.1f} s")
-
-
-def run_frames(args, rig, out: Path) -> int:
-    """``predict --frames``: every frame of the recording into ``out/<frame>/`` (:mod:`mcpdepth.sequence`)."""
-    from ..pipeline import predict, write_outputs
-    from ..sequence import FrameLoader, match_frames, run_sequence
-
-    frames = match_frames(args.frames, rig.names)
-    load = FrameLoader(rig, frames)  # video frame sizes checked here, before any work
-    state: dict = {"rig": rig, "setup": None, "refined": args.no_refine}
-    earlier = out / "rig_refined.json"
-    if not args.no_refine and earlier.is_file() and any((out / f.name).is_dir() for f in frames):
-        # a resumed run: the frames already there were made with this calibration, the rest must be too
-        from ..rig import load_rig
-
-        refined = load_rig(earlier)
-        if (refined.names, refined.reference) == (rig.names, rig.reference):
-            state["rig"], state["refined"] = refined, True
-            if not args.quiet:
-                print(f"resuming with {earlier}, the calibration of the frames already there (delete it to "
-                      "calibrate again)")
-    steady = None
-    if args.temporal > 1:
-        from ..temporal import TemporalFilter
-
-        steady = TemporalFilter(frames=args.temporal)
-
-    def process(frame, folder: Path) -> None:
-        images = load(frame)
-        if state["setup"] is None:  # from the first readable frame: sizes, matcher, fusion
-            state["setup"] = _setup(args, rig, images)
-        setup = state["setup"]
-        if not state["refined"]:  # once: the rig does not move on itself between frames
-            from ..calibration.refine import refine_rig
-
-            refinement = refine_rig(rig, images, pair_height=min(setup.pair_height, 512))
-            state["rig"], state["refined"] = refinement.rig, True
-            refinement.rig.write(out / "rig_refined.json")
-            if not args.quiet:
-                print(f"frame {frame.name}: {refinement.summary()} (kept for every frame; rig_refined.json)")
-        pred = predict(state["rig"], images, setup.matcher, setup.config, device=args.device,
-                       fusion_model=setup.fusion_model)
-        if steady is not None:
-            depth, conf = steady.update(pred.depth, pred.confidence)
-            pred = dataclasses.replace(pred, depth=depth, confidence=conf)
-        write_outputs(pred, folder, exr=args.exr, pairs=args.pairs)
-        if args.glb:
-            write_glb_output(pred, folder)
-
-    try:
-        result = run_sequence(frames, out, process, progress=not args.quiet and sys.stderr.isatty())
-    finally:
-        load.close()
-    if not args.quiet:
-        print(f"{len(frames)} frames: {len(result['done'])} written, {len(result['skipped'])} already there, "
-              f"{len(result['failed'])} skipped; {result['seconds_per_frame']:.1f} s per frame; in {out}/<frame>/")
-    return 0
