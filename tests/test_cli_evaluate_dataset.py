@@ -26,7 +26,12 @@ def test_dataset_protocol_prints_disparity_metrics(tiny_tree, capsys):
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     d = res["disparity"]
     assert {"mae", "rmse", "px1", "px3", "px5", "d1"} <= set(d)
-    assert d["mae"] > 0 and 0 <= d["px1"] <= 100 and d["px3"] <= d["px1"]
+    # the CLI prints exactly what the protocol computes with the arguments given (the protocol's own values
+    # are checked on a stub with a known offset below); --limit reaches it: one item scores otherwise
+    from mcpdepth.training.evaluate_dataset import evaluate_dataset
+
+    assert res == evaluate_dataset("native", data, weights, split="train", limit=2, device="cpu")
+    assert res != evaluate_dataset("native", data, weights, split="train", limit=1, device="cpu")
 
 
 @pytest.mark.parametrize("args, needle", [
