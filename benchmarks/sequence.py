@@ -9,14 +9,16 @@ with ``frame``). Then, with the default settings (SGBM, self-calibration, comple
 - ``separate``: ``mcpdepth predict`` once per frame, each a new process (start-up, imports, rig, sampling
   maps, self-calibration and matching every time);
 - ``sequence``: one ``mcpdepth predict --frames`` over all of them;
-- ``temporal``: the same with ``--temporal K`` (``--temporal``, default 3).
+- ``workers``: the same with ``--workers W`` (``--workers``, default 2): W frames at a time in W processes;
+- ``temporal``: ``--frames --workers W --temporal K`` (``--temporal``, default 3; its outputs are those of one
+  worker, tests/test_sequence_workers.py).
 
 Prints the per-frame times and their ratio, the flicker (mean |range change| between consecutive frames, the
 pixels both know; every surface is static) and the AbsRel averaged over the frames, with and without
-``--temporal``, then one JSON line with ``speedup_vs_separate_predict``, ``flicker_reduction`` (0.5 = halved)
-and ``absrel_change`` (with minus without).
+``--temporal``, then one JSON line with ``speedup_vs_separate_predict`` (with ``--workers W``; one worker:
+``speedup_one_worker``), ``flicker_reduction`` (0.5 = halved) and ``absrel_change`` (with minus without).
 
-    .venv/bin/python benchmarks/sequence.py --frames 4      # about 4 minutes on 2 cores
+    .venv/bin/python benchmarks/sequence.py --frames 6 --temporal 5     # about 5 minutes on 2 cores
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=4)
     ap.add_argument("--height", type=int, default=512)
     ap.add_argument("--temporal", type=int, default=3, help="K of the --temporal run")
+    ap.add_argument("--workers", type=int, default=2, help="W of the --workers run")
     args = ap.parse_args(argv)
     rig = builtin_rig("square", baseline=0.5)
     exe = [sys.executable, "-m", "mcpdepth"]
@@ -72,8 +75,15 @@ def main(argv=None) -> int:
                         *folders, "--quiet"], check=True)
         sequence = (time.perf_counter() - t0) / args.frames
         written = sorted(p.name for p in (tmp / "seq").iterdir() if p.is_dir())
+        t0 = time.perf_counter()
+        subprocess.run([*exe, "predict", "--rig", str(tmp / "rig.json"), "--out", str(tmp / "par"), "--frames",
+                        *folders, "--quiet", "--workers", str(args.workers)], check=True)
+        parallel = (time.perf_counter() - t0) / args.frames
+        same = all((tmp / "seq" / n / f).read_bytes() == (tmp / "par" / n / f).read_bytes()
+                   for n in written for f in ("depth.npy", "confidence.npy", "points.ply"))
         subprocess.run([*exe, "predict", "--rig", str(tmp / "rig.json"), "--out", str(tmp / "tmp"), "--frames",
-                        *folders, "--quiet", "--temporal", str(args.temporal)], check=True)
+                        *folders, "--quiet", "--temporal", str(args.temporal), "--workers", str(args.workers)],
+                       check=True)
         runs = {}
         for run in ("seq", "tmp"):
             depths = np.stack([np.load(tmp / run / name / "depth.npy") for name in written])
@@ -84,7 +94,8 @@ def main(argv=None) -> int:
             runs[run] = {"flicker_m": flicker, "absrel": absrel}
     print(f"{args.frames} frames, 4 cameras, {2 * args.height}x{args.height} ERP, SGBM: separate predict calls "
           f"{separate:.1f} s per frame, predict --frames {sequence:.1f} s per frame: {separate / sequence:.2f}x "
-          f"({len(written)} frame folders written)")
+          f"({len(written)} frame folders written); with --workers {args.workers} {parallel:.1f} s per frame: "
+          f"{separate / parallel:.2f}x (outputs byte-equal to one worker's: {same})")
     for run, label in (("seq", "--frames"), ("tmp", f"--frames --temporal {args.temporal}")):
         r = runs[run]
         print(f"{label}: flicker {r['flicker_m'] * 1000:.1f} mm (mean |range change| between consecutive frames), "
@@ -93,7 +104,9 @@ def main(argv=None) -> int:
     print(f"flicker reduction {reduction:.0%}, AbsRel change {runs['tmp']['absrel'] - runs['seq']['absrel']:+.4f}")
     print(json.dumps({"benchmark": "sequence", "frames": args.frames, "height": args.height,
                       "separate_seconds_per_frame": separate, "sequence_seconds_per_frame": sequence,
-                      "speedup_vs_separate_predict": separate / sequence, "frames_written": len(written),
+                      "workers": args.workers, "workers_seconds_per_frame": parallel,
+                      "speedup_vs_separate_predict": separate / parallel, "speedup_one_worker": separate / sequence,
+                      "workers_outputs_equal_one_worker": same, "frames_written": len(written),
                       "flicker_reduction": reduction, "absrel_change": runs["tmp"]["absrel"] - runs["seq"]["absrel"],
                       "temporal_frames": args.temporal, "plain": runs["seq"], "temporal": runs["tmp"]}))
     return 0
