@@ -402,7 +402,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
                              f"{fusion_model.config.n_pairs} pairs, this rig has {len(rig.cameras)} and {len(results)}; "
                              "use --fusion classical", str(rig.path) if rig.path else None)
         # the network gives range only; the classical agreement stays the confidence, where any pair saw
-        fused = _fuse_net(fusion_model, ranges, confs, relative, depth, conf, images, rig, grid, device)
+        fused = _fuse_net(fusion_model, ranges, confs, relative, depth, conf, images, rig, grid, device, results)
         depth = torch.where(conf > 0, fused, 0.0)
     depth = depth[0].float().cpu().numpy()
     conf = conf[0].float().cpu().numpy()
@@ -622,8 +622,10 @@ def _photo_check(rng: np.ndarray, conf: np.ndarray, pair: StereoPair, grays: Map
 
 def _fuse_net(model: torch.nn.Module, ranges: torch.Tensor, confs: torch.Tensor, relative: torch.Tensor,
               prior: torch.Tensor, prior_conf: torch.Tensor, images: Mapping[str, np.ndarray], rig: Rig, grid: ERP,
-              device) -> torch.Tensor:
+              device, results: Sequence["PairResult"] = ()) -> torch.Tensor:
     ref = rig.reference_camera
+    if getattr(model.config, "arch", "unet") == "mode" and model.config.grid == "cassini":
+        return _fuse_mode_cassini(model, results, images, rig, grid, device)
     pans = [panoramas_in_grid(torch.from_numpy(np.ascontiguousarray(images[c.name])).permute(2, 0, 1).float()
                               .to(device) / 255.0, c, ref, grid) for c in rig.cameras]
     pans = torch.cat(pans, 0)[None].clamp(0, 1)
@@ -631,6 +633,39 @@ def _fuse_net(model: torch.nn.Module, ranges: torch.Tensor, confs: torch.Tensor,
         if model.config.head == "select":
             return model(ranges, confs, pans, precision=relative, prior=prior, prior_confidence=prior_conf)
         return model(ranges, confs, pans)
+
+
+def _fuse_mode_cassini(model: torch.nn.Module, results: Sequence["PairResult"], images: Mapping[str, np.ndarray],
+                       rig: Rig, grid: ERP, device) -> torch.Tensor:
+    """The reference fusion network (:class:`~mcpdepth.fusion.mode.ModeFusionNet`) where it was trained: in the
+    first pair's Cassini grid (``2H x H`` for an ``H x 2H`` output, the grid in the first pair's frame, centred
+    on the reference camera), every pair splatted there and every camera's colours turned into its orientation,
+    as Deep360's ``12_rgb1, 12_rgb2, 34_rgb1, 34_rgb2`` are; the range comes back to the ERP by nearest
+    samples, as MCPDepth's ``cassini2Equirec`` does for its evaluation."""
+    from .fusion.splat import pair_grid_rotation
+    from .geometry.cassini import Cassini
+    from .geometry.remap import build_map, remap
+
+    ref = rig.reference_camera
+    first = results[0].pair
+    if first.left.name != ref.name:
+        raise InputError(f"the reference fusion network fuses in the first pair's Cassini grid, whose left camera "
+                         f"must be the reference ({ref.name}); the first pair is {first.name}",
+                         str(rig.path) if rig.path else None)
+    cgrid = Cassini(2 * grid.height, grid.height)
+    rot = pair_grid_rotation(first, ref)
+    ranges, confs = [], []
+    for r in results:
+        d = torch.from_numpy(r.disparity).to(device)
+        c = torch.from_numpy(r.confidence).to(device)
+        rng, rc = splat_pair(d, c, r.pair, r.projection, ref, cgrid, rotation_to_grid=rot)
+        ranges.append(rng.float())
+        confs.append(rc.float())
+    pans = [panoramas_in_grid(torch.from_numpy(np.ascontiguousarray(images[c.name])).permute(2, 0, 1).float()
+                              .to(device) / 255.0, c, ref, cgrid, rot) for c in rig.cameras]
+    with torch.no_grad():
+        out = model(torch.stack(ranges)[None], torch.stack(confs)[None], torch.cat(pans, 0)[None].clamp(0, 1))
+    return remap(out, build_map(cgrid, grid, rotation=rot), mode="nearest")
 
 
 def range_to_points(depth: np.ndarray, grid: ERP, image: np.ndarray | None = None, stride: int = 1

@@ -10,7 +10,8 @@ import sys
 from ..errors import InputError
 
 #: subcommand modules, in the order ``mcpdepth --help`` lists them
-COMMANDS = ["demo", "predict", "view", "evaluate", "convert", "rig", "synth", "train", "prepare", "export_onnx"]
+COMMANDS = ["demo", "predict", "view", "evaluate", "convert", "rig", "synth", "train", "prepare", "export_onnx",
+            "weights"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -123,6 +123,9 @@ def describe_matcher(matcher, pair_height: int) -> str:
     if matcher.name != "net":
         return matcher.name
     text = f"net ({matcher.precision})"
+    origin = getattr(matcher.model.config, "origin", "")
+    if origin:  # e.g. a reference checkpoint imported by ``mcpdepth weights import``: say it runs as the reference
+        text += f" [{origin}: the reference's padding, offsets and input shift]"
     if matcher.match_height is not None and matcher.match_height != pair_height:
         text += (f" at its trained {matcher.match_height}-row pairs, disparity scaled "
                  f"x{pair_height / matcher.match_height:g} to {pair_height}-row pairs")
@@ -256,6 +259,10 @@ def _setup(args, rig, images) -> _Setup:
 def _summary(pred, setup: _Setup, seconds: float) -> str:
     cover = float((pred.depth > 0).mean())
     measured = "" if pred.measured is None else f" (measured {float(pred.measured.mean()):.1%})"
-    return (f"{len(pred.pairs)} pairs, {describe_matcher(setup.matcher, setup.pair_height)} + {setup.fusion} fusion, "
+    fusion = setup.fusion
+    cfg = getattr(setup.fusion_model, "config", None)
+    if getattr(cfg, "arch", "") == "mode":
+        fusion += f" [reference ModeFusion{', ' + cfg.origin if cfg.origin else ''}, in the first pair's Cassini grid]"
+    return (f"{len(pred.pairs)} pairs, {describe_matcher(setup.matcher, setup.pair_height)} + {fusion} fusion, "
             f"{pred.grid.width}x{pred.grid.height} ERP of {pred.reference.name}, coverage {cover:.1%}{measured}, "
             f"{seconds:.1f} s")

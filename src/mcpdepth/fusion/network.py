@@ -255,8 +255,12 @@ def config_path(weights: str | Path) -> Path:
     return Path(weights).with_suffix(".json")
 
 
-def save_fusion_net(net: FusionNet, path: str | Path) -> Path:
-    """Write ``path`` (safetensors, CPU tensors) and its JSON config (:func:`config_path`), both atomically."""
+def save_fusion_net(net: nn.Module, path: str | Path) -> Path:
+    """Write ``path`` (safetensors, CPU tensors) and its JSON config (:func:`config_path`), both atomically.
+
+    ``net`` is a :class:`FusionNet` or a :class:`~mcpdepth.fusion.mode.ModeFusionNet` (its config says
+    ``"arch": "mode"``, which :func:`load_fusion_net` reads).
+    """
     path = Path(path)
     state = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
     with atomic_path(path, suffix=".safetensors") as tmp:
@@ -267,7 +271,7 @@ def save_fusion_net(net: FusionNet, path: str | Path) -> Path:
     return path
 
 
-def load_fusion_net(path: str | Path, device: str | torch.device = "cpu") -> FusionNet:
+def load_fusion_net(path: str | Path, device: str | torch.device = "cpu") -> nn.Module:
     """Read a network written by :func:`save_fusion_net`; InputError naming the file on any problem."""
     path = check_weights_file(path)
     cpath = config_path(path)
@@ -280,9 +284,18 @@ def load_fusion_net(path: str | Path, device: str | torch.device = "cpu") -> Fus
     if not isinstance(cfg, dict) or cfg.get("format") != FORMAT:
         raise InputError(f"not a fusion config (format should be {FORMAT!r})", str(cpath))
     try:
-        net = FusionNet(cfg["n_pairs"], cfg["n_cameras"], cfg["max_depth"], tuple(cfg["channels"]),
-                        cfg.get("image_channels", 3), cfg.get("periodic_axis", "u"), cfg.get("head", "range"),
-                        cfg.get("residual", 0.2))
+        if cfg.get("arch", "unet") == "mode":  # the reference's network (fusion/mode.py)
+            from .mode import ModeFusionNet
+
+            net = ModeFusionNet(cfg["n_pairs"], cfg["n_cameras"], cfg["max_depth"], tuple(cfg["channels"]),
+                                cfg.get("periodic_axis"), cfg.get("image_shift", 0), cfg.get("grid", "cassini"),
+                                cfg.get("origin", ""))
+        elif cfg.get("arch", "unet") != "unet":
+            raise ValueError(f"unknown arch {cfg['arch']!r} (known: unet, mode)")
+        else:
+            net = FusionNet(cfg["n_pairs"], cfg["n_cameras"], cfg["max_depth"], tuple(cfg["channels"]),
+                            cfg.get("image_channels", 3), cfg.get("periodic_axis", "u"), cfg.get("head", "range"),
+                            cfg.get("residual", 0.2))
     except (KeyError, TypeError, ValueError) as e:
         raise InputError(f"bad fusion config ({e})".splitlines()[0], str(cpath)) from None
     try:

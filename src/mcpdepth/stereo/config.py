@@ -49,6 +49,8 @@ class StereoConfig:
             the right. MCPDepth's Deep360 loader crops its images with the box ``(3, 0, 516, 1024)`` and
             leaves the disparity as it is, so its checkpoints learned disparity 3 px off their input: 3
             (:data:`mcpdepth.stereo.weights.REFERENCE_INPUT_SHIFT`) reproduces that for them; 0 otherwise.
+        origin: where the weights came from (informational, shown by ``predict``), e.g. a reference
+            checkpoint imported by ``mcpdepth weights import``; empty for the project's own.
     """
 
     name: str = "custom"
@@ -70,6 +72,7 @@ class StereoConfig:
     attention_chunk: int = 16
     trained_pair_height: int | None = None
     input_shift: int = 0
+    origin: str = ""
 
     def __post_init__(self) -> None:
         self.layer_channels = tuple(int(c) for c in self.layer_channels)

@@ -115,6 +115,26 @@ def map_reference_state_dict(state: Mapping[str, torch.Tensor]) -> dict[str, tor
 REFERENCE_INPUT_SHIFT = 3
 
 
+def read_checkpoint_state(path: str | Path) -> Mapping[str, torch.Tensor]:
+    """The tensors of a legacy ``torch.save`` checkpoint (its ``state_dict``, or the dict itself).
+
+    Read with ``torch.load(weights_only=True)``: no code is unpickled. InputError naming ``path`` when the file
+    is missing, unreadable, pickles anything but tensors and plain containers, or holds no dict of tensors.
+    """
+    path = Path(path)
+    try:
+        ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise InputError("checkpoint not found", str(path)) from None
+    except Exception as e:  # pickle errors, refused globals, truncated files
+        raise InputError(f"cannot read checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:200]})",
+                         str(path)) from None
+    state = ckpt.get("state_dict", ckpt) if isinstance(ckpt, dict) else None
+    if not isinstance(state, Mapping) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise InputError("not a state dict (expected a dict of tensors, or a dict with 'state_dict')", str(path))
+    return state
+
+
 def load_reference_checkpoint(model: MCPStereo, path: str | Path, parts: tuple[str, ...] | None = None
                               ) -> list[str]:
     """Load a legacy ``.tar``/``.pth`` checkpoint (PSMNet or reference MCPDepth) into ``model``, in place.
@@ -134,17 +154,7 @@ def load_reference_checkpoint(model: MCPStereo, path: str | Path, parts: tuple[s
         fine; any other missing key of a requested part, or a shape mismatch, raises InputError.
     """
     path = Path(path)
-    try:
-        ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise InputError("checkpoint not found", str(path)) from None
-    except Exception as e:  # pickle errors, refused globals, truncated files
-        raise InputError(f"cannot read checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:200]})",
-                         str(path)) from None
-    state = ckpt.get("state_dict", ckpt) if isinstance(ckpt, dict) else None
-    if not isinstance(state, Mapping) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise InputError("not a state dict (expected a dict of tensors, or a dict with 'state_dict')", str(path))
-    mapped = map_reference_state_dict(state)
+    mapped = map_reference_state_dict(read_checkpoint_state(path))
     prefixes = {"features": "feature_extraction.", "attention": "attention.", "volume": "volume."}
     present = tuple(p for p, pre in prefixes.items() if any(k.startswith(pre) for k in mapped))
     parts = present if parts is None else parts
