@@ -454,3 +454,33 @@ def test_both_directions_trains_both_ways_and_validates_one_way(threed60):
     assert cfg.data.both_directions
     task = StereoTask(cfg)
     assert len(task.train_dataset()) == 6 and len(task.val_dataset()) == 3
+
+
+def test_deep360_the_papers_fusion_network_trains_and_a_reference_checkpoint_evaluates(deep360, tmp_path, capsys,
+                                                                                        monkeypatch):
+    """model.fusion_arch=mode trains MODE's ModeFusion in pair 12's Cassini grid; a reference-layout .tar,
+    imported with ``mcpdepth weights import``, scores the same frame through ``evaluate --fusion-weights``."""
+    import torch
+
+    from mcpdepth.fusion import load_fusion_net
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    out, stereo = tmp_path / "fusion", tiny_stereo_weights(tmp_path / "stereo.safetensors")
+    run_cli(["train", "fusion", f"data.root={deep360}", f"run.out={out}", f"model.stereo_weights={stereo}",
+             *[a for a in FUSION if not a.startswith("model.fusion_channels")], "model.fusion_arch=mode",
+             "model.fusion_channels=[4,8,16,32]"], capsys)
+    trained = load_fusion_net(out / "fusion.safetensors")
+    assert (trained.config.arch, trained.config.grid, trained.config.periodic_axis) == ("mode", "cassini", "v")
+    state = {f"module.feature_extraction.{k}": v for k, v in trained.state_dict().items()}
+    torch.save({"state_dict": state, "epoch": 1}, tmp_path / "MCPDepth_fusion_Deep360.tar")
+    run_cli(["weights", "import", tmp_path / "MCPDepth_fusion_Deep360.tar", "--out", tmp_path / "ref.safetensors"],
+            capsys)
+    scores = {}
+    for name, weights in (("trained", out / "fusion.safetensors"), ("imported", tmp_path / "ref.safetensors")):
+        res = json.loads(run_cli(["evaluate", "--data", "deep360", "--root", deep360, "--weights", stereo,
+                                  "--fusion-weights", weights, "--limit", "1", "--json", "--device", "cpu"],
+                                 capsys).strip().splitlines()[-1])
+        scores[name] = res["depth"]
+        assert math.isfinite(res["depth"]["mae"])
+    # the same weights, but the import is the reference's: zero padding and the 3-column RGB shift
+    assert scores["trained"] != scores["imported"]

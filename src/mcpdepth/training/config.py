@@ -71,6 +71,9 @@ class ModelConfig:
     #: stage 2: the fusion network's head, "range" (the paper's sigmoid x max_depth) or "select" (weights over
     #: the pairs' candidates and the classical fusion; see mcpdepth.fusion.network)
     fusion_head: str = "range"
+    #: stage 2: "unet" (the project's network, fusion/network.py, with ``fusion_head``) or "mode" (the paper's
+    #: own MODE ModeFusion, fusion/mode.py: four channel counts, each twice the one before; range head)
+    fusion_arch: str = "unet"
     #: stage 2: channels of the fusion network's scales
     fusion_channels: list[int] = field(default_factory=lambda: [32, 64, 128, 256])
     #: stage 2: "silog" (the paper's, MODE's) or "log_l1" (mean |log pred - log gt|, what AbsRel measures)
@@ -255,6 +258,11 @@ def validate_config(cfg: TrainConfig) -> None:
         (cfg.data.projection in ("cylindrical", "cassini"), "data.projection must be cylindrical or cassini"),
         (cfg.model.matcher in ("net", "sgbm"), "model.matcher must be net or sgbm"),
         (cfg.model.fusion_head in ("range", "select"), "model.fusion_head must be range or select"),
+        (cfg.model.fusion_arch in ("unet", "mode"), "model.fusion_arch must be unet or mode"),
+        (cfg.model.fusion_arch != "mode" or (cfg.model.fusion_head == "range" and len(cfg.model.fusion_channels) == 4
+                                             and all(int(b) == 2 * int(a) for a, b in
+                                                     zip(cfg.model.fusion_channels, cfg.model.fusion_channels[1:]))),
+         "model.fusion_arch=mode needs model.fusion_head=range and four fusion_channels, each twice the one before"),
         (cfg.model.fusion_loss in ("silog", "log_l1"), "model.fusion_loss must be silog or log_l1"),
         (cfg.model.fusion_residual >= 0, "model.fusion_residual must be >= 0"),
         (not cfg.model.flip_average or cfg.model.matcher == "net", "model.flip_average needs model.matcher=net"),

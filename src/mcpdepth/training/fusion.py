@@ -387,9 +387,13 @@ class FusionTask:
         return self._layout
 
     def build_model(self) -> torch.nn.Module:
-        from ..fusion import FusionNet
+        from ..fusion import FusionNet, ModeFusionNet
 
         lay, m = self.layout(), self.cfg.model
+        if m.fusion_arch == "mode":  # the paper's network, with the project's ring padding (off only for parity)
+            return ModeFusionNet(len(lay.pairs), len(lay.cameras), m.max_depth, tuple(m.fusion_channels),
+                                 periodic_axis=lay.periodic_axis,
+                                 grid="erp" if isinstance(lay.grid, ERP) else "cassini")
         return FusionNet(len(lay.pairs), len(lay.cameras), m.max_depth, tuple(m.fusion_channels),
                          periodic_axis=lay.periodic_axis, head=m.fusion_head,
                          residual=m.fusion_residual)
