@@ -26,6 +26,15 @@ its time is part of ``predict`` and also reported alone, with each camera's reco
 With the completion on (the default; ``--no-complete`` turns it off) each case also reports the measured and
 the inferred pixels apart (``Prediction.measured``), how many unobservable pixels were filled, and the
 completion's time. ``--no-tones`` matches without the pairs' tone mapping.
+
+``--matcher reference`` times the official weights' path (issue 22) where the weights themselves cannot be
+had: checkpoints in the reference's layout (``MCPDepth_disparity_Deep360.tar``'s network, 272 disparities,
+and ``MCPDepth_fusion_Deep360.tar``'s ModeFusion) with random weights are written, imported with
+``mcpdepth weights import`` and run as ``predict --weights ... --fusion net --fusion-weights ...`` does: stage 1
+on the native 1024-row pairs, the fusion in the first pair's Cassini grid. The errors are those of random
+weights (meaningless); the time per stage is what the official weights would take.
+
+    .venv/bin/python benchmarks/pipeline.py --matcher reference --cases indoor-square-0.5m --no-complete
 """
 
 from __future__ import annotations
@@ -98,6 +107,36 @@ def observability(kind: str, rig, seed: int, gt: np.ndarray, grid, max_depth: fl
     return ok, obs, ok & (gt < max_baseline(rig))
 
 
+def reference_layout_backend():
+    """A matcher and a fusion network from random weights in the reference checkpoints' layout, through
+    ``mcpdepth weights import`` (the path the official ``.tar`` files take)."""
+    import tempfile
+    from pathlib import Path
+
+    import torch
+
+    from mcpdepth.fusion import ModeFusionNet, load_fusion_net
+    from mcpdepth.matching.factory import create_matcher
+    from mcpdepth.reference_weights import import_reference_checkpoint
+    from mcpdepth.stereo import create_model
+
+    torch.manual_seed(0)
+    with tempfile.TemporaryDirectory(prefix="mcpdepth-ref-") as tmp:
+        tmp = Path(tmp)
+        disp = create_model("mcp-deep360", attention_wrap=False, circular_padding=False)
+        state = {f"module.{k}": v for k, v in disp.state_dict().items()}
+        # the reference's names: the 3D network is dres*/classif* at top level, not volume.*
+        state = {k.replace("module.volume.", "module."): v for k, v in state.items()}
+        torch.save({"state_dict": state}, tmp / "MCPDepth_disparity_Deep360.tar")
+        fusion = ModeFusionNet()
+        torch.save({"state_dict": {f"module.feature_extraction.{k}": v for k, v in fusion.state_dict().items()}},
+                   tmp / "MCPDepth_fusion_Deep360.tar")
+        import_reference_checkpoint(tmp / "MCPDepth_disparity_Deep360.tar", tmp / "disp.safetensors")
+        import_reference_checkpoint(tmp / "MCPDepth_fusion_Deep360.tar", tmp / "fusion.safetensors")
+        matcher = create_matcher("net", tmp / "disp.safetensors", "cpu", "auto", False, match_height="trained")
+        return matcher, load_fusion_net(tmp / "fusion.safetensors").eval()
+
+
 def main(argv=None) -> int:
     from mcpdepth.cli.demo import HELD_OUT_SEED, evaluate_scene, max_depth_for
     from mcpdepth.matching import SGBMMatcher
@@ -119,8 +158,9 @@ def main(argv=None) -> int:
     ap.add_argument("--refine", action="store_true", help="self-calibrate the rig from the images first")
     ap.add_argument("--no-complete", action="store_true", help="leave unmeasured pixels unknown (PipelineConfig.complete)")
     ap.add_argument("--no-tones", action="store_true", help="match without tone mapping (PipelineConfig.match_tones)")
-    ap.add_argument("--matcher", choices=["sgbm", "net"], default="sgbm",
-                    help="stage 1: SGBM, or the shipped network at its trained pair height (classical fusion)")
+    ap.add_argument("--matcher", choices=["sgbm", "net", "reference"], default="sgbm",
+                    help="stage 1: SGBM, or the shipped network at its trained pair height (classical fusion), or "
+                         "random weights in the reference checkpoints' layout (time only; see above)")
     args = ap.parse_args(argv)
     from mcpdepth.calibration.refine import rotation_angle_deg
     from mcpdepth.synth.capture import parse_effects
@@ -132,10 +172,14 @@ def main(argv=None) -> int:
     if args.min_confidence is not None:
         config = dataclasses.replace(config, min_confidence=args.min_confidence)
 
+    fusion_model = None
     if args.matcher == "net":
         from mcpdepth.matching.factory import create_matcher
 
         matcher = create_matcher("net", None, "cpu", "auto", False, match_height="trained")
+    elif args.matcher == "reference":
+        matcher, fusion_model = reference_layout_backend()
+        config = dataclasses.replace(config, fusion="net")
     else:
         matcher = SGBMMatcher()
     rows, results = {}, {}
@@ -147,13 +191,15 @@ def main(argv=None) -> int:
         observable, on_observable, near_field, far_field = [], [], [], []
         refine_seconds, rotation_error, completion_seconds = [], [], []
         measured, inferred, unobservable_filled = [], [], []
+        stage_seconds = []
         for i in range(args.scenes):
             # the case's place in CASES (not in this run) picks its scenes, so a subset reproduces the full run
             seed = args.seed + 37 * i + list(CASES).index(name)  # new cases are appended: old seeds stay
             rig = builtin_rig(rig_name, baseline=baseline, rotate=rotate, seed=seed)
             cams = len(rig.cameras)
             r = evaluate_scene(kind, rig, seed, args.height, matcher, config, pair_metrics=False, capture=capture,
-                               refine=args.refine)
+                               refine=args.refine, fusion_model=fusion_model)
+            stage_seconds.append(r.prediction.timings)
             refine_seconds.append(r.refine_seconds)
             if r.refinement is not None:
                 used = r.refinement.rig
@@ -191,7 +237,8 @@ def main(argv=None) -> int:
                          "confidence_thresholds": by_threshold,
                          "refine_seconds": float(np.mean(refine_seconds)) if args.refine else None,
                          "max_rotation_error_deg": float(np.max(rotation_error)) if rotation_error else None,
-                         "completion_seconds": float(np.mean(completion_seconds))}
+                         "completion_seconds": float(np.mean(completion_seconds)),
+                         "stage_seconds": {k: float(np.mean([t[k] for t in stage_seconds])) for k in stage_seconds[0]}}
         if measured:
             mm, mi = mean_metrics(measured), mean_metrics(inferred)
             results[name]["measured"] = {k: mm[k] for k in ("absrel", "delta1", "coverage")}
@@ -210,6 +257,9 @@ def main(argv=None) -> int:
                   f"inferred: {mi['coverage']:.2%}, AbsRel {mi['absrel']:.4f} d1 {mi['delta1']:.2f}% | "
                   f"unobservable filled {results[name]['unobservable_filled']:.1%} | completion "
                   f"{results[name]['completion_seconds']:.2f} s", flush=True)
+        st = results[name]["stage_seconds"]
+        print("    time per stage: " + ", ".join(f"{k} {v:.2f} s" for k, v in st.items())
+              + f" (the rest of predict's {np.mean(seconds):.1f} s: rectification maps, alignment, outputs)", flush=True)
         if args.refine:
             print(f"    self-calibration {np.mean(refine_seconds):.2f} s; worst camera rotation error after it "
                   f"{results[name]['max_rotation_error_deg']:.3f}°", flush=True)
