@@ -190,3 +190,26 @@ def test_checkpoint_errors_name_the_file(tmp_path):
         import_reference_checkpoint(tmp_path / "other.tar", tmp_path / "o.pt")
     assert not (tmp_path / "o.safetensors").exists()
     assert checkpoint_kind({f"module.{k}": v for k, v in weights.items()}) == "fusion"
+
+
+@pytest.mark.parametrize("axis", [None, "v"])
+def test_onnx_export_matches_onnxruntime(tmp_path, axis):
+    """Standard operators only, and onnxruntime gives the reference's output (the parity fixture's weights)."""
+    import onnx  # dependencies of the package (the export): missing fails, not skips
+    import onnxruntime as ort
+
+    weights, ins, expected, max_depth = _fixture()
+    net = mode_fusion_from_state(weights, "fixture", max_depth, periodic_axis=axis).eval()
+    path = tmp_path / "mode.onnx"
+    torch.onnx.export(net, ins, str(path), input_names=["depth", "confidence", "panoramas"], output_names=["range"],
+                      opset_version=17, dynamo=False)
+    model = onnx.load(str(path))
+    onnx.checker.check_model(model)
+    assert {n.domain for n in model.graph.node} <= {""}
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    out = sess.run(None, {k: v.numpy() for k, v in zip(["depth", "confidence", "panoramas"], ins)})[0]
+    with torch.no_grad():
+        ref = net(*ins).numpy()
+    assert np.abs(out - ref).max() < 1e-5 * float(ref.max() - ref.min())
+    if axis is None:
+        assert _rel(torch.from_numpy(out), expected) <= 1e-4
