@@ -47,9 +47,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "predict call would, so the outputs are the same; the time per frame falls where cores "
                         "are free; default 1)")
     p.add_argument("--temporal", type=int, default=0, metavar="K",
-                   help="with --frames and a static rig: average each pixel over the last K frames where their "
-                        "ranges agree, weighted by confidence; moving objects keep the current frame's range "
-                        "(mcpdepth.temporal; 0 = off)")
+                   help="with --frames: average each pixel over the last K frames where their ranges agree, "
+                        "weighted by confidence; moving objects keep the current frame's range; a static rig, "
+                        "or a moving one with --temporal-motion estimate (mcpdepth.temporal; 0 = off)")
+    p.add_argument("--temporal-motion", default="static", metavar="static|estimate",
+                   help="with --temporal: static (the rig stands still, default) or estimate (a moving rig: its "
+                        "motion between frames is estimated from the fused range maps by ICP and the past frames "
+                        "are warped into the current view; a frame whose motion cannot be estimated passes "
+                        "unfiltered; OUT/<frame>/motion.json)")
     p.add_argument("--no-complete", action="store_true",
                    help="leave the pixels no two pairs measured unknown (default: fill them by edge-aware plane "
                         "fits from the measured ones, marked in measured.png)")
@@ -176,6 +181,10 @@ def run(args) -> int:
         raise InputError("give the images or --frames, not both")
     if args.temporal < 0 or (args.temporal and not args.frames):
         raise InputError("--temporal K (K >= 0) needs --frames")
+    if args.temporal_motion not in ("static", "estimate"):
+        raise InputError(f"--temporal-motion must be static or estimate, got {args.temporal_motion!r}")
+    if args.temporal_motion != "static" and not args.temporal:
+        raise InputError("--temporal-motion estimate needs --temporal K (K >= 1)")
     out = check_writable_dir(args.out)  # before any work: fail fast, write nothing
     if args.frames:
         from .predict_frames import run_frames

@@ -68,10 +68,12 @@ def run_frames(args, rig, out: Path) -> int:
                 print(f"resuming with {earlier}, the calibration of the frames already there (delete it to "
                       "calibrate again)")
     steady = None
-    if args.temporal > 1:
+    motion = getattr(args, "temporal_motion", "static")
+    if args.temporal > 1 or (args.temporal and motion != "static"):
         from ..temporal import TemporalFilter
 
-        steady = TemporalFilter(frames=args.temporal)
+        steady = TemporalFilter(frames=args.temporal, motion=motion)
+    previous: list[str] = []  # the last frame the filter saw (motion.json's "from")
 
     def load(frame):
         images = loader(frame)
@@ -107,6 +109,9 @@ def run_frames(args, rig, out: Path) -> int:
         if steady is not None:
             depth, conf = steady.update(pred.depth, pred.confidence)
             pred = dataclasses.replace(pred, depth=depth, confidence=conf)
+            if steady.motion != "static":
+                _report_motion(steady.last_motion, frame.name, previous[-1] if previous else None, folder)
+            previous[:] = [frame.name]
         write_outputs(pred, folder, exr=args.exr, pairs=args.pairs)
         if args.glb:
             write_glb_output(pred, folder)
@@ -124,9 +129,30 @@ def run_frames(args, rig, out: Path) -> int:
     if state["pool"] is not None:
         state["pool"].shutdown(wait=True)
     if not args.quiet:
+        moving = (f"; ego-motion not estimated for {steady.failures} frame(s) (passed unfiltered)"
+                  if steady is not None and steady.motion != "static" else "")
         print(f"{len(frames)} frames: {len(result['done'])} written, {len(result['skipped'])} already there, "
-              f"{len(result['failed'])} skipped; {result['seconds_per_frame']:.1f} s per frame; in {out}/<frame>/")
+              f"{len(result['failed'])} skipped; {result['seconds_per_frame']:.1f} s per frame{moving}; "
+              f"in {out}/<frame>/")
     return 0
+
+
+def _report_motion(estimate, name: str, source: str | None, folder: Path) -> None:
+    """``--temporal-motion estimate``: the frame's motion from the previous one into ``folder/motion.json``
+    (``X_cur = R X_prev + t``, m, the reference camera's frame; ``ok`` false and ``reason`` where it could not be
+    estimated; no motion on the filter's first frame), and one line on standard error for a failure."""
+    import json
+
+    from ..io.atomic import write_text_atomic
+
+    data = {"from": source, "convention": "X_cur = rotation @ X_prev + translation (m, reference camera frame)"}
+    data.update(estimate.to_json() if estimate is not None else {"ok": None, "reason": "first frame"})
+    write_text_atomic(folder / "motion.json", json.dumps(data) + "\n")
+    if estimate is not None and not estimate.ok:
+        from tqdm import tqdm
+
+        tqdm.write(f"frame {name}: ego-motion from frame {source} not estimated ({estimate.reason}): history "
+                   "dropped, frame unfiltered", file=sys.stderr)
 
 
 def _quiet_copy(args):

@@ -6,8 +6,9 @@ camera and a rig.json per scene), ``deep360`` (a 4-camera rig; 6 Cassini pairs o
 ``3d60`` (a 3-camera rig; ERP color, EXR depth and normals per view). ``--height`` is the cameras'
 ERP height (default 256; 512 for deep360, giving its 1024 x 512 pairs).
 
-``--frames N`` renders a recording instead: one scene, N frames, ``--motion static`` (nothing moves) or
-``walk`` (a person walks around the rig), in the layout ``predict --frames`` reads, with ground truth
+``--frames N`` renders a recording instead: one scene, N frames, ``--motion static`` (nothing moves),
+``walk`` (a person walks around the rig) or ``rig`` (the rig moves through the still scene; its true poses in
+``poses.json``), in the layout ``predict --frames`` reads, with ground truth
 (:mod:`mcpdepth.synth.recording`, :mod:`mcpdepth.synth.motion`).
 """
 
@@ -56,8 +57,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="render a recording of one scene: N frames in OUT/frames/<cam>/<frame>.png with ground truth "
                         "in OUT/range/<cam>/<frame>.npy (native layout only; --scenes 1)")
     p.add_argument("--motion", choices=MOTIONS, default="static",
-                   help="with --frames: static (nothing moves) or walk (a person walks a circle around the rig, "
-                        "1.2 m/s at 10 frames/s); default static")
+                   help="with --frames: static (nothing moves), walk (a person walks a circle around the rig, "
+                        "1.2 m/s at 10 frames/s) or rig (the rig moves through the scene, 6 cm and 2 deg per frame; "
+                        "true poses in OUT/poses.json); default static")
     p.set_defaults(func=run)
     return p
 
@@ -111,9 +113,10 @@ def _render_frame(task: tuple) -> str:
     from ..synth.recording import frame_name, write_recording_frame
 
     cv2.setNumThreads(1)
-    index, rig_json, scene, walk, opts = task
+    index, rig_json, scene, walk, opts = task[:5]
+    path = task[5] if len(task) > 5 else None
     write_recording_frame(opts["out"], index, scene, rig_from_json(rig_json), opts["height"], opts["motion"], walk,
-                          opts["capture"], opts["supersample"])
+                          opts["capture"], opts["supersample"], path)
     return frame_name(index)
 
 
@@ -140,7 +143,7 @@ def run_recording(args, rig, height: int, out: Path) -> int:
     """``synth --frames N``: one scene (the seed's scene 0) as a recording (:mod:`mcpdepth.synth.recording`)."""
     from ..synth import make_scene
     from ..synth.capture import parse_effects
-    from ..synth.motion import plan_walk
+    from ..synth.motion import plan_rig_path, plan_walk
     from ..synth.recording import write_recording_rig
 
     seed = scene_seed(args.seed, 0)
@@ -149,11 +152,15 @@ def run_recording(args, rig, height: int, out: Path) -> int:
         walk = plan_walk(scene, rig, args.frames, seed) if args.motion == "walk" else None
     except ValueError as e:
         raise InputError(f"--motion walk: {e} (try another --seed)") from None
+    try:
+        path = plan_rig_path(scene, rig, args.frames, seed) if args.motion == "rig" else None
+    except ValueError as e:
+        raise InputError(f"--motion rig: {e} in {args.frames} frames (try another --seed or fewer --frames)") from None
     capture = parse_effects(args.capture)
-    scene = write_recording_rig(out, scene, rig, height, args.frames, args.motion, walk, capture)
+    scene = write_recording_rig(out, scene, rig, height, args.frames, args.motion, walk, capture, path)
     opts = {"out": str(out), "height": height, "motion": args.motion, "capture": capture,
             "supersample": args.supersample}
-    tasks = [(k, rig.to_json(), scene, walk, opts) for k in range(args.frames)]
+    tasks = [(k, rig.to_json(), scene, walk, opts) + ((path,) if path is not None else ()) for k in range(args.frames)]
     names = _map(_render_frame, tasks, args.workers, "synth frames", "frame")
     print(f"wrote {len(names)} frame(s) ({scene.kind} scene, motion {args.motion}) to {out}: "
           f"mcpdepth predict --rig {out / 'rig.json'} --out OUT --frames "

@@ -1,4 +1,5 @@
-"""Scenes that move: a recording's frame ``k`` of a static scene, or of one with a person walking around the rig.
+"""Scenes that move: a recording's frame ``k`` of a static scene, of one with a person walking around the rig, or
+of a static scene that the rig moves through.
 
 ``static``: every frame is the scene itself (a static rig in a static room; only the cameras' noise changes
 from frame to frame, where capture mode adds it). ``walk``: a person-sized upright cylinder (radius 0.22 m,
@@ -8,6 +9,12 @@ truth is the same in every frame and only the pixels that see the walker (now or
 
 The circle (:func:`plan_walk`) keeps the walker ``clearance`` (m) away from every camera and baseline middle
 and, indoors, inside the room on every frame, and out of the furniture where a circle allows it.
+
+``rig``: the scene stands still and the rig moves (:class:`RigPath`, :func:`plan_rig_path`): it travels a
+straight horizontal line at :data:`RIG_SPEED` m/s, turns about the vertical axis through its centre at
+:data:`RIG_YAW_RATE` rad/s and rolls back and forth by up to :data:`RIG_ROLL` rad, keeping every camera and
+baseline middle ``clearance`` (m) from every surface in every frame. The rig's own geometry (the rig file) does
+not change; frame ``k`` renders the cameras at ``RigPath.pose(k)`` (:func:`rig_at`).
 """
 
 from __future__ import annotations
@@ -21,14 +28,19 @@ from .primitives import Box, Cylinder, Plane
 from .scene import Scene, _palette, keep_clear_points
 from .textures import Material
 
-__all__ = ["MOTIONS", "WALK_SPEED", "FPS", "Walk", "plan_walk", "scene_at"]
+__all__ = ["MOTIONS", "WALK_SPEED", "FPS", "Walk", "plan_walk", "scene_at", "RigPath", "plan_rig_path", "rig_at",
+           "RIG_SPEED", "RIG_YAW_RATE", "RIG_ROLL"]
 
-MOTIONS = ("static", "walk")
+MOTIONS = ("static", "walk", "rig")
 #: walking speed (m/s) and the recording's frame rate (frames/s): 0.12 m per frame
 WALK_SPEED = 1.2
 FPS = 10.0
 WALKER_RADIUS = 0.22
 WALKER_HEIGHT = 1.7
+#: the moving rig: 0.6 m/s (6 cm per frame), turning 20 deg/s (2 deg per frame), rolling by up to 1 deg
+RIG_SPEED = 0.6
+RIG_YAW_RATE = math.radians(20.0)
+RIG_ROLL = math.radians(1.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,9 +119,10 @@ def walker_material(seed: int) -> Material:
 
 
 def scene_at(scene: Scene, frame: int, motion: str, walk: Walk | None = None) -> Scene:
-    """The scene in frame ``frame`` (0-based) of a recording with ``motion`` (``static`` or ``walk``; ``walk``
-    needs the :func:`plan_walk` of that scene)."""
-    if motion == "static":
+    """The scene in frame ``frame`` (0-based) of a recording with ``motion`` (``static``, ``walk`` or ``rig``;
+    ``walk`` needs the :func:`plan_walk` of that scene; with ``rig`` the scene stands still, :func:`rig_at` moves
+    the rig)."""
+    if motion in ("static", "rig"):
         return scene
     if motion != "walk":
         raise ValueError(f"motion must be one of {', '.join(MOTIONS)}, got {motion!r}")
@@ -117,3 +130,61 @@ def scene_at(scene: Scene, frame: int, motion: str, walk: Walk | None = None) ->
         raise ValueError("motion 'walk' needs a planned walk")
     return dataclasses.replace(scene, primitives=scene.primitives + (_walker(walk.position(frame), walk.material),),
                                materials=scene.materials + (walker_material(scene.seed),))
+
+
+@dataclasses.dataclass(frozen=True)
+class RigPath:
+    """A moving rig's path: ``centre`` (3,) the point it turns about (its cameras' mean, rig frame, m),
+    ``direction`` (3,) the unit horizontal direction it travels, ``step`` (m per frame), ``yaw_step`` (rad per
+    frame, about the vertical y axis), ``roll`` (rad, amplitude of the roll about its forward z axis)."""
+
+    centre: tuple[float, float, float]
+    direction: tuple[float, float, float]
+    step: float
+    yaw_step: float
+    roll: float
+
+    def pose(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """The rig-to-scene pose ``(R (3, 3), t (3,))`` in frame ``frame``: ``X_scene = R @ X_rig + t``
+        (frame 0: a pure roll of 0, i.e. the identity; the scene frame is the rig frame of frame 0)."""
+        yaw = self.yaw_step * frame
+        roll = self.roll * math.sin(0.7 * frame)
+        cy, sy, cr, sr = math.cos(yaw), math.sin(yaw), math.cos(roll), math.sin(roll)
+        r_yaw = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+        r_roll = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
+        rot = r_yaw @ r_roll
+        c = np.asarray(self.centre, np.float64)
+        t = c + self.step * frame * np.asarray(self.direction, np.float64) - rot @ c
+        return rot, t
+
+
+def rig_at(rig, path: RigPath, frame: int):
+    """``rig`` (a :class:`~mcpdepth.rig.Rig`) with its cameras where ``path`` puts them in frame ``frame``,
+    in the scene frame (the rig's own geometry moved as one rigid body)."""
+    from ..rig import Rig
+
+    rot, t = path.pose(frame)
+    cams = tuple(dataclasses.replace(c, position=rot @ c.position + t, rotation=rot @ c.rotation)
+                 for c in rig.cameras)
+    return Rig(cams, rig.reference, rig.path)
+
+
+def plan_rig_path(scene: Scene, rig, frames: int, seed: int, clearance: float = 0.3) -> RigPath:
+    """A path for ``frames`` frames of ``rig`` through ``scene``: the first of 8 horizontal directions (the
+    seed's, then 45 deg on each) that keeps every camera centre and baseline middle ``clearance`` (m) from every
+    surface (inside the room) in every frame, at :data:`RIG_SPEED`, then at half of it. ValueError when none
+    does."""
+    keep = keep_clear_points(rig)
+    centre = np.stack([c.position for c in rig.cameras]).mean(0)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x416C]))
+    start = float(rng.uniform(0, 2 * math.pi))
+    for speed in (RIG_SPEED, RIG_SPEED / 2):
+        for turn in range(8):
+            a = start + turn * math.pi / 4
+            path = RigPath(tuple(map(float, centre)), (math.sin(a), 0.0, math.cos(a)), speed / FPS,
+                           RIG_YAW_RATE / FPS, RIG_ROLL)
+            poses = [path.pose(k) for k in range(frames)]
+            moved = np.concatenate([keep @ r.T + t for r, t in poses])
+            if float(scene.clearance(moved).min()) >= clearance:
+                return path
+    raise ValueError("no straight path keeps the moving rig clear of the scene")
