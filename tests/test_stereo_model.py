@@ -54,15 +54,19 @@ def test_reference_sized_model_has_reference_parameter_count():
 @pytest.mark.parametrize("name", list_models())
 def test_every_registered_model_runs_on_small_inputs(name):
     torch.manual_seed(0)
-    model = create_model(name, **TINY).eval()
-    sizes = [(64, 32)] if name.startswith(("mcp-deep360", "mcp-3d60")) else [(64, 32), (48, 80)]
+    igev = name.startswith("igev-")  # IGEV-Stereo (tests/test_stereo_igev.py): a few updates, rows a multiple of 32
+    model = create_model(name, **TINY, **({"iters": 2} if igev else {})).eval()
+    large = name.startswith(("mcp-deep360", "mcp-3d60", "igev-deep360", "igev-3d60"))
+    sizes = [(64, 32)] if large else [(64, 32), (96, 48) if igev else (48, 80)]
     for h, w in sizes:
         left, right = _pair(1, h, w)
         with torch.no_grad():
             disp, conf = model(left, right)
         assert disp.shape == conf.shape == (1, h, w)
         assert disp.dtype == conf.dtype == torch.float32
-        assert torch.isfinite(disp).all() and disp.min() >= 0 and disp.max() <= TINY["max_disparity"] - 1 + 1e-3
+        assert torch.isfinite(disp).all() and disp.min() >= 0
+        if not igev:  # the soft-argmin's range; IGEV's updates may leave the GEV's (the correlation spans the row)
+            assert disp.max() <= TINY["max_disparity"] - 1 + 1e-3
         assert conf.min() >= 0 and conf.max() <= 1 + 1e-6
 
 

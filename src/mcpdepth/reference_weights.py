@@ -15,6 +15,13 @@ one file:
   ImageNet normalization is the network's own;
 - stage 2 (:class:`mcpdepth.fusion.mode.ModeFusionNet`): 1000 m maximum depth, zero padding, the fusion
   grid (pair 12's Cassini image) and the RGB's 3-column shift.
+
+The official IGEV-Stereo checkpoints (gangweiX/IGEV's ``sceneflow.pth``, saved from ``nn.DataParallel``) are
+recognised too (kind ``"igev"``): they become an ``igev-deep360-noattn`` network as the official runs it (zero
+padding, no attention, 192 GEV disparities, 32 updates, no input shift), mapped by
+:func:`mcpdepth.stereo.igev_weights.load_official_igev_checkpoint`, which says what it loaded and skipped.
+
+    mcpdepth weights import sceneflow.pth --out weights/igev_sceneflow.safetensors
 """
 
 from __future__ import annotations
@@ -31,11 +38,13 @@ REFERENCE_MAX_DEPTH = 1000.0
 REFERENCE_MAX_DISPARITY = {"attention": 272, "plain": 192}
 #: ring rows of Deep360's pairs, the size the reference trained at
 REFERENCE_PAIR_HEIGHT = 1024
+#: the official IGEV-Stereo's GEV range (``train_stereo.py --max_disp``)
+OFFICIAL_IGEV_MAX_DISPARITY = 192
 
 
 @dataclass(frozen=True)
 class Imported:
-    """What :func:`import_reference_checkpoint` wrote: ``kind`` is "stereo" or "fusion"."""
+    """What :func:`import_reference_checkpoint` wrote: ``kind`` is "stereo", "igev" or "fusion"."""
 
     kind: str
     weights: Path
@@ -44,29 +53,33 @@ class Imported:
 
 
 def checkpoint_kind(state) -> str:
-    """"fusion" for a ``ModeFusion`` state dict, "stereo" for PSMNet / MCPDepth / MODE stage 1; else InputError."""
+    """"fusion" for a ``ModeFusion`` state dict, "stereo" for PSMNet / MCPDepth / MODE stage 1, "igev" for the
+    official IGEV-Stereo; else InputError."""
     from .fusion.mode import is_reference_fusion_state
+    from .stereo.igev_weights import is_official_igev_state
 
     if is_reference_fusion_state(state):
         return "fusion"
+    if is_official_igev_state(state):
+        return "igev"
     names = {k[len("module."):] if k.startswith("module.") else k for k in state}
     if any(n.startswith("feature_extraction.firstconv") for n in names):
         return "stereo"
-    raise InputError("neither a reference stage-1 (PSMNet feature_extraction.firstconv) nor a stage-2 "
-                     "(ModeFusion depth_layer1) checkpoint")
+    raise InputError("neither a reference stage-1 (PSMNet feature_extraction.firstconv), an IGEV-Stereo "
+                     "(update_block.gru04) nor a stage-2 (ModeFusion depth_layer1) checkpoint")
 
 
 def import_reference_checkpoint(path: str | Path, out: str | Path, max_disparity: int | None = None,
-                                input_shift: int = REFERENCE_INPUT_SHIFT,
+                                input_shift: int | None = None,
                                 max_depth: float = REFERENCE_MAX_DEPTH) -> Imported:
     """Convert a reference ``.tar``/``.pth`` into ``out`` (``.safetensors``) and its JSON config.
 
     Args:
         path: the reference checkpoint (read with ``torch.load(weights_only=True)``).
         out: the ``.safetensors`` to write (the ``.json`` goes beside it); both written atomically.
-        max_disparity: stage 1 only: hypotheses (default 272 with attention, 192 without).
-        input_shift: the reference loader's column shift (3); 0 for checkpoints not trained through it
-            (PSMNet's Scene Flow weights).
+        max_disparity: stage 1 only: hypotheses (default 272 with attention, 192 without; IGEV: 192).
+        input_shift: the reference loader's column shift (default 3; IGEV: 0); 0 for checkpoints not trained
+            through it (PSMNet's Scene Flow weights).
         max_depth: stage 2 only: the sigmoid's scale in metres (Deep360: 1000).
     """
     path, out = Path(path), Path(out)
@@ -77,6 +90,10 @@ def import_reference_checkpoint(path: str | Path, out: str | Path, max_disparity
         kind = checkpoint_kind(state)
     except InputError as e:
         raise InputError(str(e), str(path)) from None
+    if input_shift is None:
+        input_shift = 0 if kind == "igev" else REFERENCE_INPUT_SHIFT
+    if kind == "igev":
+        return _import_igev(state, path, out, max_disparity, input_shift)
     origin = f"{path.name} (reference checkpoint, imported)"
     if kind == "fusion":
         from .fusion.mode import mode_fusion_from_state
@@ -107,3 +124,23 @@ def import_reference_checkpoint(path: str | Path, out: str | Path, max_disparity
                f"{sum(p.numel() for p in model.parameters()):,} parameters, {md} disparities, zero padding, "
                f"input shift {input_shift}, trained on {REFERENCE_PAIR_HEIGHT}-row pairs")
     return Imported(kind, weights, config, summary)
+
+
+def _import_igev(state, path: Path, out: Path, max_disparity: int | None, input_shift: int) -> Imported:
+    """An official IGEV-Stereo state dict as ``igev-deep360-noattn`` with the official's zero padding."""
+    from .stereo import create_model, save_model
+    from .stereo.igev_weights import load_official_igev_checkpoint
+
+    md = max_disparity or OFFICIAL_IGEV_MAX_DISPARITY
+    try:
+        model = create_model("igev-deep360-noattn", max_disparity=md, circular_padding=False, input_shift=input_shift,
+                             origin=f"{path.name} (official IGEV-Stereo checkpoint, imported)")
+    except ValueError as e:
+        raise InputError(str(e), str(path)) from None
+    report = load_official_igev_checkpoint(model, state)
+    weights, config = save_model(model, out)
+    cfg = model.config
+    summary = (f"stage 1, the official IGEV-Stereo ({sum(p.numel() for p in model.parameters()):,} parameters, no "
+               f"attention, zero padding, {md} GEV disparities, {cfg.iters} updates, input shift {input_shift}): "
+               f"{report.summary()}")
+    return Imported("igev", weights, config, summary)

@@ -1,7 +1,7 @@
 """Export the stereo network to ONNX (standard operators only) and run it with onnxruntime.
 
 The graph has a fixed input size (the cost volume's depth and the regression's tiles are unrolled
-for it): inputs ``left``, ``right`` float32 ``(B, 3, H, W)`` RGB in [0, 1]; outputs ``disparity`` and
+for it; for IGEV-Stereo also the ConvGRU updates, ``iters`` of them): inputs ``left``, ``right`` float32 ``(B, 3, H, W)`` RGB in [0, 1]; outputs ``disparity`` and
 ``confidence`` float32 ``(B, H, W)``. The batch dimension is dynamic.
 """
 
@@ -24,7 +24,7 @@ OUTPUT_NAMES = ["disparity", "confidence"]
 
 
 def export_onnx(model: MCPStereo, path: str | Path, height: int, width: int, opset: int = DEFAULT_OPSET,
-                check: bool = True) -> Path:
+                check: bool = True, iters: int | None = None) -> Path:
     """Write ``model`` (eval mode, fp32) as an ONNX graph for ``height x width`` pairs, atomically.
 
     Uses the TorchScript-based exporter (``dynamo=False``): for this network it gives a compact graph
@@ -37,6 +37,7 @@ def export_onnx(model: MCPStereo, path: str | Path, height: int, width: int, ops
         height, width: input size; multiples of ``model.size_multiple`` (ValueError otherwise).
         opset: ONNX opset (>= 17).
         check: run ``onnx.checker`` and the domain check.
+        iters: IGEV-Stereo only: the updates to unroll (default the model's ``config.iters``).
 
     Returns:
         the written path.
@@ -44,6 +45,12 @@ def export_onnx(model: MCPStereo, path: str | Path, height: int, width: int, ops
     if opset < 17:
         raise ValueError(f"opset must be >= 17, got {opset}")
     net = copy.deepcopy(model).float().cpu().eval()
+    if iters is not None:
+        if not hasattr(net.config, "iters"):
+            raise ValueError(f"iters applies to iterative (IGEV) models only, not {type(model).__name__}")
+        if iters < 0:
+            raise ValueError(f"iters must be >= 0, got {iters}")
+        net.config.iters = int(iters)  # the copy's config (deepcopy): the model keeps its own
     for p in net.parameters():
         p.data = p.data.contiguous()
     dummy = torch.rand(1, 3, height, width)

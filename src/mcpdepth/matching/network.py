@@ -40,8 +40,9 @@ class NetworkMatcher:
         trained at (``StereoConfig.trained_pair_height``); None matches at the size given.
         ``precision`` only records what :func:`prepare_for_inference` was given (for summaries).
         """
-        if match_height is not None and (match_height < 16 or match_height % 16):
-            raise ValueError(f"match_height must be a positive multiple of 16, got {match_height}")
+        ring = int(getattr(model, "size_multiple", 16))  # rows the network needs a multiple of (IGEV: 32)
+        if match_height is not None and (match_height < ring or match_height % ring):
+            raise ValueError(f"match_height must be a positive multiple of {ring}, got {match_height}")
         self.model = model.eval()
         self.flip_average = bool(flip_average)
         self.match_height = match_height
@@ -54,6 +55,8 @@ class NetworkMatcher:
         from ..stereo import load_model, prepare_for_inference
 
         model = prepare_for_inference(load_model(path, device), precision, device)
+        if getattr(model.config, "arch", "psmnet") == "igev":
+            precision = "fp32"  # prepare_for_inference runs IGEV in fp32 whatever was asked
         if match_height == "trained":
             match_height = getattr(model.config, "trained_pair_height", None)
         return cls(model, flip_average, match_height, precision)

@@ -27,6 +27,9 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
     mode: only the 3D network in bf16. Inputs stay float32. ``channels_last`` stores 3D weights
     channels-last-3d and 2D weights channels-last, and the cost volume is then built channels-last.
 
+    An :class:`~mcpdepth.stereo.igev.IGEVStereo` is only put in eval mode on ``device``: it runs in fp32 with
+    unfused BatchNorm whatever ``precision`` says (no bf16 path for it yet).
+
     Args:
         model: a model from ``create_model`` / ``load_model``.
         precision: ``"fp32"``, ``"bf16"`` or ``"bf16-3d"``.
@@ -36,6 +39,11 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
     """
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    from .igev import IGEVStereo
+
+    if isinstance(model, IGEVStereo):  # no fused or bf16 path yet: IGEV runs as built, in fp32, whatever precision
+        model.eval()
+        return model.to(device) if device is not None else model
     model.eval()
     if fuse:
         fuse_batchnorm(model)

@@ -25,6 +25,7 @@ from ..errors import InputError
 from ..io.atomic import atomic_path, write_text_atomic
 from ..io.weights import check_weights_file
 from .config import StereoConfig
+from .igev_config import IGEVConfig, config_from_dict
 from .model import MCPStereo
 
 _VOLUME_PREFIXES = ("dres", "classif")
@@ -52,7 +53,7 @@ def save_model(model: MCPStereo, path: str | Path) -> tuple[Path, Path]:
     return weights, config
 
 
-def _read_config(weights: Path, config: Path) -> StereoConfig:
+def _read_config(weights: Path, config: Path) -> StereoConfig | IGEVConfig:
     try:
         if config.is_file():
             data = json.loads(config.read_text())
@@ -68,7 +69,7 @@ def _read_config(weights: Path, config: Path) -> StereoConfig:
     except (OSError, json.JSONDecodeError, SafetensorError) as e:
         raise InputError(f"cannot read the stereo config ({e})", str(config)) from None
     try:
-        return StereoConfig.from_dict(data)
+        return config_from_dict(data)  # "arch": "igev" -> IGEVConfig, else StereoConfig
     except (TypeError, ValueError) as e:
         raise InputError(f"invalid stereo config ({e})", str(source)) from None
 
@@ -76,12 +77,17 @@ def _read_config(weights: Path, config: Path) -> StereoConfig:
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> MCPStereo:
     """Rebuild a model saved by :func:`save_model` (``path`` = the .safetensors, the .json or their stem).
 
+    The config's ``arch`` says which network: ``"igev"`` an :class:`~mcpdepth.stereo.igev.IGEVStereo`, else
+    (``"psmnet"`` or none, every file written before IGEV existed) an :class:`MCPStereo`.
+
     Returns the model in eval mode on ``device``; InputError (naming the file) when files are missing,
     unreadable, not safetensors, or do not match the config.
     """
     weights = check_weights_file(_paths(path)[0] if Path(path).suffix in (".json", "") else path)
     _, config = _paths(weights)
-    model = MCPStereo(_read_config(weights, config))
+    from .registry import build_model
+
+    model = build_model(_read_config(weights, config))
     try:
         state = load_file(str(weights), device=str(device))
     except (OSError, SafetensorError) as e:
@@ -139,6 +145,9 @@ def load_reference_checkpoint(model: MCPStereo, path: str | Path, parts: tuple[s
                               ) -> list[str]:
     """Load a legacy ``.tar``/``.pth`` checkpoint (PSMNet or reference MCPDepth) into ``model``, in place.
 
+    For an :class:`~mcpdepth.stereo.igev.IGEVStereo` ``model`` this reads the official IGEV-Stereo layout instead
+    (:func:`mcpdepth.stereo.igev_weights.load_official_igev_checkpoint`; ``parts`` is ignored).
+
     Args:
         model: a model whose config matches the checkpoint's network (channels, blocks, attention).
         path: the checkpoint; read with ``torch.load(weights_only=True)``.
@@ -153,6 +162,12 @@ def load_reference_checkpoint(model: MCPStereo, path: str | Path, parts: tuple[s
         the model keys that were loaded. Missing BN ``num_batches_tracked`` counters (old PyTorch) are
         fine; any other missing key of a requested part, or a shape mismatch, raises InputError.
     """
+    from .igev import IGEVStereo
+
+    if isinstance(model, IGEVStereo):  # the official IGEV-Stereo layout
+        from .igev_weights import load_official_igev_checkpoint
+
+        return load_official_igev_checkpoint(model, path).loaded
     path = Path(path)
     mapped = map_reference_state_dict(read_checkpoint_state(path))
     prefixes = {"features": "feature_extraction.", "attention": "attention.", "volume": "volume."}

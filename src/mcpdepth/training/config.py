@@ -97,6 +97,8 @@ class OptimConfig:
     eps: float = 1e-8
     #: stage 1: weights of the smooth-L1 losses of the three hourglass outputs
     loss_weights: list[float] = field(default_factory=lambda: [0.5, 0.7, 1.0])
+    #: stage 1, IGEV-Stereo models: the sequence loss's decay (the official 0.9; see training.stereo.sequence_loss_terms)
+    loss_gamma: float = 0.9
     #: stage 1: > 0 weighs each pixel's smooth-L1 by ``floor / max(gt, floor)`` (px): a disparity error then
     #: counts as the relative range error it causes (``|dr| / r = |dd| / d``), capped at ``floor``; 0 = PSMNet's
     #: plain loss, where far points (disparities of a pixel or less) hardly count
@@ -254,6 +256,7 @@ def validate_config(cfg: TrainConfig) -> None:
         (len(cfg.optim.loss_weights) == 3 or cfg.stage != "stereo", "optim.loss_weights needs 3 weights"),
         (cfg.model.max_disp > 0, "model.max_disp must be > 0"),
         (cfg.optim.relative_loss_floor >= 0, "optim.relative_loss_floor must be >= 0"),
+        (0 < cfg.optim.loss_gamma <= 1, "optim.loss_gamma must be in (0, 1]"),
         (cfg.run.batchnorm in ("train", "frozen", "sync"), "run.batchnorm must be train, frozen or sync"),
         (cfg.data.projection in ("cylindrical", "cassini"), "data.projection must be cylindrical or cassini"),
         (cfg.model.matcher in ("net", "sgbm"), "model.matcher must be net or sgbm"),

@@ -2,7 +2,9 @@
 
 Loss: ``sum_k w_k smooth_l1(d_k, gt)`` over the three hourglass outputs (``w = 0.5, 0.7, 1.0``) on the
 pixels with valid disparity ``0 < gt < max_disp``; the loop normalizes by the valid-pixel count of
-the global batch. Validation follows the paper: the predicted cylindrical disparity is taken into the
+the global batch. IGEV-Stereo models (``model.name=igev-*``) use IGEV's sequence loss instead
+(:func:`sequence_loss_terms`: smooth-L1 of the GEV's initial disparity plus L1 of every update, weighted
+``gamma^(n - i)`` with ``optim.loss_gamma``). Validation follows the paper: the predicted cylindrical disparity is taken into the
 Cassini domain of the same pair frame and compared with the Cassini ground truth on the central
 columns the cylinder covers (FoV ``2 atan(W / 2R)``, ≈115° for W = H/2), with
 :func:`mcpdepth.metrics.disparity_metrics` averaged over the images.
@@ -64,6 +66,34 @@ def stereo_loss_terms(outputs: list[torch.Tensor] | tuple[torch.Tensor, ...], gt
     return total, mask.sum()
 
 
+def sequence_loss_terms(outputs: list[torch.Tensor] | tuple[torch.Tensor, ...], gt: torch.Tensor, max_disp: float,
+                        gamma: float = 0.9, relative_floor: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """IGEV's (RAFT's) sequence loss as ``(sum over valid pixels, n_valid)``; outputs ``(B, H, W)`` each, px.
+
+    ``outputs = (initial, update_1, ..., update_n)`` (an :class:`~mcpdepth.stereo.igev.IGEVStereo` in train mode):
+    ``1.0 x smooth_l1(initial) + sum_i g^(n - i) x |update_i - gt|`` with ``g = gamma^(15 / (n - 1))`` (the
+    official's rescaling, so the first update's weight is ``gamma^15`` whatever ``n``; ``g = gamma`` for n = 1),
+    on ``0 < gt < max_disp``. The per-term means of the official become sums here: the loop divides by the
+    valid-pixel count. ``relative_floor`` as in :func:`stereo_loss_terms`.
+    """
+    if len(outputs) < 2:
+        raise ValueError(f"the sequence loss needs the initial disparity and at least one update, got {len(outputs)}")
+    n = len(outputs) - 1
+    adjusted = gamma ** (15 / (n - 1)) if n > 1 else gamma
+    mask = torch.isfinite(gt) & (gt > 0) & (gt < max_disp)
+    target = gt[mask]
+    scale = relative_floor / target.clamp_min(relative_floor) if relative_floor > 0 else torch.ones_like(target)
+    total = (F.smooth_l1_loss(outputs[0].float()[mask], target, reduction="none") * scale).sum()
+    for i, o in enumerate(outputs[1:]):
+        total = total + adjusted ** (n - i - 1) * ((o.float()[mask] - target).abs() * scale).sum()
+    return total, mask.sum()
+
+
+def is_iterative(model: torch.nn.Module) -> bool:
+    """True for an IGEV-Stereo model (wrapped in DDP or not): trained with :func:`sequence_loss_terms`."""
+    return getattr(getattr(getattr(model, "module", model), "config", None), "arch", "psmnet") == "igev"
+
+
 class StereoTask:
     """The :class:`~mcpdepth.training.loop.Task` of stage 1."""
 
@@ -108,6 +138,9 @@ class StereoTask:
         self.pair_height = int(batch["left"].shape[-2])  # recorded in the exported config
         if isinstance(outputs, torch.Tensor):
             outputs = [outputs]
+        if is_iterative(model):
+            return sequence_loss_terms(outputs, batch["disp"], self.cfg.model.max_disp, self.cfg.optim.loss_gamma,
+                                       self.cfg.optim.relative_loss_floor)
         weights = self.cfg.optim.loss_weights[-len(outputs):]
         return stereo_loss_terms(outputs, batch["disp"], self.cfg.model.max_disp, weights,
                                  self.cfg.optim.relative_loss_floor)
