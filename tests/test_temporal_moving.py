@@ -93,6 +93,9 @@ def test_synth_rig_motion_moves_the_rig_and_writes_its_true_poses(moving, tmp_pa
                 == (tmp_path / "still" / "range" / cam / "000000.npy").read_bytes())
         assert not np.array_equal(np.load(moving / "range" / cam / "000000.npy"),
                                   np.load(moving / "range" / cam / "000001.npy"))
+    # a path the scene has no room for: one line, exit 2
+    assert main(["synth", "--frames", "400", "--motion", "rig", "--height", "16", "--kind", "indoor", "--seed", "4",
+                 "--out", str(tmp_path / "long")]) == 2
     # the reference camera's true motion between frames is what ICP finds on the ground truth
     ref = rig.reference
     for k in (1, 2):

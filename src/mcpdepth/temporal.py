@@ -45,8 +45,10 @@ class TemporalFilter:
             warped into the current view; the frames must then be ERP maps ``(H, 2H)`` of the reference camera).
 
     After each :meth:`update` with ``motion="estimate"``, :attr:`last_motion` is the
-    :class:`~mcpdepth.egomotion.MotionEstimate` from the previous frame (None on the first frame) and :attr:`failures` the number of frames whose motion could not
-    be estimated (each passed through unfiltered, its history dropped).
+    :class:`~mcpdepth.egomotion.MotionEstimate` from the previous frame (None on the first frame) and
+    :attr:`failures` the number of frames whose motion could not be estimated (each passed through unfiltered,
+    its history dropped; the next frame is related to it). A frame with no history (the first, or one after a
+    failure) is returned as it came.
     """
 
     def __init__(self, frames: int = 5, rel_tolerance: float = 0.3, motion: str = "static"):
