@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -88,7 +88,6 @@ class Cloud:
     known: np.ndarray
     normals: np.ndarray
     has_normal: np.ndarray
-    max_range: float = field(default=100.0)
 
 
 @functools.lru_cache(maxsize=8)
@@ -139,7 +138,7 @@ def prepare_cloud(depth: np.ndarray, confidence: np.ndarray, step: int | None = 
     facing = np.einsum("hwi,hwi->hw", n, rays)
     n = np.where((facing > 0)[..., None], -n, n)  # towards the camera
     ok &= np.abs(facing) >= 0.1
-    return Cloud(depth, confidence, pts, known, np.where(ok[..., None], n, 0.0), ok, float(max_range))
+    return Cloud(depth, confidence, pts, known, np.where(ok[..., None], n, 0.0), ok)
 
 
 def _exp_so3(w: np.ndarray) -> np.ndarray:
