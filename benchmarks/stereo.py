@@ -2,6 +2,7 @@
 
     python benchmarks/stereo.py --config mcp-deep360 [--repeats 3] [--weights W.safetensors]
     python benchmarks/stereo.py --config mcp-deep360 --stages [--modes fp32,bf16]   # per-stage CPU time
+    python benchmarks/stereo.py --config igev-deep360 --iters 32 --modes fp32@1,onnx@1   # IGEV-Stereo (issue 20)
 
 ``--modes`` takes any of fp32, bf16, bf16-3d (the precisions of ``prepare_for_inference``), fp32-nchw (fp32
 without the channels-last layouts), onnx and onnx-int8 (onnxruntime's static QDQ quantization, int8
@@ -20,7 +21,9 @@ rate: ``cores x GHz x FLOP/cycle``, the FLOP/cycle from torch's vector ISA (two 
 32 FLOP/cycle; AVX-512 16 lanes, 64; assumed, as no library reports the pipe count) and the clock the OS
 reports, which in a VM may be the nominal rather than the boost clock); and as a fraction of a measured
 fp32 ``torch.mm`` rate (2048 x 2048). Both use the FLOPs the model executes.
-Without ``--weights`` the model is randomly initialized with BN statistics set from the input; random
+IGEV-Stereo configs (``igev-*``) run ``--iters`` ConvGRU updates (default: the config's ``iters``; the ONNX
+graph unrolls that many); they have no bf16 path (``prepare_for_inference`` keeps them fp32: bf16 modes are
+left out) and no ``--stages`` breakdown. Without ``--weights`` the model is randomly initialized with BN statistics set from the input; random
 weights make the bf16-vs-fp32 difference larger than trained ones would. Ends with one JSON line.
 """
 
@@ -49,16 +52,37 @@ def _pair(height: int, width: int, shift: int, seed: int = 0) -> tuple[torch.Ten
     return tex[..., 32:32 + width].contiguous(), tex[..., 32 + shift:32 + shift + width].contiguous()
 
 
+def _is_igev(args) -> bool:
+    return args.config.startswith("igev-")
+
+
+def _overrides(args) -> dict:
+    """Config fields from the command line: ``--max-disparity``, and ``--iters`` for IGEV."""
+    out = {"max_disparity": args.max_disparity} if args.max_disparity else {}
+    if args.iters is not None and _is_igev(args):
+        out["iters"] = args.iters
+    return out
+
+
+def _model_iters(args) -> int:
+    """The update count an IGEV run used."""
+    from mcpdepth.stereo import model_config
+
+    return args.iters if args.iters is not None else model_config(args.config).iters
+
+
 def _model(args):
     from mcpdepth.stereo import create_model, load_model
 
     torch.manual_seed(0)
     if args.weights:
-        return load_model(args.weights)
-    overrides = {"max_disparity": args.max_disparity} if args.max_disparity else {}
-    model = create_model(args.config, **overrides)
+        model = load_model(args.weights)
+        if args.iters is not None and hasattr(model.config, "iters"):
+            model.config.iters = args.iters
+        return model
+    model = create_model(args.config, **_overrides(args))
     # BN statistics from a small copy of the input (random-init running stats saturate the softmax)
-    left, right = _pair(max(64, args.height // 4 // 16 * 16), max(64, args.width // 4 // 16 * 16), 2)
+    left, right = _pair(max(64, args.height // 4 // 32 * 32), max(64, args.width // 4 // 32 * 32), 2)
     for m in model.modules():
         if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
             m.momentum = None
@@ -151,17 +175,17 @@ def _flops(args) -> tuple[float, float]:
 
     from mcpdepth.stereo import create_model
 
-    overrides = {"max_disparity": args.max_disparity} if args.max_disparity else {}
     counts = []
     with torch.device("meta"):
-        model = create_model(args.config, **overrides).eval()
+        model = create_model(args.config, **_overrides(args)).eval()
         x = torch.empty(1, 3, args.height, args.width)
-        for fused in (False, True):
-            model.volume.fuse_first_conv = fused
+        for fused in ((False,) if _is_igev(args) else (False, True)):
+            if not _is_igev(args):
+                model.volume.fuse_first_conv = fused
             with FlopCounterMode(display=False) as counter, torch.no_grad():
                 model(x, x)
             counts.append(float(counter.get_total_flops()))
-    return counts[0], counts[1]
+    return counts[0], counts[-1]
 
 
 def _quantize_int8(fp32_onnx: Path, out: Path, args) -> None:
@@ -227,6 +251,7 @@ def main() -> None:
     p.add_argument("--height", type=int)
     p.add_argument("--width", type=int)
     p.add_argument("--max-disparity", type=int)
+    p.add_argument("--iters", type=int, help="IGEV configs: ConvGRU updates (default: the config's)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--shift", type=int, default=24, help="disparity of the synthetic pair (pixels)")
     p.add_argument("--modes", default="fp32,bf16,onnx", help="comma-separated MODE or MODE@THREADS (see above)")
@@ -255,8 +280,12 @@ def main() -> None:
     from mcpdepth.cpu import bf16_convolution_native, describe_cpu
 
     modes, skipped = [], {}
+    if args.stages and _is_igev(args):
+        raise SystemExit("--stages times PSMNet's stages; IGEV configs have no breakdown yet")
     for mode in args.modes.split(","):
-        if mode.split("@")[0].startswith("bf16") and not bf16_convolution_native():
+        if mode.split("@")[0].startswith("bf16") and _is_igev(args):
+            skipped[mode] = "IGEV-Stereo has no bf16 path yet (prepare_for_inference keeps it fp32)"
+        elif mode.split("@")[0].startswith("bf16") and not bf16_convolution_native():
             skipped[mode] = "this CPU's oneDNN has no native bf16 convolution (AVX512-BF16/AMX, AVX-NE-CONVERT)"
         else:
             modes.append(mode)
@@ -317,6 +346,7 @@ def main() -> None:
     for m, d in diff.items():
         print(f"{m} vs {ref}: mean |d disparity| {d:.4f} px")
     summary = {"config": args.config, "height": args.height, "width": args.width, "gflops": round(flops / 1e9, 1),
+               **({"iters": _model_iters(args)} if _is_igev(args) else {}),
                "gflops_executed": round(executed / 1e9, 1), "repeats": args.repeats,
                "load_avg": round(os.getloadavg()[0], 2), **peaks}
     for m in results:

@@ -447,6 +447,9 @@ def test_the_network_matcher_runs_igev_weights(tmp_path):
     small = NetworkMatcher(model, match_height=32)                   # matched at 32 rows, scaled back
     d_small, _ = small.match(left, right, 30.0)
     assert d_small.shape == (1, 64, 48) and torch.isfinite(d_small).all()
+    odd_l, odd_r = _pair(1, 80, 48)                                  # 80 rows: matched at 96, scaled back
+    d_odd, c_odd = matcher.match(odd_l, odd_r, 30.0)
+    assert d_odd.shape == c_odd.shape == (1, 80, 48) and torch.isfinite(d_odd).all()
 
 
 def test_predict_with_igev_weights(tmp_path, capsys):
@@ -484,3 +487,17 @@ def test_one_training_step_of_igev_lite(tmp_path):
     assert isinstance(trained, IGEVStereo) and trained.config.trained_pair_height == 64
     assert trained.config.iters == 2
     assert all(torch.isfinite(v.float()).all() for v in trained.state_dict().values())
+
+
+def test_cli_export_onnx_with_iters(tmp_path, capsys):
+    from mcpdepth.cli import main
+
+    out = tmp_path / "igev.onnx"
+    assert main(["export-onnx", "--config", "igev-lite", "--max-disparity", "32", "--out", str(out), "--height", "64",
+                 "--width", "32", "--iters", "1"]) == 0
+    assert "1 updates unrolled" in capsys.readouterr().out and out.is_file()
+    assert main(["export-onnx", "--config", "mcp-lite", "--out", str(tmp_path / "m.onnx"), "--height", "64",
+                 "--width", "32", "--iters", "2"]) == 2
+    assert "iterative (IGEV) models only" in capsys.readouterr().err
+    assert main(["export-onnx", "--config", "igev-lite", "--out", str(out), "--height", "48", "--width", "32"]) == 2
+    assert "multiple of 32" in capsys.readouterr().err

@@ -21,6 +21,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--width", type=int, help="pair width W; default: the config's")
     p.add_argument("--max-disparity", type=int, help="override the config's max disparity (no --weights "
                                                      "JSON, or a legacy checkpoint)")
+    p.add_argument("--iters", type=int, help="IGEV-Stereo configs: ConvGRU updates the graph unrolls (default: the "
+                                             "config's iters)")
     p.add_argument("--opset", type=int, default=17, help="ONNX opset (>= 17, default 17)")
     p.set_defaults(func=run)
     return p
@@ -47,10 +49,12 @@ def run(args: argparse.Namespace) -> int:
     h0, w0 = native_size(args.config)
     height, width = args.height or h0, args.width or w0
     try:
-        path = export_onnx(model.eval(), args.out, height, width, opset=args.opset)
+        path = export_onnx(model.eval(), args.out, height, width, opset=args.opset, iters=args.iters)
     except ValueError as e:
         if isinstance(e, InputError):
             raise
         raise InputError(str(e), args.out) from None
-    print(f"wrote {path} ({model.config.name}, {height}x{width}, max disparity {model.config.max_disparity})")
+    iters = args.iters if args.iters is not None else getattr(model.config, "iters", None)
+    unrolled = f", {iters} updates unrolled" if iters is not None else ""
+    print(f"wrote {path} ({model.config.name}, {height}x{width}, max disparity {model.config.max_disparity}{unrolled})")
     return 0

@@ -36,7 +36,8 @@ class NetworkMatcher:
 
         ``match_height``: run the network on pairs resized to this many rows (area-averaged, the width to
         the nearest multiple of 16) and scale its disparity back to the given pairs (bilinear, times the
-        width ratio). A network's fixed disparity range and receptive field tie it to the size it was
+        width ratio). Pairs whose rows are no multiple of the network's ``size_multiple`` (IGEV: 32) are
+        matched that way at the nearest multiple even when ``match_height`` is None. A network's fixed disparity range and receptive field tie it to the size it was
         trained at (``StereoConfig.trained_pair_height``); None matches at the size given.
         ``precision`` only records what :func:`prepare_for_inference` was given (for summaries).
         """
@@ -89,11 +90,15 @@ class NetworkMatcher:
         param = next(self.model.parameters())
         left_d, right_d = left.to(param.device), right.to(param.device)
         h, w = int(left.shape[-2]), int(left.shape[-1])
+        target = self.match_height
+        ring = int(getattr(self.model, "size_multiple", 16))
+        if target is None and h % ring:  # e.g. IGEV (rows a multiple of 32) on 80-row pairs: match at the nearest
+            target = max(ring, int(round(h / ring)) * ring)
         with torch.no_grad():
-            if self.match_height is None or self.match_height == h:
+            if target is None or target == h:
                 disp, conf = self._run(left_d, right_d)
             else:
-                size = (self.match_height, max(16, int(round(w * self.match_height / h / 16)) * 16))
+                size = (target, max(16, int(round(w * target / h / 16)) * 16))
                 mode = "area" if size[0] < h else "bilinear"
                 small = [F.interpolate(x, size=size, mode=mode) for x in (left_d, right_d)]
                 disp, conf = self._run(*small)
