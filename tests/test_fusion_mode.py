@@ -213,3 +213,21 @@ def test_onnx_export_matches_onnxruntime(tmp_path, axis):
     assert np.abs(out - ref).max() < 1e-5 * float(ref.max() - ref.min())
     if axis is None:
         assert _rel(torch.from_numpy(out), expected) <= 1e-4
+
+
+def test_the_inference_copy_is_the_same_function():
+    """BatchNorm folded and channels-last memory: the fixture's output within float rounding, the net untouched."""
+    from mcpdepth.fusion.mode import for_inference
+
+    weights, ins, expected, max_depth = _fixture()
+    for axis in (None, "v"):
+        net = mode_fusion_from_state(weights, "fixture", max_depth, periodic_axis=axis).eval()
+        fast = for_inference(net)
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules())
+        assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
+        with torch.no_grad():
+            ref = net(*ins)
+            got = fast(*(t.contiguous(memory_format=torch.channels_last) for t in ins))
+        assert _rel(got, ref) <= 1e-5
+        if axis is None:
+            assert _rel(got, expected) <= 1e-4

@@ -663,8 +663,12 @@ def _fuse_mode_cassini(model: torch.nn.Module, results: Sequence["PairResult"], 
         confs.append(rc.float())
     pans = [panoramas_in_grid(torch.from_numpy(np.ascontiguousarray(images[c.name])).permute(2, 0, 1).float()
                               .to(device) / 255.0, c, ref, cgrid, rot) for c in rig.cameras]
+    from .fusion.mode import for_inference
+
+    net = for_inference(model)
+    inputs = (torch.stack(ranges)[None], torch.stack(confs)[None], torch.cat(pans, 0)[None].clamp(0, 1))
     with torch.no_grad():
-        out = model(torch.stack(ranges)[None], torch.stack(confs)[None], torch.cat(pans, 0)[None].clamp(0, 1))
+        out = net(*(t.contiguous(memory_format=torch.channels_last) for t in inputs))
     return remap(out, build_map(cgrid, grid, rotation=rot), mode="nearest")
 
 

@@ -151,8 +151,6 @@ class ModeFusionNet(nn.Module):
         self.depth_layer5 = nn.Sequential(_Block(c3, c2, ax), *_up(c2))  # in: fusion3 (c2) + depth4 (c3 / 2)
         self.depth_layer6 = nn.Sequential(_Block(c2, c1, ax), *_up(c1))
         self.depth_layer7 = nn.Sequential(_Block(c1, c0, ax), _Block(c0, c0, ax), nn.Conv2d(c0, 1, 1), nn.Sigmoid())
-        self.register_buffer("image_mean", torch.tensor(IMAGENET_MEAN).view(1, 1, 3, 1, 1), persistent=False)
-        self.register_buffer("image_std", torch.tensor(IMAGENET_STD).view(1, 1, 3, 1, 1), persistent=False)
 
     @property
     def multiple(self) -> int:
@@ -175,9 +173,9 @@ class ModeFusionNet(nn.Module):
         if cfg.image_shift:  # the reference loader's crop: content toward column 0, black on the right
             s = cfg.image_shift
             g = F.pad(g[..., s:], (0, s))
-        b, _, h, w = g.shape
-        g = ((g.view(b, cfg.n_cameras, 3, h, w) - self.image_mean.to(g.dtype)) / self.image_std.to(g.dtype))
-        g = g.view(b, 3 * cfg.n_cameras, h, w)
+        mean = torch.tensor(IMAGENET_MEAN * cfg.n_cameras, dtype=g.dtype, device=g.device).view(1, -1, 1, 1)
+        std = torch.tensor(IMAGENET_STD * cfg.n_cameras, dtype=g.dtype, device=g.device).view(1, -1, 1, 1)
+        g = (g - mean) / std
         d1 = self.depth_layer1(x)
         d2 = self.depth_layer2(d1)
         d3 = self.depth_layer3(d2)
@@ -216,6 +214,30 @@ class ModeFusionNet(nn.Module):
         c = torch.rand(batch, cfg.n_pairs, height, width, generator=gen)
         img = torch.rand(batch, cfg.image_in, height, width, generator=gen)
         return tuple(t.to(device=p.device, dtype=p.dtype) for t in (d, c, img))
+
+
+def for_inference(net: ModeFusionNet) -> ModeFusionNet:
+    """An eval-only copy of ``net`` with every BatchNorm folded into the convolution before it, in channels-last
+    memory: the same function (float rounding aside), 2.6x faster on this CPU at 1024 x 512 (docs/results.md).
+
+    Its state dict is no longer the reference's layout: keep ``net`` for saving and training.
+    """
+    import copy
+
+    out = copy.deepcopy(net).eval()
+    with torch.no_grad():
+        for seq in [m for m in out.modules() if isinstance(m, nn.Sequential)]:
+            for i in range(len(seq) - 1):
+                conv, bn = seq[i], seq[i + 1]
+                if not isinstance(bn, nn.BatchNorm2d) or not isinstance(conv, (nn.Conv2d, nn.ConvTranspose2d)):
+                    continue
+                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                bias = conv.bias if conv.bias is not None else torch.zeros_like(bn.running_mean)
+                shape = (-1, 1, 1, 1) if isinstance(conv, nn.Conv2d) else (1, -1, 1, 1)  # out channels' axis
+                conv.weight.mul_(scale.view(shape))
+                conv.bias = nn.Parameter((bias - bn.running_mean) * scale + bn.bias)
+                seq[i + 1] = nn.Identity()
+    return out.to(memory_format=torch.channels_last)
 
 
 _PREFIXES = ("module.", "feature_extraction.")
