@@ -501,3 +501,21 @@ def test_cli_export_onnx_with_iters(tmp_path, capsys):
     assert "iterative (IGEV) models only" in capsys.readouterr().err
     assert main(["export-onnx", "--config", "igev-lite", "--out", str(out), "--height", "48", "--width", "32"]) == 2
     assert "multiple of 32" in capsys.readouterr().err
+
+
+def test_prepare_for_inference_keeps_igev_in_fp32_with_the_same_numbers():
+    import copy
+
+    from mcpdepth.stereo import prepare_for_inference
+
+    model, left, right = calibrated_stereo("igev-lite", batch=1, height=64, width=64, iters=3)
+    prepared = prepare_for_inference(copy.deepcopy(model), "bf16")
+    assert all(p.dtype == torch.float32 for p in prepared.parameters())
+    assert prepared.update_block.gru04.convz.weight.is_contiguous(memory_format=torch.channels_last)
+    assert set(prepared.state_dict()) == set(model.state_dict())    # nothing folded: still saveable
+    with torch.no_grad():
+        (d0, c0), (d1, c1) = model(left, right), prepared(left, right)
+    torch.testing.assert_close(d1, d0, rtol=1e-4, atol=1e-3)
+    torch.testing.assert_close(c1, c0, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="precision"):
+        prepare_for_inference(model, "fp8")

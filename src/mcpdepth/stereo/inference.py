@@ -27,8 +27,9 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
     mode: only the 3D network in bf16. Inputs stay float32. ``channels_last`` stores 3D weights
     channels-last-3d and 2D weights channels-last, and the cost volume is then built channels-last.
 
-    An :class:`~mcpdepth.stereo.igev.IGEVStereo` is only put in eval mode on ``device``: it runs in fp32 with
-    unfused BatchNorm whatever ``precision`` says (no bf16 path for it yet).
+    An :class:`~mcpdepth.stereo.igev.IGEVStereo` is only put in eval mode on ``device``, with channels-last
+    weights when ``channels_last``: it runs in fp32 with unfused BatchNorm whatever ``precision`` says (no bf16
+    path for it yet; its state dict still matches its config).
 
     Args:
         model: a model from ``create_model`` / ``load_model``.
@@ -41,9 +42,13 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     from .igev import IGEVStereo
 
-    if isinstance(model, IGEVStereo):  # no fused or bf16 path yet: IGEV runs as built, in fp32, whatever precision
+    if isinstance(model, IGEVStereo):  # no fused or bf16 path yet: IGEV runs in fp32 whatever precision says
         model.eval()
-        return model.to(device) if device is not None else model
+        if device is not None:
+            model.to(device)
+        if channels_last:  # oneDNN's channels-last kernels: ~20 % less time (igev-lite, 512 x 256, one thread)
+            _channels_last_weights(model)
+        return model
     model.eval()
     if fuse:
         fuse_batchnorm(model)
@@ -57,12 +62,17 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
             if name != "firstconv":  # the stem sees raw pixels at half resolution: fp32, ~2% of the FLOPs
                 child.to(torch.bfloat16)
     if channels_last:
-        for m in model.modules():
-            if isinstance(m, (nn.Conv3d, nn.ConvTranspose3d)):
-                m.weight.data = m.weight.data.contiguous(memory_format=torch.channels_last_3d)
-            elif isinstance(m, nn.Conv2d) and m.weight.shape[-1] > 1:
-                m.weight.data = m.weight.data.contiguous(memory_format=torch.channels_last)
+        _channels_last_weights(model)
     return model
+
+
+def _channels_last_weights(model: nn.Module) -> None:
+    """3D (transposed) convolution weights channels-last-3d, 2D ones (but 1x1) channels-last, in place."""
+    for m in model.modules():
+        if isinstance(m, (nn.Conv3d, nn.ConvTranspose3d)):
+            m.weight.data = m.weight.data.contiguous(memory_format=torch.channels_last_3d)
+        elif isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)) and m.weight.shape[-1] > 1:
+            m.weight.data = m.weight.data.contiguous(memory_format=torch.channels_last)
 
 
 def fuse_batchnorm(model: nn.Module) -> nn.Module:
