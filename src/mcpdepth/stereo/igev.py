@@ -622,12 +622,14 @@ class IGEVStereo(nn.Module):
         self._init_weights()
 
     def _init_weights(self) -> None:
-        # the official: Kaiming (fan-out) for the context network; the encoder here is random too (no timm
-        # weights), initialized the same way; BN weight 1 / bias 0
+        # the official: Kaiming normal (fan-out, ReLU gain) for the context network; the encoder here is random
+        # too (no timm weights), initialized the same way; BN weight 1 / bias 0
         for module in (self.feature, self.cnet):
             for m in module.modules():
                 if isinstance(m, nn.Conv2d):
-                    nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+                    # fan-out per group (timm's rule): a depthwise kernel's fan-out is its 3 x 3 window, not x channels
+                    fan_out = m.out_channels // m.groups * m.kernel_size[0] * m.kernel_size[1]
+                    nn.init.normal_(m.weight, 0.0, (2.0 / fan_out) ** 0.5)
                     if m.bias is not None:
                         nn.init.zeros_(m.bias)
                 elif isinstance(m, nn.BatchNorm2d):
