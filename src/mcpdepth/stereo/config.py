@@ -13,8 +13,36 @@ SIZE_MULTIPLE = 16
 FEATURE_STRIDE = 4
 
 
+class JsonConfig:
+    """JSON round trip and the ring test shared by the stereo families' config dataclasses."""
+
+    @property
+    def circular(self) -> bool:
+        """True when the whole network commutes with rolls along the ring (attention and padding wrap)."""
+        return self.circular_padding and (self.attention_wrap or not self.attention)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = list(v)
+        return d
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]):
+        """Build from a dict; unknown keys raise ``TypeError`` naming them."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise TypeError(f"unknown {cls.__name__} fields: {', '.join(unknown)}")
+        return cls(**d)
+
+
 @dataclass
-class StereoConfig:
+class StereoConfig(JsonConfig):
     """Hyper-parameters of :class:`~mcpdepth.stereo.model.MCPStereo`.
 
     Sizes are in input pixels unless named otherwise. Defaults reproduce the reference MCPDepth network
@@ -98,26 +126,3 @@ class StereoConfig:
         if self.regression_tile_rows < 1 or self.attention_span < 1 or self.attention_chunk < 0:
             raise ValueError("regression_tile_rows and attention_span must be >= 1, attention_chunk >= 0")
 
-    @property
-    def circular(self) -> bool:
-        """True when the whole network commutes with rolls along the ring (attention and padding wrap)."""
-        return self.circular_padding and (self.attention_wrap or not self.attention)
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        for k, v in d.items():
-            if isinstance(v, tuple):
-                d[k] = list(v)
-        return d
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "StereoConfig":
-        """Build from a dict; unknown keys raise ``TypeError`` naming them."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise TypeError(f"unknown StereoConfig fields: {', '.join(unknown)}")
-        return cls(**d)

@@ -6,10 +6,10 @@ The JSON of a saved model carries ``"arch": "igev"``; :func:`config_from_dict` b
 
 from __future__ import annotations
 
-import dataclasses
-import json
 from dataclasses import dataclass
 from typing import Any
+
+from .config import JsonConfig
 
 #: input rows (the ring) must be a multiple of this: the encoder and the 3D hourglass reach 1/32 of the input
 IGEV_RING_MULTIPLE = 32
@@ -20,7 +20,7 @@ IGEV_DISPARITY_MULTIPLE = 32
 
 
 @dataclass
-class IGEVConfig:
+class IGEVConfig(JsonConfig):
     """Hyper-parameters of :class:`~mcpdepth.stereo.igev.IGEVStereo` (Xu et al., CVPR 2023).
 
     Defaults are the official Scene Flow model (``igev_stereo.py`` / ``train_stereo.py`` of gangweiX/IGEV:
@@ -130,30 +130,6 @@ class IGEVConfig:
     def context4_channels(self) -> int:
         """Channels of the 1/4 features after the ``stem_4`` concatenation (official: 96): attention, matching."""
         return self.feature_channels[0] + self.stem_channels[1]
-
-    @property
-    def circular(self) -> bool:
-        """True when the whole network commutes with rolls along the ring (by multiples of 32 rows)."""
-        return self.circular_padding and (self.attention_wrap or not self.attention)
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        for k, v in d.items():
-            if isinstance(v, tuple):
-                d[k] = list(v)
-        return d
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "IGEVConfig":
-        """Build from a dict; unknown keys raise ``TypeError`` naming them."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise TypeError(f"unknown IGEVConfig fields: {', '.join(unknown)}")
-        return cls(**d)
 
 
 def config_from_dict(d: dict[str, Any]):
