@@ -31,11 +31,14 @@ degrees between frames when ``init`` is the previous frame's motion).
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from .geometry.base import cached_rays
+from .geometry.erp import ERP
+from .geometry.rotation import rotation_angle_deg, rotation_from_vector
 
 __all__ = ["MotionEstimate", "Cloud", "prepare_cloud", "estimate_motion", "warp_range", "compose",
            "rotation_angle_deg"]
@@ -90,15 +93,9 @@ class Cloud:
     has_normal: np.ndarray
 
 
-@functools.lru_cache(maxsize=8)
 def _rays(height: int, width: int) -> np.ndarray:
-    """ERP pixel-centre rays ``(H, W, 3)`` (read-only)."""
-    from .geometry.erp import ERP
-
-    rays, _ = ERP(height, width).rays()
-    rays = np.ascontiguousarray(rays, np.float64)
-    rays.flags.writeable = False
-    return rays
+    """ERP pixel-centre rays ``(H, W, 3)`` (read-only, built once per size)."""
+    return cached_rays(ERP(height, width))[0]
 
 
 def _check_maps(depth: np.ndarray, confidence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -139,21 +136,6 @@ def prepare_cloud(depth: np.ndarray, confidence: np.ndarray, step: int | None = 
     n = np.where((facing > 0)[..., None], -n, n)  # towards the camera
     ok &= np.abs(facing) >= 0.1
     return Cloud(depth, confidence, pts, known, np.where(ok[..., None], n, 0.0), ok)
-
-
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``w`` (3,) (rad), Rodrigues' formula."""
-    theta = float(np.linalg.norm(w))
-    k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if theta < 1e-12:
-        return np.eye(3) + k
-    return np.eye(3) + math.sin(theta) / theta * k + (1 - math.cos(theta)) / theta ** 2 * (k @ k)
-
-
-def rotation_angle_deg(rotation: np.ndarray) -> float:
-    """The angle (degrees) of a rotation matrix."""
-    c = (float(np.trace(rotation)) - 1.0) / 2.0
-    return math.degrees(math.acos(min(1.0, max(-1.0, c))))
 
 
 def compose(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -262,7 +244,7 @@ def estimate_motion(prev: Cloud, cur: Cloud, init: tuple[np.ndarray, np.ndarray]
             return MotionEstimate(rot, t, False, f"degenerate geometry (conditioning {cond:.1e})", inl, it, rmse, cond)
         step = np.linalg.solve(hess, grad)
         dw, dt = step[:3] / scale, step[3:]
-        dr = _exp_so3(dw)
+        dr = rotation_from_vector(dw)
         rot, t = dr @ rot, dr @ t + dt
         u_, s_, vt_ = np.linalg.svd(rot)  # stay a rotation
         rot = u_ @ vt_

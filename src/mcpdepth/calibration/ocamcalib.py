@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.rotation import rotation_from_vector
 from ..io.text import read_text_file
 
 
@@ -82,16 +83,6 @@ def read_poses_file(path: str | Path) -> list[tuple[np.ndarray, np.ndarray]]:
     if not poses:
         raise InputError("no poses in the file", str(path))
     return poses
-
-
-def rotation_from_vector(rvec: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3x3) of a rotation vector (axis times angle in radians), Rodrigues' formula."""
-    angle = float(np.linalg.norm(rvec))
-    if angle < 1e-15:
-        return np.eye(3)
-    k = np.asarray(rvec, float) / angle
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
 
 
 def ocam_files(folder: str | Path) -> list[Path]:

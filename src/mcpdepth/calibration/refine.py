@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from ..geometry.rotation import rotation_angle_deg
 from ..pairs import pair_projection, rectification_map, rectify_pair
 from ..rig import Camera, Rig
 
@@ -191,11 +192,6 @@ def pair_feature_matches(rig: Rig, images: dict[str, np.ndarray], pair_height: i
 
 def _rodrigues(w: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(np.asarray(w, np.float64).reshape(3, 1))[0]
-
-
-def rotation_angle_deg(r: np.ndarray) -> float:
-    """The angle (degrees) of a rotation matrix."""
-    return math.degrees(math.acos(float(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 def row_residuals(rotations: dict[str, np.ndarray], positions: dict[str, np.ndarray],
