@@ -118,7 +118,7 @@ def import_reference_checkpoint(path: str | Path, out: str | Path, max_disparity
                              trained_pair_height=REFERENCE_PAIR_HEIGHT, origin=origin)
     except ValueError as e:
         raise InputError(str(e), str(path)) from None
-    load_reference_checkpoint(model, path)
+    load_reference_checkpoint(model, state, source=str(path))  # the tensors read above, not the file again
     weights, config = save_model(model, out)
     summary = (f"stage 1, {'MCPDepth (circular attention, linear offsets)' if attention else 'PSMNet / MODE'}: "
                f"{sum(p.numel() for p in model.parameters()):,} parameters, {md} disparities, zero padding, "

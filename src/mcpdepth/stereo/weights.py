@@ -141,8 +141,8 @@ def read_checkpoint_state(path: str | Path) -> Mapping[str, torch.Tensor]:
     return state
 
 
-def load_reference_checkpoint(model: MCPStereo, path: str | Path, parts: tuple[str, ...] | None = None
-                              ) -> list[str]:
+def load_reference_checkpoint(model: MCPStereo, path: str | Path | Mapping[str, torch.Tensor],
+                              parts: tuple[str, ...] | None = None, source: str | None = None) -> list[str]:
     """Load a legacy ``.tar``/``.pth`` checkpoint (PSMNet or reference MCPDepth) into ``model``, in place.
 
     For an :class:`~mcpdepth.stereo.igev.IGEVStereo` ``model`` this reads the official IGEV-Stereo layout instead
@@ -150,10 +150,12 @@ def load_reference_checkpoint(model: MCPStereo, path: str | Path, parts: tuple[s
 
     Args:
         model: a model whose config matches the checkpoint's network (channels, blocks, attention).
-        path: the checkpoint; read with ``torch.load(weights_only=True)``.
+        path: the checkpoint, read with ``torch.load(weights_only=True)``; or its state dict, already read
+            (:func:`read_checkpoint_state`).
         parts: which parts to load: any of ``"features"``, ``"attention"``, ``"volume"``. Default: every
             part the checkpoint has (PSMNet has no attention). Pass ``("volume",)`` for the paper's start
             from PSMNet's SceneFlow 3D network.
+        source: the file errors name (default: ``path``, or "state dict").
 
     The reference's checkpoints expect their loader's 3-px column shift: build ``model`` with
     ``input_shift=REFERENCE_INPUT_SHIFT`` to check their published numbers (docs/datasets.md).
@@ -168,8 +170,9 @@ def load_reference_checkpoint(model: MCPStereo, path: str | Path, parts: tuple[s
         from .igev_weights import load_official_igev_checkpoint
 
         return load_official_igev_checkpoint(model, path).loaded
-    path = Path(path)
-    mapped = map_reference_state_dict(read_checkpoint_state(path))
+    state = path if isinstance(path, Mapping) else read_checkpoint_state(path)
+    where = source or ("state dict" if isinstance(path, Mapping) else str(path))
+    mapped = map_reference_state_dict(state)
     prefixes = {"features": "feature_extraction.", "attention": "attention.", "volume": "volume."}
     present = tuple(p for p, pre in prefixes.items() if any(k.startswith(pre) for k in mapped))
     parts = present if parts is None else parts
@@ -185,13 +188,13 @@ def load_reference_checkpoint(model: MCPStereo, path: str | Path, parts: tuple[s
         if key not in mapped:
             if key.endswith("num_batches_tracked"):
                 continue
-            raise InputError(f"checkpoint lacks {key} (does the config match the checkpoint's network?)", str(path))
+            raise InputError(f"checkpoint lacks {key} (does the config match the checkpoint's network?)", where)
         if mapped[key].shape != target.shape:
             raise InputError(f"{key} has shape {tuple(mapped[key].shape)}, the model expects {tuple(target.shape)}",
-                             str(path))
+                             where)
         loaded[key] = mapped[key]
     if not loaded:
-        raise InputError(f"no weights for parts {parts} in this checkpoint", str(path))
+        raise InputError(f"no weights for parts {parts} in this checkpoint", where)
     with torch.no_grad():
         for key, value in loaded.items():
             own[key].copy_(value)
