@@ -37,6 +37,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..errors import InputError
+from .network import check_fusion_inputs
 
 #: ImageNet statistics: the reference normalizes the fusion's RGB as its stage 1 does
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -194,16 +195,8 @@ class ModeFusionNet(nn.Module):
     def check_inputs(self, depth: torch.Tensor, confidence: torch.Tensor, panoramas: torch.Tensor, *_,
                      **__) -> None:
         """Raise ValueError naming the mismatch when the inputs do not fit this network."""
-        cfg = self.config
-        if depth.ndim != 4 or depth.shape[1] != cfg.n_pairs or confidence.shape != depth.shape:
-            raise ValueError(f"depth and confidence must be (B, {cfg.n_pairs}, H, W), got {tuple(depth.shape)} and "
-                             f"{tuple(confidence.shape)}")
-        if panoramas.shape != (depth.shape[0], cfg.image_in, *depth.shape[2:]):
-            raise ValueError(f"panoramas must be (B, {cfg.image_in}, H, W) = {cfg.n_cameras} cameras x 3, got "
-                             f"{tuple(panoramas.shape)}")
-        h, w = depth.shape[2:]
-        if h % self.multiple or w % self.multiple:
-            raise ValueError(f"H and W must be multiples of {self.multiple}, got {h}x{w}")
+        check_fusion_inputs(depth, confidence, panoramas, self.config.n_pairs, self.config.n_cameras, 3,
+                            self.multiple)
 
     def example_inputs(self, height: int, width: int, batch: int = 1) -> tuple[torch.Tensor, ...]:
         """Plausible random ``(depth, confidence, panoramas)`` on the network's device (shape checks, export)."""

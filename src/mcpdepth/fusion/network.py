@@ -83,6 +83,21 @@ class FusionConfig:
         return self.image_channels * self.n_cameras
 
 
+def check_fusion_inputs(depth: torch.Tensor, confidence: torch.Tensor, panoramas: torch.Tensor, n_pairs: int,
+                        n_cameras: int, image_channels: int, multiple: int) -> None:
+    """ValueError naming the mismatch unless ``depth``, ``confidence`` are ``(B, n_pairs, H, W)``, ``panoramas``
+    ``(B, n_cameras * image_channels, H, W)`` and H, W multiples of ``multiple``: the inputs of both fusion nets."""
+    if depth.ndim != 4 or depth.shape[1] != n_pairs or confidence.shape != depth.shape:
+        raise ValueError(f"depth and confidence must be (B, {n_pairs}, H, W), got {tuple(depth.shape)} and "
+                         f"{tuple(confidence.shape)}")
+    if panoramas.shape != (depth.shape[0], n_cameras * image_channels, *depth.shape[2:]):
+        raise ValueError(f"panoramas must be (B, {n_cameras * image_channels}, H, W) = {n_cameras} cameras x "
+                         f"{image_channels}, got {tuple(panoramas.shape)}")
+    h, w = depth.shape[2:]
+    if h % multiple or w % multiple:
+        raise ValueError(f"H and W must be multiples of {multiple}, got {h}x{w}")
+
+
 class PeriodicConv(nn.Module):
     """3x3 (or kxk) conv-BN-ReLU whose padding wraps around ``periodic_axis`` and is zero on the other axis."""
 
@@ -214,15 +229,9 @@ class FusionNet(nn.Module):
                      prior_confidence: torch.Tensor | None = None) -> None:
         """Raise ValueError naming the mismatch when the inputs do not fit this network."""
         cfg = self.config
-        if depth.ndim != 4 or depth.shape[1] != cfg.n_pairs or confidence.shape != depth.shape:
-            raise ValueError(f"depth and confidence must be (B, {cfg.n_pairs}, H, W), got {tuple(depth.shape)} and "
-                             f"{tuple(confidence.shape)}")
-        if panoramas.shape != (depth.shape[0], cfg.image_in, *depth.shape[2:]):
-            raise ValueError(f"panoramas must be (B, {cfg.image_in}, H, W) = {cfg.n_cameras} cameras x "
-                             f"{cfg.image_channels}, got {tuple(panoramas.shape)}")
+        check_fusion_inputs(depth, confidence, panoramas, cfg.n_pairs, cfg.n_cameras, cfg.image_channels,
+                            self.multiple)
         h, w = depth.shape[2:]
-        if h % self.multiple or w % self.multiple:
-            raise ValueError(f"H and W must be multiples of {self.multiple}, got {h}x{w}")
         if cfg.head == "select":
             if precision is None or precision.shape != depth.shape:
                 raise ValueError(f"precision must be (B, {cfg.n_pairs}, H, W) like depth, got "
