@@ -115,8 +115,8 @@ def reference_layout_backend():
 
     import torch
 
-    from mcpdepth.fusion import ModeFusionNet, load_fusion_net
-    from mcpdepth.matching.factory import create_matcher
+    from mcpdepth.fusion import ModeFusionNet
+    from mcpdepth.matching.factory import create_matcher, load_fusion_model
     from mcpdepth.reference_weights import import_reference_checkpoint
     from mcpdepth.stereo import create_model
 
@@ -134,7 +134,7 @@ def reference_layout_backend():
         import_reference_checkpoint(tmp / "MCPDepth_disparity_Deep360.tar", tmp / "disp.safetensors")
         import_reference_checkpoint(tmp / "MCPDepth_fusion_Deep360.tar", tmp / "fusion.safetensors")
         matcher = create_matcher("net", tmp / "disp.safetensors", "cpu", "auto", False, match_height="trained")
-        return matcher, load_fusion_net(tmp / "fusion.safetensors").eval()
+        return matcher, load_fusion_model(tmp / "fusion.safetensors")  # prepared as predict prepares it
 
 
 def main(argv=None) -> int:

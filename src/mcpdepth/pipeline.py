@@ -349,7 +349,8 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
             progress: bool = False) -> Prediction:
     """Fused range and confidence in the reference camera's ERP grid, from ``images[camera name]``.
 
-    ``fusion_model`` is used when ``config.fusion == "net"`` (a :class:`mcpdepth.fusion.FusionNet`).
+    ``fusion_model`` is used when ``config.fusion == "net"`` (a :class:`mcpdepth.fusion.FusionNet`, or a
+    :class:`~mcpdepth.fusion.mode.ModeFusionNet`, fastest as :func:`~mcpdepth.fusion.mode.for_inference` gives it).
     ``progress`` shows a tqdm bar over the pairs (on stderr).
     """
     config = config or PipelineConfig()
@@ -663,12 +664,9 @@ def _fuse_mode_cassini(model: torch.nn.Module, results: Sequence["PairResult"], 
         confs.append(rc.float())
     pans = [panoramas_in_grid(torch.from_numpy(np.ascontiguousarray(images[c.name])).permute(2, 0, 1).float()
                               .to(device) / 255.0, c, ref, cgrid, rot) for c in rig.cameras]
-    from .fusion.mode import for_inference
-
-    net = for_inference(model)
     inputs = (torch.stack(ranges)[None], torch.stack(confs)[None], torch.cat(pans, 0)[None].clamp(0, 1))
-    with torch.no_grad():
-        out = net(*(t.contiguous(memory_format=torch.channels_last) for t in inputs))
+    with torch.no_grad():  # channels-last, as a net prepared by fusion.mode.for_inference keeps its weights
+        out = model(*(t.contiguous(memory_format=torch.channels_last) for t in inputs))
     return remap(out, build_map(cgrid, grid, rotation=rot), mode="nearest")
 
 

@@ -59,7 +59,11 @@ def create_matcher(name: str, weights: str | Path | None = None, device: str = "
 
 
 def load_fusion_model(weights: str | Path | None, device: str = "cpu", rig: Rig | None = None) -> torch.nn.Module:
-    """The learned fusion network from ``weights``, or the shipped one that fits ``rig``, in eval mode on ``device``."""
+    """The learned fusion network from ``weights``, or the shipped one that fits ``rig``, in eval mode on ``device``.
+
+    A reference ``ModeFusionNet`` comes prepared for inference once here (BatchNorm folded, channels-last:
+    :func:`mcpdepth.fusion.mode.for_inference`), as the stereo network is in ``NetworkMatcher.from_file``.
+    """
     from ..weights import shipped_fusion_weights
 
     if weights is not None:
@@ -77,5 +81,7 @@ def load_fusion_model(weights: str | Path | None, device: str = "cpu", rig: Rig 
     if not path.is_file():
         raise InputError("fusion weights file not found", str(path))
     from ..fusion import load_fusion_net
+    from ..fusion.mode import ModeFusionNet, for_inference
 
-    return load_fusion_net(path, device).eval()
+    net = load_fusion_net(path, device).eval()
+    return for_inference(net) if isinstance(net, ModeFusionNet) else net
