@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_path
+from .points import finite_points
 
 __all__ = ["write_glb", "GLTF_FROM_CAMERA"]
 
@@ -81,17 +82,7 @@ def write_glb(path: str | Path, points: np.ndarray, colors: np.ndarray | None = 
     """Write ``points`` ``(N, 3)`` (metres, the reference camera's frame) with optional ``colors`` ``(N, 3)``
     uint8 RGB as a GLB point cloud in glTF's axes (see the module). Non-finite points are dropped (with their
     colours). The file appears only when complete."""
-    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    cols = None
-    if colors is not None:
-        cols = np.asarray(colors).reshape(-1, 3)
-        if cols.shape[0] != pts.shape[0]:
-            raise ValueError(f"{pts.shape[0]} points but {cols.shape[0]} colors")
-        if cols.dtype != np.uint8:
-            cols = np.clip(np.rint(cols), 0, 255).astype(np.uint8)
-    keep = np.isfinite(pts[:, 0]) & np.isfinite(pts[:, 1]) & np.isfinite(pts[:, 2])
-    if not keep.all():
-        pts, cols = pts[keep], (cols[keep] if cols is not None else None)
+    pts, cols = finite_points(points, colors)
     parts = glb_parts(pts * np.diag(GLTF_FROM_CAMERA), cols)
     path = Path(path)
     with atomic_path(path, suffix=".glb") as tmp:

@@ -14,6 +14,7 @@ import numpy as np
 
 from ..errors import InputError
 from .atomic import atomic_path
+from .points import finite_points
 
 __all__ = ["write_ply", "read_ply"]
 
@@ -34,18 +35,7 @@ def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = 
     """
     from plyfile import PlyData, PlyElement
 
-    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    if colors is not None:
-        colors = np.asarray(colors).reshape(-1, 3)
-        if colors.shape[0] != pts.shape[0]:
-            raise ValueError(f"{pts.shape[0]} points but {colors.shape[0]} colors")
-        if colors.dtype != np.uint8:
-            colors = np.clip(np.rint(colors), 0, 255).astype(np.uint8)
-    # per column: numpy's .all(axis=1) over 3 columns is ~10x slower on half a million points
-    keep = np.isfinite(pts[:, 0]) & np.isfinite(pts[:, 1]) & np.isfinite(pts[:, 2])
-    if not keep.all():
-        pts = pts[keep]
-        colors = colors[keep] if colors is not None else None
+    pts, colors = finite_points(points, colors)
     vertex = np.empty(len(pts), dtype=_vertex_dtype(colors is not None))
     for i, axis in enumerate("xyz"):
         vertex[axis] = pts[:, i]
