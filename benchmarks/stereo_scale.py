@@ -11,7 +11,8 @@ The error is counted *in pixels of the trained size*: the end-point error at ``r
 ``trained_rows / rows``, on the pixels whose true disparity, so scaled, lies inside ``(0, D)`` with ``D`` the
 network's range at its trained size (the same surfaces at every size). Each network runs twice per size:
 ``fixed`` with the disparity range of its config (as a user gets it), ``scaled`` with the range grown with
-the size (``D * rows / trained_rows`` levels; the weights do not depend on the range). ``--capture`` renders
+the size (``D * rows / trained_rows``, :func:`mcpdepth.stereo.disparity_range.scaled_disparity_range`, as
+``NetworkMatcher`` searches by default; the weights do not depend on the range). ``--capture`` renders
 with capture mode's effects (plain surfaces, exposure, noise, JPEG; no calibration error).
 
 Prints a table and ends with one JSON line: per network, mode and size, EPE (trained-size px), D1 (share of
@@ -21,7 +22,6 @@ pixels off by more than 3 trained-size px, %), seconds per pair, and ``growth_4x
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import subprocess
 import sys
@@ -50,12 +50,6 @@ def render(out: Path, rows: int, scenes: int, capture: bool) -> list[Path]:
     return roots
 
 
-def with_range(model: torch.nn.Module, max_disparity: int) -> torch.nn.Module:
-    """The same network searching ``max_disparity`` pixels (both families read the range at forward time)."""
-    model.config = dataclasses.replace(model.config, max_disparity=int(max_disparity))
-    return model
-
-
 def evaluate(model: torch.nn.Module, roots: list[Path], scale: float, d_train: int) -> dict:
     from mcpdepth.datasets.prepare import source_dataset
 
@@ -80,6 +74,7 @@ def evaluate(model: torch.nn.Module, roots: list[Path], scale: float, d_train: i
 
 
 def main(argv=None) -> int:
+    from mcpdepth.stereo.disparity_range import disparity_range, scaled_disparity_range
     from mcpdepth.stereo.weights import load_model
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -106,12 +101,12 @@ def main(argv=None) -> int:
                        "trained_rows": trained, "max_disparity": d_train, "sizes": {}}
                 for r in rows_list:
                     scale = r / trained
-                    d = d_train if mode == "fixed" else int(round(d_train * scale))
-                    m = evaluate(with_range(base, d), data[r], scale, d_train)
+                    d = d_train if mode == "fixed" else scaled_disparity_range(base.config, r)
+                    with disparity_range(base, d):
+                        m = evaluate(base, data[r], scale, d_train)
                     row["sizes"][r] = {k: round(v, 4) if isinstance(v, float) else v for k, v in m.items()}
                     print(f"{Path(w).stem[:34]:34s} {mode:7s} {r:5d} {m['epe']:8.3f} {m['d1']:6.2f} "
                           f"{m['s_per_pair']:7.2f}", flush=True)
-                with_range(base, d_train)
                 one, four = row["sizes"].get(trained), row["sizes"].get(4 * trained)
                 row["growth_4x"] = round(four["epe"] / one["epe"], 3) if one and four else None
                 results.append(row)

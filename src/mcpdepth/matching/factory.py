@@ -32,11 +32,11 @@ def shipped_weights(kind: str = "stereo") -> Path | None:
 
 def create_matcher(name: str, weights: str | Path | None = None, device: str = "cpu",
                    precision: str = "fp32", flip_average: bool = False,
-                   match_height: int | str | None = None) -> Matcher:
+                   match_height: int | str | None = None, scale_range: bool = True) -> Matcher:
     """A :class:`Matcher` for ``name`` in ``sgbm | net | onnx``; raises InputError when its weights are missing.
 
     ``precision`` (``net``): ``auto`` (:func:`mcpdepth.cpu.resolve_precision`), ``fp32`` or ``bf16``.
-    ``flip_average`` and ``match_height`` (``net`` only): see :class:`~mcpdepth.matching.network.NetworkMatcher`;
+    ``flip_average``, ``match_height`` and ``scale_range`` (``net`` only): see :class:`~mcpdepth.matching.network.NetworkMatcher`;
     ``match_height="trained"`` is the pair height the weights were trained at (None when not recorded).
     """
     if name == "sgbm":
@@ -53,7 +53,7 @@ def create_matcher(name: str, weights: str | Path | None = None, device: str = "
             from ..cpu import resolve_precision
 
             return NetworkMatcher.from_file(path, torch.device(device), resolve_precision(precision, device),
-                                            flip_average, match_height)
+                                            flip_average, match_height, scale_range)
         return OnnxMatcher(path)
     raise InputError(f"unknown matcher {name!r} (sgbm, net, onnx)")
 

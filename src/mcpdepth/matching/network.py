@@ -8,6 +8,7 @@ import torch
 from torch.nn import functional as F
 
 from ..errors import InputError
+from ..stereo.disparity_range import disparity_range, scaled_disparity_range
 
 
 #: the network's disparity precision (px) at the size it matches at, for the range limit of
@@ -18,8 +19,9 @@ NETWORK_DISPARITY_PRECISION = 0.25
 class NetworkMatcher:
     """The MCPDepth stereo network: ``(B, 3, H, W)`` RGB in [0, 1] -> disparity, confidence ``(B, H, W)``.
 
-    H and W must be multiples of the network's stride (16) unless ``match_height`` is set; its disparity
-    range is fixed by its config, so ``max_disparity`` only documents what the caller wants.
+    H and W must be multiples of the network's stride (16) unless ``match_height`` is set. It searches its
+    config's disparity range at the pair height it was trained at, and that range grown with the size at
+    any other (``scale_range``); ``max_disparity`` only documents what the caller wants.
     """
 
     name = "net"
@@ -27,7 +29,7 @@ class NetworkMatcher:
     dense = True
 
     def __init__(self, model: torch.nn.Module, flip_average: bool = False, match_height: int | None = None,
-                 precision: str = "fp32"):
+                 precision: str = "fp32", scale_range: bool = True):
         """``flip_average``: also match the pair mirrored about its baseline plane and average (2x the time).
 
         Reversing the rows (the 360° axis, theta -> -theta) mirrors the scene about the plane through the
@@ -40,6 +42,11 @@ class NetworkMatcher:
         matched that way at the nearest multiple even when ``match_height`` is None. A network's fixed disparity range and receptive field tie it to the size it was
         trained at (``StereoConfig.trained_pair_height``); None matches at the size given.
         ``precision`` only records what :func:`prepare_for_inference` was given (for summaries).
+
+        ``scale_range``: at a matched height other than ``trained_pair_height``, search the range that covers
+        the trained range's angles (:func:`~mcpdepth.stereo.disparity_range.scaled_disparity_range`): on
+        pairs k times the trained height every disparity is k times longer, and the config's range alone
+        would cut off the near field. False keeps the config's range at every size.
         """
         ring = int(getattr(model, "size_multiple", 16))  # rows the network needs a multiple of (IGEV: 32)
         if match_height is not None and (match_height < ring or match_height % ring):
@@ -48,10 +55,12 @@ class NetworkMatcher:
         self.flip_average = bool(flip_average)
         self.match_height = match_height
         self.precision = precision
+        self.scale_range = bool(scale_range)
 
     @classmethod
     def from_file(cls, path: str | Path, device: torch.device, precision: str = "fp32",
-                  flip_average: bool = False, match_height: int | str | None = None) -> "NetworkMatcher":
+                  flip_average: bool = False, match_height: int | str | None = None,
+                  scale_range: bool = True) -> "NetworkMatcher":
         """``match_height="trained"``: the pair height the weights were trained at (None when not recorded)."""
         from ..stereo import load_model, prepare_for_inference
 
@@ -60,11 +69,17 @@ class NetworkMatcher:
             precision = "fp32"  # prepare_for_inference runs IGEV in fp32 whatever was asked
         if match_height == "trained":
             match_height = getattr(model.config, "trained_pair_height", None)
-        return cls(model, flip_average, match_height, precision)
+        return cls(model, flip_average, match_height, precision, scale_range)
 
     @property
     def max_disparity(self) -> int:
         return int(self.model.config.max_disparity)
+
+    def search_range(self, rows: int) -> int:
+        """Disparities (px of the network's input) searched on ``rows``-row inputs."""
+        if not self.scale_range:
+            return self.max_disparity
+        return scaled_disparity_range(self.model.config, rows)
 
     @property
     def trained_pair_height(self) -> int | None:
@@ -94,7 +109,7 @@ class NetworkMatcher:
         ring = int(getattr(self.model, "size_multiple", 16))
         if target is None and h % ring:  # e.g. IGEV (rows a multiple of 32) on 80-row pairs: match at the nearest
             target = max(ring, int(round(h / ring)) * ring)
-        with torch.no_grad():
+        with torch.no_grad(), disparity_range(self.model, self.search_range(h if target is None else target)):
             if target is None or target == h:
                 disp, conf = self._run(left_d, right_d)
             else:
