@@ -184,3 +184,29 @@ def register_model(model: CameraModel) -> None:
 def camera_projection(camera, height: int, width: int) -> Projection:
     """The projection of ``camera``'s image of ``height`` x ``width`` pixels."""
     return MODELS[camera.model].projection(camera, height, width)
+
+
+class ImageSizes:
+    """Checks the image sizes of a rig's cameras as they are read: an ERP image is 2:1, the ERP images of one
+    rig have one size, and each image fits its camera model (:func:`camera_projection`). Errors name the file.
+
+    ``noun`` names what is checked in the messages ("image", or "video's frames" for a video).
+    """
+
+    def __init__(self, noun: str = "image"):
+        self.noun = noun
+        self._erp: tuple[tuple[int, int], Any] | None = None
+
+    def check(self, camera, height: int, width: int, path) -> None:
+        import dataclasses
+
+        if MODELS[camera.model].panoramic:
+            if width != 2 * height:
+                raise InputError(f"an ERP {self.noun} must be 2:1 (width = 2 x height), got {width}x{height}",
+                                 str(path))
+            if self._erp is not None and (height, width) != self._erp[0]:
+                (h0, w0), first = self._erp
+                raise InputError(f"{self.noun} is {width}x{height} but {first}'s is {w0}x{h0}: ERP {self.noun}s "
+                                 "of one rig must have one size", str(path))
+            self._erp = self._erp or ((height, width), path)
+        camera_projection(dataclasses.replace(camera, image=str(path)), height, width)

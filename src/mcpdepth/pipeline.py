@@ -26,7 +26,6 @@ Images are numpy ``(H, W, 3)`` uint8 RGB as read by :func:`mcpdepth.io.images.re
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 import time
@@ -39,7 +38,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .cameras import MODELS, camera_projection
+from .cameras import MODELS, ImageSizes
 from .errors import InputError
 from .fusion.classical import fuse_classical
 from .fusion.completion import _points, complete_range, cross_checked, pairs_covering, seen_by_another_camera
@@ -237,21 +236,12 @@ def load_rig_images(rig: Rig, paths: Sequence[str | Path] | None = None) -> dict
                                  "or set 'image' in the rig file", where)
             files.append(p)
     images = {}
-    erp_size = None
+    sizes = ImageSizes("image")
     for cam, f in zip(rig.cameras, files):
         img = read_image(f)
         if img.dtype != np.uint8:
             img = (img >> 8).astype(np.uint8) if img.dtype == np.uint16 else np.clip(img, 0, 255).astype(np.uint8)
-        h, w = img.shape[:2]
-        if MODELS[cam.model].panoramic:
-            if w != 2 * h:
-                raise InputError(f"an ERP image must be 2:1 (width = 2 x height), got {w}x{h}", str(f))
-            if erp_size is not None and (h, w) != erp_size[0]:
-                raise InputError(f"image is {w}x{h} but {erp_size[1]} is {erp_size[0][1]}x{erp_size[0][0]}: "
-                                 "ERP images of one rig must have one size", str(f))
-            erp_size = erp_size or ((h, w), f)
-        # the model's own size checks, naming the file actually read
-        camera_projection(dataclasses.replace(cam, image=str(f)), h, w)
+        sizes.check(cam, *img.shape[:2], f)
         images[cam.name] = img
     return images
 
@@ -386,7 +376,9 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     confs = torch.from_numpy(np.stack([r.range_confidence for r in results]))[None].to(device)
     tolerance, weighting = fusion_settings(config, matcher)
     relative = None
-    if weighting == "disparity" or config.fusion == "net":
+    # the pairs' relative precision: for the disparity weighting and the select head of a fusion network only
+    selects = config.fusion == "net" and getattr(getattr(fusion_model, "config", None), "head", None) == "select"
+    if weighting == "disparity" or selects:
         relative = relative_precision(ranges[0], [r.pair for r in results], ref, grid)[None]
     if weighting == "disparity":
         # the median does not care about scale; pixels without a candidate keep weight 1 (above MIN_WEIGHT)

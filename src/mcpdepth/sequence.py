@@ -15,7 +15,6 @@ does not fit its camera are errors before any work.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import os
 import shutil
@@ -122,25 +121,18 @@ class FrameLoader:
     """
 
     def __init__(self, rig, frames: Sequence[Frame]):
-        from .cameras import MODELS, camera_projection
+        from .cameras import ImageSizes
 
         self.rig = rig
         self.readers: list[VideoReader] = []
         self.sizes: list[tuple[int, int]] = []
         if not frames or frames[0].index is None:
             return
-        erp = None
+        sizes = ImageSizes("video frame")
         for cam, path in zip(rig.cameras, frames[0].images):
             info = _probe(path)
             h, w = info.height, info.width
-            if MODELS[cam.model].panoramic:
-                if w != 2 * h:
-                    raise InputError(f"an ERP video's frames must be 2:1 (width = 2 x height), got {w}x{h}", str(path))
-                if erp is not None and (h, w) != erp[0]:
-                    raise InputError(f"frames are {w}x{h} but {erp[1]}'s are {erp[0][1]}x{erp[0][0]}: ERP frames of "
-                                     "one rig must have one size", str(path))
-                erp = erp or ((h, w), path)
-            camera_projection(dataclasses.replace(cam, image=str(path)), h, w)
+            sizes.check(cam, h, w, path)
             self.readers.append(VideoReader(path))
             self.sizes.append((h, w))
 

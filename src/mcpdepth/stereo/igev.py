@@ -676,7 +676,7 @@ class IGEVStereo(nn.Module):
             raise ValueError(f"iters must be >= 0, got {iters}")
         if self.training and iters == 0:
             raise ValueError("train mode needs iters >= 1 (the sequence loss)")
-        h_in, w_in = int(left.shape[-2]), int(left.shape[-1])
+        w_in = int(left.shape[-1])
         shift = int(cfg.input_shift)
         pad_w = (-w_in) % IGEV_RING_MULTIPLE
         img1, img2 = (F.pad(x.float()[..., shift:], (0, shift + pad_w)) * 2 - 1 for x in (left, right))
