@@ -176,7 +176,7 @@ def main(argv=None) -> int:
     if args.matcher == "net":
         from mcpdepth.matching.factory import create_matcher
 
-        matcher = create_matcher("net", None, "cpu", "auto", False, match_height="trained")
+        matcher = create_matcher("net", None, "cpu", "auto", False, match_height="auto")
     elif args.matcher == "reference":
         matcher, fusion_model = reference_layout_backend()
         config = dataclasses.replace(config, fusion="net")

@@ -92,7 +92,7 @@ def main(argv=None) -> int:
         for run, config in runs.items():
             t0 = time.perf_counter()
             _, pair_height = output_size(rig, images, config)
-            refined = refine_rig(rig, images, pair_height=min(pair_height, 512)).rig
+            refined = refine_rig(rig, images, pair_height=min(pair_height, 512), subpixel_height=pair_height).rig
             pred = predict(refined, images, matcher, config)
             seconds = time.perf_counter() - t0
             preds[run] = pred

@@ -67,3 +67,16 @@ def test_matcher_searches_the_scaled_range_only_away_from_the_trained_height(nam
     NetworkMatcher(model, match_height=trained).match(x, x, 10)
     assert seen == [expected, base, base]
     assert model.config.max_disparity == base
+
+
+def test_auto_matches_as_given_up_to_four_times_the_trained_height():
+    model = create_model("mcp-lite", max_disparity=16, trained_pair_height=32).eval()
+    auto = NetworkMatcher(model, max_match_height=4 * 32)
+    assert [auto.match_rows(h) for h in (32, 64, 128, 256)] == [32, 64, 128, 128]
+    assert auto.scale(256) == 2.0 and auto.scale(64) == 1.0
+    assert auto.search_range(auto.match_rows(256)) == 64
+    seen = _recording(model)
+    disp, _ = auto.match(torch.rand(1, 3, 256, 64), torch.rand(1, 3, 256, 64), 10)
+    assert seen == [64] and disp.shape == (1, 256, 64)
+    with pytest.raises(ValueError, match="max_match_height"):
+        NetworkMatcher(model, max_match_height=40)

@@ -150,16 +150,38 @@ def _match_in_bands(pts_l: np.ndarray, desc_l: np.ndarray, pts_r: np.ndarray, de
     return np.array(out_l, np.float64).reshape(-1, 2), np.array(out_r, np.float64).reshape(-1, 2)
 
 
+def _polish(left: np.ndarray, right: np.ndarray, pair, fine, scale: float, pl: np.ndarray, pr: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Lucas-Kanade once more on the pair rectified at ``fine`` (``scale`` times the rows the matches were found
+    at), started at the matches: their points in ``fine``'s pixels, and which ones held."""
+    lw, rw = rectify_pair(left, right, pair, fine)
+    gl, gr = _gray(lw), _gray(rw)
+    fl, fr = (pl + 0.5) * scale - 0.5, (pr + 0.5) * scale - 0.5  # pixel centres at integers on both grids
+    fl, fr, ok = _subpixel(gl, _brightness_matched(gl, gr, fl, fr), fl, fr)
+    return fl, fr, ok, gr.shape
+
+
 def pair_feature_matches(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, max_features: int = 0,
-                         row_window_deg: float = 1.5, ratio: float = 0.8) -> list[PairMatches]:
+                         row_window_deg: float = 1.5, ratio: float = 0.8,
+                         subpixel_height: int | None = None) -> list[PairMatches]:
     """SIFT matches of every pair, rectified on ``pair_height``-row cylinders with ``rig`` as given.
 
     A match is kept when it passes Lowe's ratio test, its rows differ by less than ``row_window_deg`` (the
     calibration errors this is for are a fraction of a degree), its disparity is not negative, and its
     Lucas-Kanade refinement (:func:`_subpixel`) is consistent forward and backward.
     ``max_features`` caps SIFT's keypoints per image (0 = all).
+
+    ``subpixel_height`` (> ``pair_height``, e.g. the images' own resolution): the matches found at
+    ``pair_height`` are tracked by Lucas-Kanade once more on pairs rectified at that height, and their rays
+    come from there. SIFT's detection is the cost and stays at ``pair_height``; resampling the images at half
+    their resolution is what biased the rows by a few hundredths of a degree (``benchmarks/refine.py``).
+    The pixels stay in ``pair_height``-row units.
     """
     dst = pair_projection(pair_height)
+    fine = None
+    if subpixel_height is not None and int(subpixel_height) > pair_height:
+        fine = pair_projection(int(subpixel_height))
+        scale = int(subpixel_height) / pair_height
     sift = cv2.SIFT_create(max_features, contrastThreshold=0.02)
     window = math.radians(row_window_deg) * pair_height / (2 * math.pi)
     out = []
@@ -182,9 +204,18 @@ def pair_feature_matches(rig: Rig, images: dict[str, np.ndarray], pair_height: i
             keep &= (masks[1][np.clip(np.rint(pr[:, 1]).astype(int), 0, gr.shape[0] - 1),
                               np.clip(np.rint(pr[:, 0]).astype(int), 0, gr.shape[1] - 1)] > 0)
             pl, pr = pl[keep], pr[keep]
+        at, ray_pixels = dst, (pl, pr)
+        if fine is not None and len(pl):
+            fl, fr, ok, shape = _polish(left, right, pair, fine, scale, pl, pr)
+            ok &= np.abs((fl[:, 1] - fr[:, 1]) / scale) < window
+            inside = (fr[:, 0] >= 0) & (fr[:, 0] <= shape[1] - 1) & (fr[:, 1] >= 0) & (fr[:, 1] <= shape[0] - 1)
+            ok &= inside
+            fl, fr = fl[ok], fr[ok]
+            at, ray_pixels = fine, (fl, fr)
+            pl, pr = (fl + 0.5) / scale - 0.5, (fr + 0.5) / scale - 0.5
         rays = []
-        for cam, px in ((pair.left, pl), (pair.right, pr)):
-            r, _ = dst.pixel_to_ray(px[:, 0], px[:, 1])
+        for cam, px in zip((pair.left, pair.right), ray_pixels):
+            r, _ = at.pixel_to_ray(px[:, 0], px[:, 1])
             rays.append(np.asarray(r, np.float64) @ pair.camera_to_pair(cam))  # pair frame -> camera frame
         out.append(PairMatches(pair.name, pair.left.name, pair.right.name, rays[0], rays[1], pl, pr, pair_height))
     return out
@@ -218,7 +249,8 @@ def chi2_quantile(k: int, z: float) -> float:
 def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, min_matches: int = 40,
                huber_px: float = 1.0, max_rotation_std_deg: float = 0.05, max_position_std_m: float = 0.004,
                position_prior_m: float = 0.005, iterations: int = 12, min_evidence_z: float = 3.09,
-               evidence_factor: float = 6.0, matches: list[PairMatches] | None = None) -> Refinement:
+               evidence_factor: float = 6.0, matches: list[PairMatches] | None = None,
+               subpixel_height: int | None = None) -> Refinement:
     """Refine ``rig`` from ``images`` (see the module docstring); the reference camera stays as given.
 
     Args:
@@ -239,8 +271,11 @@ def refine_rig(rig: Rig, images: dict[str, np.ndarray], pair_height: int = 512, 
             corrects the second (errors below ~0.04° are left as they are).
         iterations: Gauss-Newton steps.
         matches: precomputed :func:`pair_feature_matches` (default: computed here).
+        subpixel_height: the matches' final Lucas-Kanade at this many rows (see :func:`pair_feature_matches`;
+            the pipeline passes its own pair height, the images' resolution).
     """
-    matches = pair_feature_matches(rig, images, pair_height) if matches is None else matches
+    if matches is None:
+        matches = pair_feature_matches(rig, images, pair_height, subpixel_height=subpixel_height)
     ref = rig.reference
     names = [c.name for c in rig.cameras]
     counts = {n: sum(len(m.rays_left) for m in matches if n in (m.left, m.right)) for n in names}

@@ -122,7 +122,7 @@ def evaluate_scene(kind: str, rig, seed: int, height: int, matcher, config=None,
     if refine:
         from ..calibration.refine import refine_rig
 
-        refinement = refine_rig(given, images, pair_height=min(2 * height, 512))
+        refinement = refine_rig(given, images, pair_height=min(2 * height, 512), subpixel_height=2 * height)
         given = refinement.rig
     refine_seconds = time.perf_counter() - t0
     pred = predict(given, images, matcher, config, device=device, fusion_model=fusion_model, progress=progress)
@@ -145,7 +145,7 @@ def _backend(args):
         raise InputError("--flip-average is for --matcher net (or --weights)")
     check_precision(args)
     # a network matches at the pair height it was trained at, its disparity scaled to the demo's pairs
-    return create_matcher(name, args.weights, args.device, args.precision, args.flip_average, match_height="trained")
+    return create_matcher(name, args.weights, args.device, args.precision, args.flip_average, match_height="auto")
 
 
 def run(args) -> int:

@@ -124,16 +124,21 @@ def check_precision(args) -> None:
 
 
 def describe_matcher(matcher, pair_height: int) -> str:
-    """``net (fp32) at its trained 128-row pairs, disparity x8 to 1024 rows``; the name for other matchers."""
+    """``net (fp32) at 512-row pairs, disparity scaled x2 to 1024-row pairs, searching 192 px (trained on 128
+    rows)``; the name for other matchers."""
     if matcher.name != "net":
         return matcher.name
     text = f"net ({matcher.precision})"
     origin = getattr(matcher.model.config, "origin", "")
     if origin:  # e.g. a reference checkpoint imported by ``mcpdepth weights import``: say it runs as the reference
         text += f" [{origin}: the reference's padding, offsets and input shift]"
-    if matcher.match_height is not None and matcher.match_height != pair_height:
-        text += (f" at its trained {matcher.match_height}-row pairs, disparity scaled "
-                 f"x{pair_height / matcher.match_height:g} to {pair_height}-row pairs")
+    rows = matcher.match_rows(pair_height)
+    trained = matcher.trained_pair_height
+    if rows != pair_height:
+        what = "its trained " if rows == trained else ""
+        text += f" at {what}{rows}-row pairs, disparity scaled x{pair_height / rows:g} to {pair_height}-row pairs"
+    if trained and rows != trained:
+        text += f", searching {matcher.search_range(rows)} px (trained on {trained} rows)"
     return text
 
 
@@ -141,8 +146,10 @@ def warn_pair_height(matcher, pair_height: int | None) -> None:
     """One line on stderr when ``--pair-height`` runs the network at another size than it was trained at."""
     trained = getattr(matcher, "trained_pair_height", None)
     if pair_height is not None and trained is not None and pair_height != trained:
+        search = getattr(matcher, "search_range", None)
+        reach = f", searching {search(pair_height)} px of disparity" if callable(search) else ""
         print(f"warning: the network was trained on {trained}-row pairs; --pair-height {pair_height} runs it at "
-              f"{pair_height} rows (leave --pair-height out to match at {trained} and scale the disparity)",
+              f"{pair_height} rows{reach} (leave --pair-height out to match at {trained} and scale the disparity)",
               file=sys.stderr)
 
 
@@ -199,7 +206,8 @@ def run(args) -> int:
     if not args.no_refine:
         from ..calibration.refine import refine_rig
 
-        refinement = refine_rig(rig, images, pair_height=min(setup.pair_height, 512))
+        refinement = refine_rig(rig, images, pair_height=min(setup.pair_height, 512),
+                                subpixel_height=setup.pair_height)
         rig = refinement.rig
         if not args.quiet:
             print(refinement.summary())
@@ -244,9 +252,10 @@ def _setup(args, rig, images) -> _Setup:
     from ..matching.factory import create_matcher
     from ..pipeline import PipelineConfig, output_size
 
-    # the network matches at the pair height it was trained at unless --pair-height says otherwise
+    # the network matches the pairs as given up to 4x its trained height (larger ones at that), unless
+    # --pair-height says otherwise
     matcher = create_matcher(args.matcher, args.weights, args.device, args.precision, args.flip_average,
-                             match_height="trained" if args.pair_height is None else None)
+                             match_height="auto" if args.pair_height is None else None)
     warn_pair_height(matcher, args.pair_height)
     height, pair_height = output_size(rig, images, PipelineConfig(height=args.height, pair_height=args.pair_height))
     full = output_size(rig, images, PipelineConfig(height=args.height, pair_height=args.pair_height, max_auto_height=0))

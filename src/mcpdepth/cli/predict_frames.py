@@ -82,7 +82,8 @@ def run_frames(args, rig, out: Path) -> int:
         if not state["refined"]:  # once, on the first readable frame: the rig does not move on itself
             from ..calibration.refine import refine_rig
 
-            refinement = refine_rig(rig, images, pair_height=min(state["setup"].pair_height, 512))
+            refinement = refine_rig(rig, images, pair_height=min(state["setup"].pair_height, 512),
+                                    subpixel_height=state["setup"].pair_height)
             state["rig"], state["refined"] = refinement.rig, True
             refinement.rig.write(out / "rig_refined.json")
             if not args.quiet:

@@ -161,7 +161,7 @@ def run_check(args) -> int:
     from ..calibration.refine import pair_feature_matches, refine_rig
     from ..io.atomic import check_writable_dir
     from ..pairs import pair_projection, rectify_pair
-    from ..pipeline import load_rig_images
+    from ..pipeline import PipelineConfig, load_rig_images, output_size
     from ..rig import load_rig
 
     if args.pair_height < 64 or args.pair_height % 2:
@@ -169,7 +169,9 @@ def run_check(args) -> int:
     rig = load_rig(args.rig)
     out = check_writable_dir(args.out)
     images = load_rig_images(rig, args.images)
-    matches = pair_feature_matches(rig, images, args.pair_height)
+    # the last Lucas-Kanade at the pairs' own resolution, as predict refines
+    _, native = output_size(rig, images, PipelineConfig())
+    matches = pair_feature_matches(rig, images, args.pair_height, subpixel_height=native)
     dst = pair_projection(args.pair_height)
     print(f"{args.rig}: {len(rig.cameras)} cameras, {len(matches)} pairs, rectified at {args.pair_height} rows "
           f"(1 px = {360.0 / args.pair_height:.3f}°)")

@@ -11,6 +11,10 @@ from ..errors import InputError
 from ..stereo.disparity_range import disparity_range, scaled_disparity_range
 
 
+#: ``match_height="auto"`` matches pairs of up to this many times the trained height as given (the disparity
+#: range grown with them), larger ones at it: measured in docs/results.md section (f) and (o)
+AUTO_SCALE = 4
+
 #: the network's disparity precision (px) at the size it matches at, for the range limit of
 #: :func:`~mcpdepth.matching.base.min_resolvable_disparity` (the same quarter pixel as SGBM's)
 NETWORK_DISPARITY_PRECISION = 0.25
@@ -29,7 +33,7 @@ class NetworkMatcher:
     dense = True
 
     def __init__(self, model: torch.nn.Module, flip_average: bool = False, match_height: int | None = None,
-                 precision: str = "fp32", scale_range: bool = True):
+                 precision: str = "fp32", scale_range: bool = True, max_match_height: int | None = None):
         """``flip_average``: also match the pair mirrored about its baseline plane and average (2x the time).
 
         Reversing the rows (the 360° axis, theta -> -theta) mirrors the scene about the plane through the
@@ -47,29 +51,39 @@ class NetworkMatcher:
         the trained range's angles (:func:`~mcpdepth.stereo.disparity_range.scaled_disparity_range`): on
         pairs k times the trained height every disparity is k times longer, and the config's range alone
         would cut off the near field. False keeps the config's range at every size.
+
+        ``max_match_height`` (with ``match_height`` None): pairs of more rows are matched at this many, smaller
+        ones as given (``from_file(match_height="auto")``: :data:`AUTO_SCALE` times the trained height).
         """
         ring = int(getattr(model, "size_multiple", 16))  # rows the network needs a multiple of (IGEV: 32)
-        if match_height is not None and (match_height < ring or match_height % ring):
-            raise ValueError(f"match_height must be a positive multiple of {ring}, got {match_height}")
+        for name, rows in (("match_height", match_height), ("max_match_height", max_match_height)):
+            if rows is not None and (rows < ring or rows % ring):
+                raise ValueError(f"{name} must be a positive multiple of {ring}, got {rows}")
         self.model = model.eval()
         self.flip_average = bool(flip_average)
         self.match_height = match_height
         self.precision = precision
         self.scale_range = bool(scale_range)
+        self.max_match_height = max_match_height
 
     @classmethod
     def from_file(cls, path: str | Path, device: torch.device, precision: str = "fp32",
                   flip_average: bool = False, match_height: int | str | None = None,
                   scale_range: bool = True) -> "NetworkMatcher":
-        """``match_height="trained"``: the pair height the weights were trained at (None when not recorded)."""
+        """``match_height="trained"``: the pair height the weights were trained at (None when not recorded);
+        ``"auto"``: pairs as given up to :data:`AUTO_SCALE` times that height, larger ones at it."""
         from ..stereo import load_model, prepare_for_inference
 
         model = prepare_for_inference(load_model(path, device), precision, device)
         if getattr(model.config, "arch", "psmnet") == "igev":
             precision = "fp32"  # prepare_for_inference runs IGEV in fp32 whatever was asked
-        if match_height == "trained":
-            match_height = getattr(model.config, "trained_pair_height", None)
-        return cls(model, flip_average, match_height, precision, scale_range)
+        trained = getattr(model.config, "trained_pair_height", None)
+        most = None
+        if match_height == "auto":
+            match_height, most = None, (AUTO_SCALE * trained if trained else None)
+        elif match_height == "trained":
+            match_height = trained
+        return cls(model, flip_average, match_height, precision, scale_range, most)
 
     @property
     def max_disparity(self) -> int:
@@ -86,9 +100,19 @@ class NetworkMatcher:
         """The pair height the weights were trained at (from their config), or None when not recorded."""
         return getattr(self.model.config, "trained_pair_height", None)
 
+    def match_rows(self, pair_height: int) -> int:
+        """Rows the network runs at on ``pair_height``-row pairs."""
+        if self.match_height is not None:
+            return self.match_height
+        if self.max_match_height is not None and pair_height > self.max_match_height:
+            return self.max_match_height
+        ring = int(getattr(self.model, "size_multiple", 16))
+        # e.g. IGEV (rows a multiple of 32) on 80-row pairs: match at the nearest multiple
+        return pair_height if pair_height % ring == 0 else max(ring, int(round(pair_height / ring)) * ring)
+
     def scale(self, pair_height: int) -> float:
         """Pixels of ``pair_height``-row pairs per pixel of the pairs the network sees."""
-        return 1.0 if self.match_height is None else pair_height / self.match_height
+        return pair_height / self.match_rows(pair_height)
 
     def disparity_precision(self, pair_height: int) -> float:
         """:data:`NETWORK_DISPARITY_PRECISION` at the matched size, in pixels of ``pair_height``-row pairs."""
@@ -105,12 +129,9 @@ class NetworkMatcher:
         param = next(self.model.parameters())
         left_d, right_d = left.to(param.device), right.to(param.device)
         h, w = int(left.shape[-2]), int(left.shape[-1])
-        target = self.match_height
-        ring = int(getattr(self.model, "size_multiple", 16))
-        if target is None and h % ring:  # e.g. IGEV (rows a multiple of 32) on 80-row pairs: match at the nearest
-            target = max(ring, int(round(h / ring)) * ring)
-        with torch.no_grad(), disparity_range(self.model, self.search_range(h if target is None else target)):
-            if target is None or target == h:
+        target = self.match_rows(h)
+        with torch.no_grad(), disparity_range(self.model, self.search_range(target)):
+            if target == h:
                 disp, conf = self._run(left_d, right_d)
             else:
                 size = (target, max(16, int(round(w * target / h / 16)) * 16))
