@@ -118,3 +118,24 @@ def test_rendered_rig_with_a_calibration_error_is_refined_from_its_images():
         assert after[name] < before[name] / 3, (before, after)
     for pair, ((med0, _), (med1, _)) in res.row_error_px.items():
         assert med1 < med0, pair
+
+
+def test_tracking_at_the_pairs_own_resolution_takes_the_bias_out_of_the_rows():
+    # exact rig: every row residual is a measurement error; 512-column ERP images matched on 256-row pairs,
+    # tracked once more on 512-row pairs (their own resolution)
+    from mcpdepth.synth import builtin_rig, make_scene, render_rig
+
+    true = builtin_rig("square", seed=91004, rotate=True)
+    views = render_rig(make_scene(91004, "indoor", true), true, 256)
+    images = {n: v[0] for n, v in views.items()}
+    rot = {c.name: np.asarray(c.rotation) for c in true.cameras}
+    pos = {c.name: np.asarray(c.position) for c in true.cameras}
+    rows = {}
+    for sub in (None, 512):
+        matches = pair_feature_matches(true, images, 256, subpixel_height=sub)
+        assert all(m.pair_height == 256 and (m.pixels_left[:, 1] < 256).all() for m in matches)
+        rows[sub] = row_residuals(rot, pos, matches) * 256 / (2 * np.pi)
+    assert len(rows[512]) > 0.8 * len(rows[None]) > 200
+    # measured: median |row error| 0.052 -> 0.046 px, mean 0.023 -> 0.004 px
+    assert np.median(np.abs(rows[512])) < np.median(np.abs(rows[None]))
+    assert abs(rows[512].mean()) < 0.5 * abs(rows[None].mean())
