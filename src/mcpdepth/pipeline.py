@@ -429,9 +429,9 @@ class RigGeometry:
     pair_height: int
     min_disparity: float
 
-    def covering(self, depth: np.ndarray, grid: ERP) -> np.ndarray:
+    def covering(self, depth: np.ndarray, grid: ERP, query: np.ndarray | None = None) -> np.ndarray:
         return pairs_covering(depth, grid, self.reference, self.pairs, self.image_shapes, self.pair_height,
-                              self.min_disparity)
+                              self.min_disparity, query)
 
     #: each pair's matches (:class:`~mcpdepth.fusion.visibility.PairView`), for occlusion from its own cameras
     views: Sequence[PairView] = ()
@@ -503,15 +503,16 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         confident = np.where(np.asarray(pair_confidences) >= config.measured_confidence, pair_ranges, 0.0)
     measured = (depth > 0) & (cross_checked(confident, depth) >= config.measured_agreement)
     if geometry is not None:  # where one pair alone could see the point, its confident match is the measurement
-        lone = (geometry.covering(depth, grid) <= 1) & (agree >= 1) & (confidence >= config.single_cover_confidence)
-        measured |= (depth > 0) & lone
+        candidates = (depth > 0) & ~measured & (agree >= 1) & (confidence >= config.single_cover_confidence)
+        measured |= candidates & (geometry.covering(depth, grid, candidates) <= 1)
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(depth, weight, image, grid, smoothness=config.completion_smoothness)
     if config.segment_planes:
         plane, _ = segment_planes(depth, measured, segment_image(image), grid)
         fit = np.where(plane > 0, plane, fit)
     if geometry is not None:
-        fit = np.where(geometry.covering(fit, grid) > 0, fit, 0.0)
+        kept = (fit > 0) & ~measured  # measured pixels keep their own range below
+        fit = np.where(kept & (geometry.covering(fit, grid, kept) > 0), fit, 0.0)
     fit = np.where(_gap_degrees(measured) <= config.max_gap_deg, fit, 0.0)
     out = np.where(measured, depth, fit).astype(np.float32)
     if geometry is not None:  # a fill no other camera sees is a guess: left unknown
@@ -519,7 +520,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
                                       blockers=geometry.blockers())
         if geometry.views:  # a fill some camera confidently sees through is not there
             filled = ~measured & seen & (out > 0)
-            seen[filled] = ~geometry.seen_past(_points(out, grid, geometry.reference)[filled])
+            seen[filled] = ~geometry.seen_past(_points(out, grid, geometry.reference, filled))
         out = np.where(~measured & ~seen, 0.0, out).astype(np.float32)
     conf = np.where(measured, confidence, np.minimum(support, config.inferred_confidence)).astype(np.float32)
     return out, np.where(out > 0, conf, 0.0).astype(np.float32), measured

@@ -64,26 +64,34 @@ def _pair_resolves(points: np.ndarray, pair, radius: float, min_disparity: float
     return (np.abs(along) <= (np.pi / 2) * rho) & (radius * pair.baseline >= min_disparity * rho) & (rho > 0)
 
 
-def _points(depth: np.ndarray, grid: ERP, reference) -> np.ndarray:
-    """World points ``(H, W, 3)`` of a range map along the reference camera's rays."""
+def _points(depth: np.ndarray, grid: ERP, reference, where: np.ndarray | None = None) -> np.ndarray:
+    """World points ``(H, W, 3)`` of a range map along the reference camera's rays (``(N, 3)`` at the pixels
+    of the mask ``where`` only, when given)."""
     rays = grid.rays()[0]
+    depth = np.asarray(depth, np.float64)
+    if where is not None:
+        rays, depth = rays[where], depth[where]
     rot = np.asarray(reference.rotation, np.float64)
-    return (rays @ rot.T) * np.asarray(depth, np.float64)[..., None] + np.asarray(reference.position, np.float64)
+    return (rays @ rot.T) * depth[..., None] + np.asarray(reference.position, np.float64)
 
 
 def pairs_covering(depth: np.ndarray, grid: ERP, reference, pairs, image_shapes, pair_height: int,
-                   min_disparity: float) -> np.ndarray:
+                   min_disparity: float, query: np.ndarray | None = None) -> np.ndarray:
     """``(H, W)`` int: how many pairs could have measured each pixel's point (``depth`` along the reference rays).
 
     A pair covers a point that both its cameras' images contain (``image_shapes``: camera name -> ``(H, W)``)
     and that it resolves (disparity at least ``min_disparity`` inside its pair image). Where one pair covers a pixel, its match is all
     the rig can give there (a fisheye rig's pairs overlap little): cross-checking asks for no second pair.
+    ``query`` (bool ``(H, W)``): count only there (0 elsewhere), for callers that need a few pixels.
     """
     from ..cameras import camera_projection
 
-    points = _points(depth, grid, reference)
+    where = np.asarray(depth) > 0
+    if query is not None:
+        where &= np.asarray(query, bool)
+    points = _points(depth, grid, reference, where)
     radius = pair_height / (2 * np.pi)
-    count = np.zeros(grid.shape, np.int64)
+    count = np.zeros(len(points), np.int64)
     seen = {}
     for pair in pairs:
         inside = _pair_resolves(points, pair, radius, min_disparity)
@@ -94,7 +102,9 @@ def pairs_covering(depth: np.ndarray, grid: ERP, reference, pairs, image_shapes,
                 seen[cam.name] = np.asarray(valid, bool)
             inside &= seen[cam.name]
         count += inside
-    return np.where(np.asarray(depth) > 0, count, 0)
+    out = np.zeros(grid.shape, np.int64)
+    out[where] = count
+    return out
 
 
 def seen_by_another_camera(depth: np.ndarray, grid: ERP, reference, centers, query: np.ndarray | None = None,
