@@ -1,6 +1,6 @@
 """Turn a training checkpoint of a run into the shipped weights format (safetensors + JSON config).
 
-    python scripts/ship_weights.py stereo RUN_DIR/checkpoints/step_N OUT.safetensors
+    python scripts/ship_weights.py stereo RUN_DIR/checkpoints/step_N OUT.safetensors [--trained-pair-height 128]
     python scripts/ship_weights.py fusion RUN_DIR/checkpoints/step_N OUT.safetensors
 
 The checkpoint folder holds ``model.safetensors`` and the run's ``config.json``; a bare ``model.safetensors``
@@ -21,6 +21,8 @@ def main() -> None:
     p.add_argument("checkpoint", help="a checkpoint folder, or a model.safetensors copy (with --config)")
     p.add_argument("out", help="output .safetensors (the .json config is written beside it)")
     p.add_argument("--config", help="the run's config.json (default: the one in the checkpoint folder)")
+    p.add_argument("--trained-pair-height", type=int, default=None,
+                   help="stereo: record the pair height the run trained at (the training's own export does)")
     args = p.parse_args()
     from mcpdepth.training.checkpoint import load_model_state
     from mcpdepth.training.config import config_from_dict
@@ -34,6 +36,8 @@ def main() -> None:
 
         model = StereoTask(cfg).build_model()
         model.load_state_dict(load_model_state(ck), strict=True)
+        if args.trained_pair_height:
+            model.config.trained_pair_height = int(args.trained_pair_height)
         print(save_model(model, args.out))
     else:
         from mcpdepth.fusion import save_fusion_net
