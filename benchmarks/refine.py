@@ -51,6 +51,7 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--suite", choices=["capture", "clean", "all"], default="capture")
+    ap.add_argument("--cases", nargs="*", help="cases of benchmarks/pipeline.py (default: the suite's)")
     ap.add_argument("--scenes", type=int, default=3)
     ap.add_argument("--height", type=int, default=512, help="ERP rows of the cameras")
     ap.add_argument("--pair-height", type=int, default=512, help="rows of the pairs the features are matched on")
@@ -65,6 +66,7 @@ def main(argv=None) -> int:
     if args.rotation_only and capture is not None:
         capture = dataclasses.replace(capture, position_mm=None)
     cases = list(SUITES["capture"]) + list(SUITES["clean"]) if args.suite == "all" else list(SUITES[args.suite])
+    cases = args.cases or cases
     rows = []
     print(f"{'case':28s} {'before max/mean °':>18s} {'after max/mean °':>17s} {'matches':>8s} {'s':>5s}  applied")
     for name in dict.fromkeys(cases):
