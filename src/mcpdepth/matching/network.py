@@ -43,8 +43,9 @@ class NetworkMatcher:
         ``match_height``: run the network on pairs resized to this many rows (area-averaged, the width to
         the nearest multiple of 16) and scale its disparity back to the given pairs (bilinear, times the
         width ratio). Pairs whose rows are no multiple of the network's ``size_multiple`` (IGEV: 32) are
-        matched that way at the nearest multiple even when ``match_height`` is None. A network's fixed disparity range and receptive field tie it to the size it was
-        trained at (``StereoConfig.trained_pair_height``); None matches at the size given.
+        matched that way at the nearest multiple even when ``match_height`` is None. A network's receptive field
+        ties it to the size it was trained at (``StereoConfig.trained_pair_height``); None matches at the size
+        given.
         ``precision`` only records what :func:`prepare_for_inference` was given (for summaries).
 
         ``scale_range``: at a matched height other than ``trained_pair_height``, search the range that covers
