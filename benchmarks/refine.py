@@ -40,9 +40,19 @@ def relative_errors(used, exact) -> list[float]:
     return out
 
 
+def _pipeline_cases():
+    """``benchmarks/pipeline.py``'s cases and suites, loaded from its file (no change to ``sys.path``)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("_benchmark_pipeline", Path(__file__).with_name("pipeline.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.CASES, module.SUITES
+
+
 def main(argv=None) -> int:
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-    from pipeline import CASES, SUITES
+    CASES, SUITES = _pipeline_cases()
 
     from mcpdepth.calibration.refine import refine_rig
     from mcpdepth.cli.demo import HELD_OUT_SEED

@@ -85,7 +85,6 @@ def main(argv=None) -> int:
     ap.add_argument("--capture", action="store_true", help="render in capture mode (photometric effects)")
     ap.add_argument("--modes", default="fixed,scaled")
     args = ap.parse_args(argv)
-    torch.set_grad_enabled(False)
     rows_list = [int(r) for r in args.rows.split(",")]
     results = []
     with tempfile.TemporaryDirectory() as tmp:
