@@ -161,6 +161,10 @@ def main(argv=None) -> int:
     ap.add_argument("--matcher", choices=["sgbm", "net", "reference"], default="sgbm",
                     help="stage 1: SGBM, or the shipped network at its trained pair height (classical fusion), or "
                          "random weights in the reference checkpoints' layout (time only; see above)")
+    ap.add_argument("--weights", default=None, help="--matcher net: stereo weights (default: the shipped ones)")
+    ap.add_argument("--net-height", default="trained", choices=["auto", "trained"],
+                    help="--matcher net: match at the trained pair height (as predict), or up to 4x it with the "
+                         "range grown (auto)")
     args = ap.parse_args(argv)
     from mcpdepth.calibration.refine import rotation_angle_deg
     from mcpdepth.synth.capture import parse_effects
@@ -176,7 +180,7 @@ def main(argv=None) -> int:
     if args.matcher == "net":
         from mcpdepth.matching.factory import create_matcher
 
-        matcher = create_matcher("net", None, "cpu", "auto", False, match_height="auto")
+        matcher = create_matcher("net", args.weights, "cpu", "auto", False, match_height=args.net_height)
     elif args.matcher == "reference":
         matcher, fusion_model = reference_layout_backend()
         config = dataclasses.replace(config, fusion="net")

@@ -271,20 +271,20 @@ def test_weights_errors_name_the_file_given(tmp_path, capsys, rig_dir):
     assert "junk.json" not in err and not (tmp_path / "o" / "depth.npy").exists()
 
 
-def test_the_network_matches_the_pairs_with_its_range_grown_unless_told(tmp_path, capsys, rig_dir):
+def test_the_network_matches_at_its_trained_pair_height_unless_told(tmp_path, capsys, rig_dir):
     rig, _ = rig_dir  # 64 x 128 ERP cameras: 128-row pairs, the shipped net's own size
     code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "own", "--matcher", "net", "--fusion", "classical")
     assert code == 0 and "scaled" not in out and "searching" not in out and "warning" not in err, err
     code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "big", "--matcher", "net", "--fusion",
                           "classical", "--height", "128")
-    # 256-row pairs (2x the trained height): matched as given, the 48 px range grown to 96
-    assert code == 0 and "searching 96 px (trained on 128 rows)" in out and "scaled" not in out, out
-    assert "warning" not in err
+    assert code == 0 and "at its trained 128-row pairs, disparity scaled x2 to 256-row pairs" in out, err
+    assert "searching" not in out and "warning" not in err
     code, out, err = _run(capsys, "--rig", rig, "--out", tmp_path / "told", "--matcher", "net", "--fusion",
                           "classical", "--pair-height", "256")
     assert code == 0 and "scaled" not in out, err
     warnings = [line for line in err.splitlines() if line.startswith("warning")]
     assert len(warnings) == 1 and "trained on 128-row pairs" in warnings[0] and "256" in warnings[0]
+    assert "searching 96 px" in warnings[0] and "searching 96 px (trained on 128 rows)" in out  # the range grown
 
 
 def test_self_calibration_writes_the_rig_it_used_and_no_refine_trusts_the_file(tmp_path, capsys):

@@ -125,32 +125,33 @@ def test_shipped_fusion_beats_the_classical_fusion(rig_name):
 
 @pytest.mark.slow
 def test_default_network_size_does_not_lose_to_its_trained_size():
-    """Pairs of 2x the trained height, six held-out scenes: the default (``match_height="auto"``: the pairs as
-    given, the disparity range grown with them) is on average at least as good as the whole pipeline run at
-    the trained size, and as matching at the trained height and scaling the disparity (the default before)."""
+    """Pairs of 2x the trained height, six held-out clean scenes: the default (match at the trained height, the
+    disparity scaled) is on average at least as good as the whole pipeline run at the trained size; matching
+    the pairs as given with the range grown (``match_height="auto"``) is better still on these clean scenes
+    (not on capture-mode ones: docs/results.md section f)."""
     from mcpdepth.matching.factory import create_matcher
     from mcpdepth.metrics import depth_metrics
     from mcpdepth.pipeline import predict
 
     trained = load_model(shipped_weights("stereo")).config.trained_pair_height
     assert trained == STEREO_PAIR_SIZE[0]
-    default, at_trained = create_matcher("net", match_height="auto"), create_matcher("net")
-    downsized = create_matcher("net", match_height="trained")
-    absrel = {"trained size": [], "default": [], "matched at the trained height": []}
+    default, at_trained = create_matcher("net", match_height="trained"), create_matcher("net")
+    grown = create_matcher("net", match_height="auto")
+    absrel = {"trained size": [], "default": [], "as given, range grown": []}
     for seed in (424250, 424251, 424252):
         for kind in ("indoor", "outdoor"):
             rig = builtin_rig("square", rotate=True, seed=seed)
             scene = make_scene(seed, kind, rig)
             for name, erp_height, matcher in (("trained size", trained // 2, at_trained),
                                               ("default", trained, default),
-                                              ("matched at the trained height", trained, downsized)):
+                                              ("as given, range grown", trained, grown)):
                 views = render_rig(scene, rig, erp_height)
                 pred = predict(rig, {n: v[0] for n, v in views.items()}, matcher)
                 assert pred.depth.shape == (erp_height, 2 * erp_height)
                 gt = views[rig.reference_camera.name][1]
                 absrel[name].append(depth_metrics(pred.depth, gt, max_depth=20.0 if kind == "indoor" else 100.0)[
                     "absrel"])
-    # measured (2026-12-20): default 0.069, matched at the trained height 0.111, trained size 0.119; with the
+    # measured (2026-12-20): as given with the range grown 0.069, default 0.111, trained size 0.119; with the
     # trained range only, the 256-row pairs as given were the worst (0.160); docs/results.md section (f)
     assert np.mean(absrel["default"]) <= np.mean(absrel["trained size"]), absrel
-    assert np.mean(absrel["default"]) <= np.mean(absrel["matched at the trained height"]), absrel
+    assert np.mean(absrel["as given, range grown"]) <= np.mean(absrel["default"]), absrel

@@ -144,9 +144,8 @@ def _backend(args):
     if args.flip_average and name != "net":
         raise InputError("--flip-average is for --matcher net (or --weights)")
     check_precision(args)
-    # a network matches the pairs as given up to 4x its trained height (the demo's 1024-row pairs at 512), its
-    # disparity range grown with the size and its disparity scaled back to the pairs
-    return create_matcher(name, args.weights, args.device, args.precision, args.flip_average, match_height="auto")
+    # a network matches at the pair height it was trained at, its disparity scaled to the demo's pairs
+    return create_matcher(name, args.weights, args.device, args.precision, args.flip_average, match_height="trained")
 
 
 def run(args) -> int:

@@ -252,10 +252,11 @@ def _setup(args, rig, images) -> _Setup:
     from ..matching.factory import create_matcher
     from ..pipeline import PipelineConfig, output_size
 
-    # the network matches the pairs as given up to 4x its trained height (larger ones at that), unless
-    # --pair-height says otherwise
+    # the network matches at the pair height it was trained at unless --pair-height says otherwise: matching
+    # larger pairs as given (match_height="auto") wins on clean scenes and loses on capture-mode ones
+    # (docs/results.md section f)
     matcher = create_matcher(args.matcher, args.weights, args.device, args.precision, args.flip_average,
-                             match_height="auto" if args.pair_height is None else None)
+                             match_height="trained" if args.pair_height is None else None)
     warn_pair_height(matcher, args.pair_height)
     height, pair_height = output_size(rig, images, PipelineConfig(height=args.height, pair_height=args.pair_height))
     full = output_size(rig, images, PipelineConfig(height=args.height, pair_height=args.pair_height, max_auto_height=0))
