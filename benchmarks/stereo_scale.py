@@ -93,7 +93,10 @@ def main(argv=None) -> int:
         print(f"{'network':34s} {'range':7s} {'rows':>5s} {'EPE px':>8s} {'D1 %':>6s} {'s/pair':>7s}")
         for w in args.weights:
             base = load_model(w)
-            trained = int(getattr(base.config, "trained_pair_height", None) or 128)
+            if not getattr(base.config, "trained_pair_height", None):  # the errors' unit and the grown range agree
+                print(f"{w}: no trained_pair_height recorded, taken as 128 rows")
+                base.config.trained_pair_height = 128
+            trained = int(base.config.trained_pair_height)
             d_train = int(base.config.max_disparity)
             for mode in args.modes.split(","):
                 row = {"weights": Path(w).name, "arch": getattr(base.config, "arch", "psmnet"), "mode": mode,

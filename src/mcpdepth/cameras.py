@@ -22,7 +22,7 @@ calibrated at full resolution runs on downsampled images.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 from .errors import InputError
@@ -190,7 +190,7 @@ class ImageSizes:
     """Checks the image sizes of a rig's cameras as they are read: an ERP image is 2:1, the ERP images of one
     rig have one size, and each image fits its camera model (:func:`camera_projection`). Errors name the file.
 
-    ``noun`` names what is checked in the messages ("image", or "video's frames" for a video).
+    ``noun`` names what is checked in the messages ("image", or "video frame" for a video).
     """
 
     def __init__(self, noun: str = "image"):
@@ -198,8 +198,6 @@ class ImageSizes:
         self._erp: tuple[tuple[int, int], Any] | None = None
 
     def check(self, camera, height: int, width: int, path) -> None:
-        import dataclasses
-
         if MODELS[camera.model].panoramic:
             if width != 2 * height:
                 raise InputError(f"an ERP {self.noun} must be 2:1 (width = 2 x height), got {width}x{height}",
@@ -209,4 +207,4 @@ class ImageSizes:
                 raise InputError(f"{self.noun} is {width}x{height} but {first}'s is {w0}x{h0}: ERP {self.noun}s "
                                  "of one rig must have one size", str(path))
             self._erp = self._erp or ((height, width), path)
-        camera_projection(dataclasses.replace(camera, image=str(path)), height, width)
+        camera_projection(replace(camera, image=str(path)), height, width)

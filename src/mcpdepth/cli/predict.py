@@ -147,7 +147,8 @@ def warn_pair_height(matcher, pair_height: int | None) -> None:
     trained = getattr(matcher, "trained_pair_height", None)
     if pair_height is not None and trained is not None and pair_height != trained:
         search = getattr(matcher, "search_range", None)
-        reach = f", searching {search(pair_height)} px of disparity" if callable(search) else ""
+        reach = (f", searching {search(matcher.match_rows(pair_height))} px of disparity" if callable(search)
+                 else "")
         print(f"warning: the network was trained on {trained}-row pairs; --pair-height {pair_height} runs it at "
               f"{pair_height} rows{reach} (leave --pair-height out to match at {trained} and scale the disparity)",
               file=sys.stderr)

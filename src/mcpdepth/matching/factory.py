@@ -38,7 +38,7 @@ def create_matcher(name: str, weights: str | Path | None = None, device: str = "
     ``precision`` (``net``): ``auto`` (:func:`mcpdepth.cpu.resolve_precision`), ``fp32`` or ``bf16``.
     ``flip_average``, ``match_height`` and ``scale_range`` (``net`` only): see :class:`~mcpdepth.matching.network.NetworkMatcher`;
     ``match_height="trained"`` is the pair height the weights were trained at (None when not recorded), ``"auto"``
-    the pairs as given up to 4x that height (``NetworkMatcher.from_file``).
+    the pairs as given up to ``network.AUTO_SCALE`` times that height (``NetworkMatcher.from_file``).
     """
     if name == "sgbm":
         return SGBMMatcher()
