@@ -6,8 +6,9 @@ in ``--workers N`` worker processes, each holding its own warm matcher and sampl
 
 Worker processes rather than threads: the completion's fast global smoother (OpenCV) gives other last bits
 on another OpenCV thread count, and OpenCV runs a parallel loop serially when its pool is busy with another
-thread's; each worker is a process like a separate ``predict`` call (spawned, OpenCV's and torch's default
-threads), so every frame is bit-identical to a separate ``predict --no-refine`` call with the rig used.
+thread's; each worker is a process like a separate ``predict`` call (spawned, OpenCV's default threads, the
+parent's torch threads shared among them), so every frame is bit-identical to a separate ``predict
+--no-refine`` call with the rig used.
 """
 
 from __future__ import annotations
@@ -20,7 +21,13 @@ from pathlib import Path
 _WORKER: dict = {}
 
 
-def _init_worker(args, rig) -> None:
+def _init_worker(args, rig, torch_threads: int | None = None) -> None:
+    if torch_threads is not None:
+        # the workers share the parent's torch threads: N workers each on all of them oversubscribe the cores,
+        # and OpenMP's spinning then costs a fifth of the time (docs/results.md section k)
+        import torch
+
+        torch.set_num_threads(torch_threads)
     _WORKER.clear()
     _WORKER.update(args=args, rig=rig, setup=None)
 
@@ -102,8 +109,12 @@ def run_frames(args, rig, out: Path) -> int:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
 
+            import torch
+
+            share = max(1, torch.get_num_threads() // workers)
             state["pool"] = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                                initializer=_init_worker, initargs=(_quiet_copy(args), state["rig"]))
+                                                initializer=_init_worker,
+                                                initargs=(_quiet_copy(args), state["rig"], share))
         return state["pool"].submit(_worker_predict, images)
 
     def finish(frame, pred, folder: Path) -> None:
