@@ -91,3 +91,19 @@ def test_workers_must_be_positive(frames, tmp_path, capsys):
     assert "--workers must be >= 1" in capsys.readouterr().err
     assert not any((tmp_path / "o").iterdir())
     shutil.rmtree(tmp_path / "o")
+
+
+def test_worker_takes_its_share_of_torch_threads():
+    """N workers on all of the parent's torch threads oversubscribe the cores (docs/results.md section k)."""
+    import torch
+
+    from mcpdepth.cli.predict_frames import _WORKER, _init_worker
+
+    before = torch.get_num_threads()
+    try:
+        _init_worker(None, None, torch_threads=1)
+        assert torch.get_num_threads() == 1
+        assert _WORKER == {"args": None, "rig": None, "setup": None}
+    finally:
+        torch.set_num_threads(before)
+        _WORKER.clear()
