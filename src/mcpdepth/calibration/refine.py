@@ -88,6 +88,12 @@ class Refinement:
         return "self-calibration: " + ", ".join(parts) + extra
 
 
+#: SIFT's contrast threshold (OpenCV's default 0.04): low-contrast keypoints are most of the matches on
+#: weakly textured walls and ceilings, whose rows fix the rotation about the rig's normal best; the
+#: chi-square gate still leaves exact rigs untouched (measured in docs/results.md section h)
+SIFT_CONTRAST = 0.005
+
+
 def _gray(image: np.ndarray) -> np.ndarray:
     image = np.ascontiguousarray(image)
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
@@ -182,7 +188,7 @@ def pair_feature_matches(rig: Rig, images: dict[str, np.ndarray], pair_height: i
     if subpixel_height is not None and int(subpixel_height) > pair_height:
         fine = pair_projection(int(subpixel_height))
         scale = int(subpixel_height) / pair_height
-    sift = cv2.SIFT_create(max_features, contrastThreshold=0.02)
+    sift = cv2.SIFT_create(max_features, contrastThreshold=SIFT_CONTRAST)
     window = math.radians(row_window_deg) * pair_height / (2 * math.pi)
     out = []
     for pair in rig.pairs():
