@@ -28,6 +28,17 @@ def test_file_then_overrides(tmp_path):
     assert config_to_dict(config_from_dict(json.loads(config_to_json(cfg)))) == config_to_dict(cfg)
 
 
+def test_overrides_into_model_options_set_one_key_each(tmp_path):
+    """``model.options.X=...`` sets X and keeps the file's other options (it used to replace the whole dict)."""
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"stage": "stereo", "model": {"name": "igev-lite",
+                                                             "options": {"iters": 12, "nested": {"a": 1, "b": 2}}}}))
+    cfg = load_config("stereo", path, ["model.options.attention=false", "model.options.circular_padding=false",
+                                       "model.options.nested.b=3"])
+    assert cfg.model.options == {"iters": 12, "attention": False, "circular_padding": False,
+                                 "nested": {"a": 1, "b": 3}}
+
+
 @pytest.mark.parametrize("override, match", [
     ("optim.lrr=1", "unknown config key"), ("optim.lr=abc", "must be a float"), ("optim.epochs=1.5", "must be a int"),
     ("nokey", "key=value"), ("run.batchnorm=magic", "batchnorm"), ("optim.batch_size=0", "batch_size"),

@@ -176,7 +176,18 @@ def _merge(obj: Any, data: dict, where: str | None, prefix: str = "") -> None:
         if dataclasses.is_dataclass(current):
             _merge(current, value, where, f"{prefix}{key}.")
             continue
-        setattr(obj, key, _coerce(value, current, f"{prefix}{key}", where))
+        value = _coerce(value, current, f"{prefix}{key}", where)
+        if isinstance(current, dict):  # e.g. model.options: keys are set one by one, the others kept
+            value = _merged_dict(current, value)
+        setattr(obj, key, value)
+
+
+def _merged_dict(current: dict, value: dict) -> dict:
+    """``current`` with ``value``'s keys set, nested objects merged the same way (a new dict)."""
+    out = dict(current)
+    for k, v in value.items():
+        out[k] = _merged_dict(out[k], v) if isinstance(out.get(k), dict) and isinstance(v, dict) else v
+    return out
 
 
 def _coerce(value: Any, current: Any, name: str, where: str | None) -> Any:
