@@ -24,7 +24,7 @@ _WORKER: dict = {}
 def _init_worker(args, rig, torch_threads: int | None = None) -> None:
     if torch_threads is not None:
         # the workers share the parent's torch threads: N workers each on all of them oversubscribe the cores,
-        # and OpenMP's spinning then costs a fifth of the time (docs/results.md section k)
+        # and OpenMP's spinning then eats what the second worker gains (docs/results.md section k)
         import torch
 
         torch.set_num_threads(torch_threads)
