@@ -11,6 +11,8 @@ Two ceilings say what the figures can be compared with (both from the renderer's
 are occluded from every partner, e.g. the floor under a camera hidden by a near table: no stereo method
 can measure them, so coverage above it is interpolation), and the errors are split into the near field
 (range below the rig's longest baseline, where two views of a point differ by more than ~53°) and the rest.
+``pair-measurable`` narrows ``observable`` to the points some pair's cylinders could measure at all
+(:func:`pair_measurable`): for a 2-camera rig, not the cones around its baseline.
 Prints one table row per case, then ONE JSON line with everything.
 
     .venv/bin/python benchmarks/pipeline.py                 # the full matrix, 1 scene per case
@@ -107,6 +109,21 @@ def observability(kind: str, rig, seed: int, gt: np.ndarray, grid, max_depth: fl
     return ok, obs, ok & (gt < max_baseline(rig))
 
 
+def pair_measurable(rig, prediction, gt: np.ndarray, matcher, config) -> np.ndarray:
+    """``(H, W)`` bool: pixels whose true surface point some pair of the exact rig could measure (both its
+    cameras' images hold it and its disparity is resolvable, :func:`~mcpdepth.fusion.completion.pairs_covering`
+    at the pipeline's pair height): what the cylinders can observe, e.g. not along a 2-camera rig's baseline."""
+    from mcpdepth.fusion.completion import pairs_covering
+    from mcpdepth.matching.base import min_resolvable_disparity
+
+    pair_h = prediction.pairs[0].projection.height
+    shapes = {c.name: (prediction.grid.height, prediction.grid.width) for c in rig.cameras}
+    depth = np.where(np.isfinite(gt) & (gt > 0), gt, 0.0)
+    count = pairs_covering(depth, prediction.grid, rig.reference_camera, rig.pairs(), shapes, pair_h,
+                           min_resolvable_disparity(matcher, pair_h, config.max_range_error))
+    return count > 0
+
+
 def reference_layout_backend():
     """A matcher and a fusion network from random weights in the reference checkpoints' layout, through
     ``mcpdepth weights import`` (the path the official ``.tar`` files take)."""
@@ -193,6 +210,7 @@ def main(argv=None) -> int:
         per_scene, seconds, cams = [], [], 0
         gated = {t: [] for t in args.thresholds}
         observable, on_observable, near_field, far_field = [], [], [], []
+        measurable, on_measurable = [], []
         refine_seconds, rotation_error, completion_seconds = [], [], []
         measured, inferred, unobservable_filled = [], [], []
         stage_seconds = []
@@ -213,6 +231,9 @@ def main(argv=None) -> int:
             evaluated, obs, near = observability(kind, rig, seed, r.gt, r.prediction.grid, max_depth)
             observable.append(float(obs.sum() / max(int(evaluated.sum()), 1)))
             on_observable.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=obs))
+            reach = obs & pair_measurable(rig, r.prediction, r.gt, matcher, config)
+            measurable.append(float(reach.sum() / max(int(evaluated.sum()), 1)))
+            on_measurable.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=reach))
             near_field.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=near))
             far_field.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=~near))
             seconds.append(r.seconds)
@@ -236,6 +257,8 @@ def main(argv=None) -> int:
                          "predict_seconds": float(np.mean(seconds)), "meets_target": bool(ok),
                          "observable": float(np.mean(observable)),
                          "coverage_of_observable": mean_metrics(on_observable)["coverage"],
+                         "pair_measurable": float(np.mean(measurable)),
+                         "coverage_of_pair_measurable": mean_metrics(on_measurable)["coverage"],
                          "near_field": {k: mean_metrics(near_field)[k] for k in ("absrel", "delta1", "coverage", "n")},
                          "far_field": {k: mean_metrics(far_field)[k] for k in ("absrel", "delta1", "coverage", "n")},
                          "confidence_thresholds": by_threshold,
@@ -253,7 +276,9 @@ def main(argv=None) -> int:
               + "".join(f" | conf>={t}: AbsRel {v['absrel']:.4f} d1 {v['delta1']:.2f}% cov {v['coverage']:.2%}"
                         for t, v in by_threshold.items()), flush=True)
         nf, ff = results[name]["near_field"], results[name]["far_field"]
-        print(f"    observable {results[name]['observable']:.2%} (covered {results[name]['coverage_of_observable']:.2%} of it)"
+        print(f"    observable {results[name]['observable']:.2%} (covered {results[name]['coverage_of_observable']:.2%} of it;"
+              f" pair-measurable {results[name]['pair_measurable']:.2%}, covered "
+              f"{results[name]['coverage_of_pair_measurable']:.2%} of it)"
               f" | near field (< {max_baseline(rig):.2f} m, {nf['n']} px): AbsRel {nf['absrel']:.4f} d1 {nf['delta1']:.2f}%"
               f" | far field: AbsRel {ff['absrel']:.4f} d1 {ff['delta1']:.2f}% cov {ff['coverage']:.2%}", flush=True)
         if measured:

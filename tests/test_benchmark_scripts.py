@@ -44,3 +44,18 @@ def test_refine_benchmark_scores_the_refinement_alone(capsys):
     row = _last_json(capsys.readouterr().out)["rows"][0]
     assert row["case"] == "indoor-triangle-0.3m" and row["before_max"] > 0.05
     assert row["after_max"] < row["before_max"]
+
+
+@pytest.mark.slow
+def test_pipeline_reports_what_the_pairs_can_measure(capsys):
+    """The 2-camera rig's pairs cannot measure along their baseline: its pair-measurable share is well under
+    what the other camera sees; a triangle's pairs reach (nearly) everything observable."""
+    assert _main("pipeline")(["--height", "64", "--scenes", "1", "--cases", "indoor-vertical", "indoor-triangle"]) == 0
+    got = _last_json(capsys.readouterr().out)["cases"]
+    vertical, triangle = got["indoor-vertical"], got["indoor-triangle"]
+    assert 0.3 < vertical["pair_measurable"] < vertical["observable"] - 0.2
+    assert triangle["observable"] - 0.05 < triangle["pair_measurable"] <= triangle["observable"]
+    for case in (vertical, triangle):
+        assert 0 < case["coverage_of_pair_measurable"] <= 1
+        # what no pair can measure is left unknown rather than guessed, so the narrower set is covered at least as well
+        assert case["coverage_of_pair_measurable"] >= case["coverage_of_observable"] - 1e-6
