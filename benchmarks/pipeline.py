@@ -109,7 +109,7 @@ def observability(kind: str, rig, seed: int, gt: np.ndarray, grid, max_depth: fl
     return ok, obs, ok & (gt < max_baseline(rig))
 
 
-def pair_measurable(rig, prediction, gt: np.ndarray, matcher, config) -> np.ndarray:
+def pair_measurable(rig, prediction, images: dict, gt: np.ndarray, matcher, config) -> np.ndarray:
     """``(H, W)`` bool: pixels whose true surface point some pair of the exact rig could measure (both its
     cameras' images hold it and its disparity is resolvable, :func:`~mcpdepth.fusion.completion.pairs_covering`
     at the pipeline's pair height): what the cylinders can observe, e.g. not along a 2-camera rig's baseline."""
@@ -117,7 +117,7 @@ def pair_measurable(rig, prediction, gt: np.ndarray, matcher, config) -> np.ndar
     from mcpdepth.matching.base import min_resolvable_disparity
 
     pair_h = prediction.pairs[0].projection.height
-    shapes = {c.name: (prediction.grid.height, prediction.grid.width) for c in rig.cameras}
+    shapes = {name: image.shape[:2] for name, image in images.items()}
     depth = np.where(np.isfinite(gt) & (gt > 0), gt, 0.0)
     count = pairs_covering(depth, prediction.grid, rig.reference_camera, rig.pairs(), shapes, pair_h,
                            min_resolvable_disparity(matcher, pair_h, config.max_range_error))
@@ -231,7 +231,7 @@ def main(argv=None) -> int:
             evaluated, obs, near = observability(kind, rig, seed, r.gt, r.prediction.grid, max_depth)
             observable.append(float(obs.sum() / max(int(evaluated.sum()), 1)))
             on_observable.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=obs))
-            reach = obs & pair_measurable(rig, r.prediction, r.gt, matcher, config)
+            reach = obs & pair_measurable(rig, r.prediction, r.images, r.gt, matcher, config)
             measurable.append(float(reach.sum() / max(int(evaluated.sum()), 1)))
             on_measurable.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=reach))
             near_field.append(depth_metrics(r.prediction.depth, r.gt, max_depth=max_depth, mask=near))
