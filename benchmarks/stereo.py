@@ -22,8 +22,8 @@ rate: ``cores x GHz x FLOP/cycle``, the FLOP/cycle from torch's vector ISA (two 
 reports, which in a VM may be the nominal rather than the boost clock); and as a fraction of a measured
 fp32 ``torch.mm`` rate (2048 x 2048). Both use the FLOPs the model executes.
 IGEV-Stereo configs (``igev-*``) run ``--iters`` ConvGRU updates (default: the config's ``iters``; the ONNX
-graph unrolls that many); they have no bf16 path (``prepare_for_inference`` keeps them fp32: bf16 modes are
-left out) and no ``--stages`` breakdown. Without ``--weights`` the model is randomly initialized with BN statistics set from the input; random
+graph unrolls that many); ``bf16`` runs their convolutions in bf16, the rest in fp32
+(``stereo.inference.bf16_convolutions``; ``bf16-3d`` is the same for them); no ``--stages`` breakdown. Without ``--weights`` the model is randomly initialized with BN statistics set from the input; random
 weights make the bf16-vs-fp32 difference larger than trained ones would. Ends with one JSON line.
 """
 
@@ -283,9 +283,7 @@ def main() -> None:
     if args.stages and _is_igev(args):
         raise SystemExit("--stages times PSMNet's stages; IGEV configs have no breakdown yet")
     for mode in args.modes.split(","):
-        if mode.split("@")[0].startswith("bf16") and _is_igev(args):
-            skipped[mode] = "IGEV-Stereo has no bf16 path yet (prepare_for_inference keeps it fp32)"
-        elif mode.split("@")[0].startswith("bf16") and not bf16_convolution_native():
+        if mode.split("@")[0].startswith("bf16") and not bf16_convolution_native():
             skipped[mode] = "this CPU's oneDNN has no native bf16 convolution (AVX512-BF16/AMX, AVX-NE-CONVERT)"
         else:
             modes.append(mode)

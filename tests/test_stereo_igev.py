@@ -435,7 +435,7 @@ def test_the_network_matcher_runs_igev_weights(tmp_path):
 
     model, left, right = calibrated_stereo("igev-lite", batch=1, height=64, width=48, iters=2)
     save_model(model, tmp_path / "igev.safetensors")
-    matcher = NetworkMatcher.from_file(tmp_path / "igev.safetensors", torch.device("cpu"), precision="bf16")
+    matcher = NetworkMatcher.from_file(tmp_path / "igev.safetensors", torch.device("cpu"), precision="fp32")
     assert matcher.precision == "fp32" and matcher.max_disparity == 32
     disp, conf = matcher.match(left, right, 30.0)
     with torch.no_grad():
@@ -503,13 +503,13 @@ def test_cli_export_onnx_with_iters(tmp_path, capsys):
     assert "multiple of 32" in capsys.readouterr().err
 
 
-def test_prepare_for_inference_keeps_igev_in_fp32_with_the_same_numbers():
+def test_prepare_for_inference_keeps_igev_fp32_unfolded_and_channels_last():
     import copy
 
     from mcpdepth.stereo import prepare_for_inference
 
     model, left, right = calibrated_stereo("igev-lite", batch=1, height=64, width=64, iters=3)
-    prepared = prepare_for_inference(copy.deepcopy(model), "bf16")
+    prepared = prepare_for_inference(copy.deepcopy(model), "fp32")
     assert all(p.dtype == torch.float32 for p in prepared.parameters())
     assert prepared.update_block.gru04.convz.weight.is_contiguous(memory_format=torch.channels_last)
     assert set(prepared.state_dict()) == set(model.state_dict())    # nothing folded: still saveable
@@ -519,3 +519,36 @@ def test_prepare_for_inference_keeps_igev_in_fp32_with_the_same_numbers():
     torch.testing.assert_close(c1, c0, rtol=1e-4, atol=1e-4)
     with pytest.raises(ValueError, match="precision"):
         prepare_for_inference(model, "fp8")
+
+
+def test_igev_bf16_runs_the_convolutions_in_bf16_and_keeps_its_state_fp32(monkeypatch):
+    """bf16 numerics on any CPU (PyTorch's reference kernels where oneDNN has no bf16): the convolutions'
+    weights are bf16 but those that see pixels or the disparity, or feed a softmax; the GRU state, the
+    disparity and the outputs stay float32, and the disparity is within a few hundredths of a pixel."""
+    import copy
+
+    from mcpdepth.stereo import prepare_for_inference
+    from mcpdepth.stereo.inference import IGEV_FP32_CONVOLUTIONS
+
+    model, left, right = calibrated_stereo("igev-lite", batch=1, height=64, width=64, iters=3)
+    prepared = prepare_for_inference(copy.deepcopy(model), "bf16")
+    convs = {n: m for n, m in prepared.named_modules() if isinstance(m, (torch.nn.Conv2d, torch.nn.Conv3d,
+                                                                         torch.nn.ConvTranspose2d,
+                                                                         torch.nn.ConvTranspose3d))}
+    kept = {n for n in convs if any(n == k or n.startswith(k + ".") for k in IGEV_FP32_CONVOLUTIONS)}
+    assert {"feature.conv_stem", "update_block.encoder.convd1", "update_block.disp_head.conv2", "classifier"} <= kept
+    assert all(convs[n].weight.dtype == (torch.float32 if n in kept else torch.bfloat16) for n in convs)
+    assert len(convs) - len(kept) > 3 * len(kept)                    # most convolutions run in bf16
+    norms = [m for m in prepared.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert norms and all(m.weight.dtype == torch.float32 for m in norms)
+    states = []
+    gru = prepared.update_block.gru04
+    monkeypatch.setattr(type(gru), "forward", lambda self, h, *a, _f=type(gru).forward: states.append(
+        h.dtype) or _f(self, h, *a))
+    with torch.no_grad():
+        (d0, c0), (d1, c1) = model(left, right), prepared(left, right)
+    assert states and set(states) == {torch.float32}                  # the hidden state is never rounded
+    assert d1.dtype == c1.dtype == torch.float32
+    diff = (d1 - d0).abs()
+    assert 0 < float(diff.mean()) < 0.05 and float(diff.max()) < 0.5   # bf16 did run, and stayed close
+    assert float((c1 - c0).abs().max()) < 0.05

@@ -76,8 +76,6 @@ class NetworkMatcher:
         from ..stereo import load_model, prepare_for_inference
 
         model = prepare_for_inference(load_model(path, device), precision, device)
-        if getattr(model.config, "arch", "psmnet") == "igev":
-            precision = "fp32"  # prepare_for_inference runs IGEV in fp32 whatever was asked
         trained = getattr(model.config, "trained_pair_height", None)
         most = None
         if match_height == "auto":

@@ -27,9 +27,9 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
     mode: only the 3D network in bf16. Inputs stay float32. ``channels_last`` stores 3D weights
     channels-last-3d and 2D weights channels-last, and the cost volume is then built channels-last.
 
-    An :class:`~mcpdepth.stereo.igev.IGEVStereo` is only put in eval mode on ``device``, with channels-last
-    weights when ``channels_last``: it runs in fp32 with unfused BatchNorm whatever ``precision`` says (no bf16
-    path for it yet; its state dict still matches its config).
+    An :class:`~mcpdepth.stereo.igev.IGEVStereo` is put in eval mode on ``device`` with unfused BatchNorm
+    (channels-last weights when ``channels_last``); ``bf16`` (and ``bf16-3d``) run its convolutions in bf16
+    and everything else in fp32 (:func:`bf16_convolutions`, but :data:`IGEV_FP32_CONVOLUTIONS`).
 
     Args:
         model: a model from ``create_model`` / ``load_model``.
@@ -42,10 +42,12 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     from .igev import IGEVStereo
 
-    if isinstance(model, IGEVStereo):  # no fused or bf16 path yet: IGEV runs in fp32 whatever precision says
+    if isinstance(model, IGEVStereo):  # no BN folding for IGEV: its state dict still matches its config
         model.eval()
         if device is not None:
             model.to(device)
+        if precision in ("bf16", "bf16-3d"):
+            bf16_convolutions(model, IGEV_FP32_CONVOLUTIONS)
         if channels_last:  # oneDNN's channels-last kernels: ~20 % less time (igev-lite, 512 x 256, one thread)
             _channels_last_weights(model)
         return model
@@ -63,6 +65,43 @@ def prepare_for_inference(model: MCPStereo, precision: str = "fp32", device: str
                 child.to(torch.bfloat16)
     if channels_last:
         _channels_last_weights(model)
+    return model
+
+
+#: IGEV's convolutions that stay fp32 under ``bf16``: those that see raw pixels (the encoder's, the stem's and
+#: the context network's first), the one that reads the disparity itself (bf16 keeps 8 bits: 0.25 px at 64
+#: px), the update's last (its delta is added to the disparity), the matching descriptors (correlated into
+#: the lookups) and the heads whose outputs go through a softmax (the GEV's classifier, the up-sampling
+#: weights); the attention stays fp32 as in PSMNet's bf16 mode. Together a few percent of the FLOPs.
+IGEV_FP32_CONVOLUTIONS = ("feature.conv_stem", "stem_2.0", "cnet.conv1", "attention", "desc", "classifier",
+                          "update_block.encoder.convd1", "update_block.disp_head.conv2", "spx", "spx_2",
+                          "spx_4", "spx_2_gru", "spx_gru")
+
+
+def _to_weight_dtype(module: nn.Module, args: tuple) -> tuple:
+    return (args[0].to(module.weight.dtype),) + tuple(args[1:])
+
+
+def _to_float32(module: nn.Module, args: tuple, out: torch.Tensor) -> torch.Tensor:
+    return out.float()
+
+
+def bf16_convolutions(model: nn.Module, keep: tuple[str, ...] = ()) -> nn.Module:
+    """Store every convolution's weights in bf16 and run it on a bf16 copy of its input, returning float32.
+
+    Convolutions are almost all of an iterative matcher's FLOPs, while its state must not be rounded: the
+    norms, residual sums, GRU gates and hidden states, softmaxes, lookups and the disparity stay fp32
+    (rounding the GRU's hidden state to 8 bits at each of its updates is what a whole-module bf16 would do).
+    Convolutions under a name in ``keep`` (a module path or a prefix of one, dot-separated) stay fp32.
+    In place, inference only (forward hooks; the state dict's dtypes change).
+    """
+    convs = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)
+    for name, m in model.named_modules():
+        if not isinstance(m, convs) or any(name == k or name.startswith(k + ".") for k in keep):
+            continue
+        m.to(torch.bfloat16)
+        m.register_forward_pre_hook(_to_weight_dtype)
+        m.register_forward_hook(_to_float32)
     return model
 
 
