@@ -154,6 +154,26 @@ def reference_layout_backend():
         return matcher, load_fusion_model(tmp / "fusion.safetensors")  # prepared as predict prepares it
 
 
+def config_overrides(items: list[str], config) -> dict:
+    """``["plane_extent=1.25", "segment_planes=false"]`` -> PipelineConfig fields, typed like the defaults."""
+    out = {}
+    fields = {f.name: f for f in dataclasses.fields(config)}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or name not in fields:
+            raise SystemExit(f"--set {item}: expected FIELD=VALUE with a PipelineConfig field")
+        current = getattr(config, name)
+        if isinstance(current, bool):
+            out[name] = value.lower() in ("1", "true", "yes")
+        elif isinstance(current, int):
+            out[name] = int(value)
+        elif isinstance(current, float) or current is None:
+            out[name] = float(value)
+        else:
+            out[name] = value
+    return out
+
+
 def main(argv=None) -> int:
     from mcpdepth.cli.demo import HELD_OUT_SEED, evaluate_scene, max_depth_for
     from mcpdepth.matching import SGBMMatcher
@@ -169,6 +189,8 @@ def main(argv=None) -> int:
                     help="clean: the README's table; capture: the six rigs of shared/spec/capture-mode.md")
     ap.add_argument("--cases", nargs="*", default=None, choices=list(CASES), help="instead of the suite's cases")
     ap.add_argument("--min-confidence", type=float, default=None, help="override PipelineConfig.min_confidence")
+    ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                    help="override PipelineConfig fields (numbers or true/false), e.g. --set plane_extent=0")
     ap.add_argument("--thresholds", type=float, nargs="*", default=[0.2, 0.4],
                     help="fused-confidence thresholds to report coverage / errors at")
     ap.add_argument("--capture", default="", help="capture-mode effects, comma-separated (see above)")
@@ -192,6 +214,8 @@ def main(argv=None) -> int:
     config = PipelineConfig(complete=not args.no_complete, match_tones=not args.no_tones)
     if args.min_confidence is not None:
         config = dataclasses.replace(config, min_confidence=args.min_confidence)
+    overrides = config_overrides(args.set, config)
+    config = dataclasses.replace(config, **overrides)
 
     fusion_model = None
     if args.matcher == "net":
@@ -297,7 +321,7 @@ def main(argv=None) -> int:
     four = [v["predict_seconds"] for v in results.values() if v["cameras"] == 4]
     summary = {"benchmark": "pipeline", "matcher": matcher.name, "height": args.height, "scenes_per_case": args.scenes,
                "capture": names, "refine": bool(args.refine), "complete": config.complete,
-               "match_tones": config.match_tones,
+               "match_tones": config.match_tones, "overrides": overrides,
                "cases": results, "all_meet_target": all(v["meets_target"] for v in results.values()),
                "predict_seconds_4cam_max": max(four) if four else None}
     print(json.dumps(summary, default=lambda v: None if isinstance(v, float) and math.isnan(v) else v))

@@ -110,3 +110,22 @@ def test_bad_inputs():
         segment_image(np.zeros((8, 16, 3), np.float32))
     with pytest.raises(ValueError, match="grid"):
         segment_planes(np.zeros((8, 16), np.float32), np.zeros((8, 16), bool), np.zeros((8, 16), np.int32), GRID)
+
+
+def test_a_plane_is_trusted_only_over_the_ranges_its_inliers_span():
+    """A segment that runs past its measured surface (the floor up to the horizon, measured only near the
+    camera) takes the plane where it is within ``extent`` of the inliers' ranges, nothing farther."""
+    floor = _plane_range([0, 1, 0], 1.5)
+    rim = _rim() & (floor > 0)
+    depth = np.where(rim, floor, 0.0)
+    lo, hi = float(floor[rim].min()), float(floor[rim].max())
+    free, _ = segment_planes(depth, rim, _one_segment(), GRID)
+    fill, accepted = segment_planes(depth, rim, _one_segment(), GRID, extent=1.25)
+    assert accepted.all()
+    assert free.max() > 2 * hi                                          # without the bound: out to the horizon
+    assert fill.max() <= 1.25 * hi * (1 + 1e-5) and fill[fill > 0].min() >= lo / 1.25 * (1 - 1e-5)
+    inside = np.zeros(GRID.shape, bool)
+    inside[80:100, 70:190] = True
+    np.testing.assert_allclose(fill[inside], free[inside])                # within the span: the same plane
+    near = (free > 0) & (free <= hi)
+    assert (fill[near] == free[near]).all()

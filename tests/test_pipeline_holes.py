@@ -83,7 +83,8 @@ def test_completion_keeps_measured_pixels_and_marks_the_rest_inferred():
     pairs[0, 50:54, 0:6] = 3.5
     fused = np.where(pairs[0] > 0, pairs[0], 0.0).astype(np.float32)
     conf = np.where(fused > 0, 0.9, 0.0).astype(np.float32)
-    config = PipelineConfig()
+    # no edge band: at 64 rows the floor near its cut changes range by > 15 % in 2 px (a "jump"), see below
+    config = PipelineConfig(edge_band=0)
     image = np.full(grid.shape + (3,), 100, np.uint8)
     out, out_conf, measured = complete_prediction(fused, conf, pairs, image, grid, config)
     assert measured[truth > 0].mean() > 0.9 and not measured[truth == 0].any()
@@ -98,3 +99,48 @@ def test_completion_keeps_measured_pixels_and_marks_the_rest_inferred():
     one, one_conf, one_measured = complete_prediction(fused, conf, pairs[:1], image, grid, config)
     np.testing.assert_array_equal(one, fused)
     np.testing.assert_array_equal(one_measured, fused > 0)
+
+
+def test_near_range_jump_flags_a_band_on_both_sides_of_a_step_and_wraps_the_seam():
+    from mcpdepth.pipeline import near_range_jump
+
+    depth = np.full((20, 60), 2.0, np.float32)
+    depth[:, 30:] = 4.0                      # steps at column 30 and, across the seam, at column 0
+    depth[:, 45:50] = 0.0                    # unknown pixels are never flagged, and do not make a jump
+    band = near_range_jump(depth, 2, 1.15)
+    cols = np.flatnonzero(band.all(axis=0))
+    np.testing.assert_array_equal(cols, [0, 1, 28, 29, 30, 31, 58, 59])
+    assert not band[:, ~np.isin(np.arange(60), cols)].any()
+    assert not near_range_jump(depth, 2, 2.5).any()    # a 2x step is no jump at ratio 2.5
+    assert not near_range_jump(np.zeros((5, 8), np.float32), 1, 1.1).any()
+
+
+def test_completion_replaces_a_fattened_edge_with_the_surface_behind_it():
+    """Both pairs put a box's range 2 px past its edge onto the wall (SGBM's windows straddle the edge, so the
+    pairs agree): as measured pixels they keep it; within ``edge_band`` of the jump they are weak, and the
+    completion, guided by the image, gives them the wall's range. Where it has nothing, a weak match stays."""
+    from mcpdepth.geometry.erp import ERP
+    from mcpdepth.pipeline import PipelineConfig, complete_prediction
+
+    grid = ERP(64, 128)
+    truth = np.full(grid.shape, 3.0, np.float32)
+    truth[20:44, 50:70] = 1.0                                     # a box in front of the wall
+    image = np.full(grid.shape + (3,), 90, np.uint8)
+    image[20:44, 50:70] = (200, 40, 40)
+    fat = truth.copy()
+    fat[20:44, 70:72] = 1.0                                       # the box's range leaks onto the wall
+    pairs = np.stack([fat, fat * 1.005])
+    conf = np.full(grid.shape, 0.9, np.float32)
+    plain, _, measured = complete_prediction(fat, conf, pairs, image, grid,
+                                             PipelineConfig(segment_planes=False, edge_band=0))
+    assert measured[20:44, 70:72].all() and np.allclose(plain[20:44, 70:72], 1.0)
+    config = PipelineConfig(segment_planes=False, edge_band=2)
+    out, out_conf, measured = complete_prediction(fat, conf, pairs, image, grid, config)
+    leak = np.zeros(grid.shape, bool)
+    leak[22:42, 70:72] = True
+    assert not measured[leak].any() and (out_conf[leak] <= config.inferred_confidence).all()
+    assert np.abs(out[leak] / truth[leak] - 1).max() < 0.1       # the wall again, not the box
+    inner = np.zeros(grid.shape, bool)
+    inner[24:40, 54:66] = True
+    assert measured[inner].all() and np.allclose(out[inner], fat[inner])  # away from the edge: untouched
+    assert (out > 0).all()                                        # nothing left empty by the band

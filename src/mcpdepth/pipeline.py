@@ -114,6 +114,14 @@ class PipelineConfig:
     segment_planes: fill each colour segment of the reference image whose measured pixels fit one plane
         with that plane (:mod:`~mcpdepth.fusion.planes`), before the local fits; a wall measured only along
         its rim is then the plane of its rim, not a fit that tilts from one side.
+    plane_extent: a segment's plane fills only pixels whose plane range lies within this factor of the
+        ranges its inliers span (0 = anywhere): a segment that runs on past its measured surface (the floor
+        and the foot of an object in one colour) is not given the floor's plane out to the horizon.
+    plane_inlier_fraction: the share of a segment's data that must fit its plane (:func:`segment_planes`).
+    edge_band, edge_ratio: measured pixels within ``edge_band`` px of a range jump (the largest and smallest
+        range of their window differ by more than ``edge_ratio``) count as weak, not measured: SGBM's windows
+        straddle the jump and put the near range on the far side (pairs with similar baselines agree on it).
+        The completion fills them; where it finds nothing they keep their match, as inferred. 0 = off.
     single_cover_confidence: where only one pair could see a point (a fisheye rig's pairs overlap little;
         near another pair's baseline), its match is measured when at least this confident.
     single_pair_weight: weight (times their confidence) of the pixels one pair alone saw in the completion.
@@ -159,6 +167,10 @@ class PipelineConfig:
     completion_smoothness: float = 1000.0
     max_gap_deg: float = 45.0
     max_auto_height: int = 1024
+    edge_band: int = 2
+    edge_ratio: float = 1.15
+    plane_extent: float = 1.25
+    plane_inlier_fraction: float = 0.6
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -505,10 +517,15 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     if geometry is not None:  # where one pair alone could see the point, its confident match is the measurement
         candidates = (depth > 0) & ~measured & (agree >= 1) & (confidence >= config.single_cover_confidence)
         measured |= candidates & (geometry.covering(depth, grid, candidates) <= 1)
+    weak = np.zeros_like(measured)
+    if config.edge_band > 0:  # matches beside a range jump: SGBM's windows straddle it (the edge fattens)
+        weak = measured & near_range_jump(depth, config.edge_band, config.edge_ratio)
+        measured &= ~weak
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(depth, weight, image, grid, smoothness=config.completion_smoothness)
     if config.segment_planes:
-        plane, _ = segment_planes(depth, measured, segment_image(image), grid)
+        plane, _ = segment_planes(depth, measured, segment_image(image), grid, extent=config.plane_extent,
+                                  min_inlier_fraction=config.plane_inlier_fraction)
         fit = np.where(plane > 0, plane, fit)
     if geometry is not None:
         kept = (fit > 0) & ~measured  # measured pixels keep their own range below
@@ -522,8 +539,23 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             filled = ~measured & seen & (out > 0)
             seen[filled] = ~geometry.seen_past(_points(out, grid, geometry.reference, filled))
         out = np.where(~measured & ~seen, 0.0, out).astype(np.float32)
+    kept = weak & (out <= 0)  # where the completion found nothing better, a weak match stays (as inferred)
+    out = np.where(kept, depth, out).astype(np.float32)
+    support = np.where(kept, confidence, support)
     conf = np.where(measured, confidence, np.minimum(support, config.inferred_confidence)).astype(np.float32)
     return out, np.where(out > 0, conf, 0.0).astype(np.float32), measured
+
+
+def near_range_jump(depth: np.ndarray, radius: int, ratio: float) -> np.ndarray:
+    """Known pixels of ``depth`` ``(H, W)`` within ``radius`` px of a range jump: the largest and the smallest
+    known range in their ``(2r+1)^2`` window differ by more than ``ratio`` (columns wrap)."""
+    known = depth > 0
+    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    pad = lambda x: np.concatenate([x[:, -radius:], x, x[:, :radius]], axis=1)  # noqa: E731
+    big = cv2.dilate(pad(np.where(known, depth, 0).astype(np.float32)), k, borderType=cv2.BORDER_REPLICATE)
+    small = cv2.erode(pad(np.where(known, depth, np.inf).astype(np.float32)), k, borderType=cv2.BORDER_REPLICATE)
+    big, small = big[:, radius:-radius], small[:, radius:-radius]
+    return known & (big > ratio * small)
 
 
 def _windows(x: np.ndarray, radius: int, outside: float, periodic_columns: bool) -> np.ndarray:

@@ -52,7 +52,7 @@ def _interior(labels: np.ndarray, margin: int) -> np.ndarray:
 def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, tolerance: float = 0.05,
                    min_inliers: int = 200, min_inlier_fraction: float = 0.6, min_data_fraction: float = 0.02,
                    margin: int = 3, hypotheses: int = 200,
-                   max_samples: int = 4000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                   max_samples: int = 4000, seed: int = 0, extent: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Each segment's plane range at its pixels, where the segment's measured pixels fit one plane.
 
     Args:
@@ -111,6 +111,9 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         best, *_ = np.linalg.lstsq(x[inliers], y[inliers], rcond=None)  # refit on all the inliers
         p = rays[idx] @ best
         front = p > 0
+        if extent > 0:  # trusted only over the ranges its inliers span: past them it may be another surface
+            r_in = 1.0 / y[inliers]
+            front &= (p * r_in.max() * extent > 1.0) & (p * r_in.min() / extent < 1.0)
         out[idx[front]] = 1.0 / p[front]
         accepted[idx] = True
     return out.reshape(grid.shape), accepted.reshape(grid.shape)
