@@ -134,7 +134,7 @@ def test_completion_replaces_a_fattened_edge_with_the_surface_behind_it():
     plain, _, measured = complete_prediction(fat, conf, pairs, image, grid,
                                              PipelineConfig(segment_planes=False, edge_band=0))
     assert measured[20:44, 70:72].all() and np.allclose(plain[20:44, 70:72], 1.0)
-    config = PipelineConfig(segment_planes=False, edge_band=2)
+    config = PipelineConfig(segment_planes=False, edge_band=2, edge_min_height=0)  # a 64-row grid
     out, out_conf, measured = complete_prediction(fat, conf, pairs, image, grid, config)
     leak = np.zeros(grid.shape, bool)
     leak[22:42, 70:72] = True
@@ -144,3 +144,25 @@ def test_completion_replaces_a_fattened_edge_with_the_surface_behind_it():
     inner[24:40, 54:66] = True
     assert measured[inner].all() and np.allclose(out[inner], fat[inner])  # away from the edge: untouched
     assert (out > 0).all()                                        # nothing left empty by the band
+
+
+def test_the_edge_band_is_off_on_coarse_grids_and_weak_pixels_still_anchor_the_fills():
+    """At 64 rows (under ``edge_min_height``) the band does nothing; with it forced on, the fills next to weak
+    pixels are kept as without it (the gap test counts weak pixels as anchors)."""
+    from mcpdepth.geometry.erp import ERP
+    from mcpdepth.pipeline import PipelineConfig, complete_prediction
+
+    grid = ERP(64, 128)
+    truth = np.full(grid.shape, 3.0, np.float32)
+    truth[20:44, 50:70] = 1.0
+    image = np.full(grid.shape + (3,), 90, np.uint8)
+    image[20:44, 50:70] = (200, 40, 40)
+    pairs = np.stack([truth, truth * 1.005])
+    conf = np.full(grid.shape, 0.9, np.float32)
+    off, _, m_off = complete_prediction(truth, conf, pairs, image, grid, PipelineConfig(segment_planes=False, edge_band=0))
+    coarse, _, m_coarse = complete_prediction(truth, conf, pairs, image, grid, PipelineConfig(segment_planes=False))
+    np.testing.assert_array_equal(coarse, off)
+    np.testing.assert_array_equal(m_coarse, m_off)
+    forced, _, m_forced = complete_prediction(truth, conf, pairs, image, grid,
+                                              PipelineConfig(segment_planes=False, edge_min_height=0))
+    assert (m_off & ~m_forced).any() and (forced > 0).all()

@@ -122,6 +122,8 @@ class PipelineConfig:
         range of their window differ by more than ``edge_ratio``) count as weak, not measured: SGBM's windows
         straddle the jump and put the near range on the far side (pairs with similar baselines agree on it).
         The completion fills them; where it finds nothing they keep their match, as inferred. 0 = off.
+        Only on outputs of at least ``edge_min_height`` rows: on coarser grids 2 px span degrees, and a floor
+        seen at a grazing angle changes its range by 15 % there (chosen at 512 rows, docs/results.md section p).
     single_cover_confidence: where only one pair could see a point (a fisheye rig's pairs overlap little;
         near another pair's baseline), its match is measured when at least this confident.
     single_pair_weight: weight (times their confidence) of the pixels one pair alone saw in the completion.
@@ -170,6 +172,7 @@ class PipelineConfig:
     edge_band: int = 2
     edge_ratio: float = 1.15
     plane_extent: float = 1.25
+    edge_min_height: int = 256
     plane_inlier_fraction: float = 0.6
 
 
@@ -518,7 +521,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         candidates = (depth > 0) & ~measured & (agree >= 1) & (confidence >= config.single_cover_confidence)
         measured |= candidates & (geometry.covering(depth, grid, candidates) <= 1)
     weak = np.zeros_like(measured)
-    if config.edge_band > 0:  # matches beside a range jump: SGBM's windows straddle it (the edge fattens)
+    if config.edge_band > 0 and grid.height >= config.edge_min_height:  # SGBM's windows straddle a jump
         weak = measured & near_range_jump(depth, config.edge_band, config.edge_ratio)
         measured &= ~weak
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
@@ -530,7 +533,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     if geometry is not None:
         kept = (fit > 0) & ~measured  # measured pixels keep their own range below
         fit = np.where(kept & (geometry.covering(fit, grid, kept) > 0), fit, 0.0)
-    fit = np.where(_gap_degrees(measured) <= config.max_gap_deg, fit, 0.0)
+    fit = np.where(_gap_degrees(measured | weak) <= config.max_gap_deg, fit, 0.0)
     out = np.where(measured, depth, fit).astype(np.float32)
     if geometry is not None:  # a fill no other camera sees is a guess: left unknown
         seen = seen_by_another_camera(out, grid, geometry.reference, geometry.observers(), query=~measured,
