@@ -157,16 +157,16 @@ def reference_layout_backend():
 def config_overrides(items: list[str], config) -> dict:
     """``["plane_extent=1.25", "segment_planes=false"]`` -> PipelineConfig fields, typed like the defaults."""
     out = {}
-    fields = {f.name: f for f in dataclasses.fields(config)}
+    names = {f.name for f in dataclasses.fields(config)}
     for item in items:
         name, sep, value = item.partition("=")
-        if not sep or name not in fields:
+        if not sep or name not in names:
             raise SystemExit(f"--set {item}: expected FIELD=VALUE with a PipelineConfig field")
         current = getattr(config, name)
         if isinstance(current, bool):
             out[name] = value.lower() in ("1", "true", "yes")
-        elif isinstance(current, int):
-            out[name] = int(value)
+        elif isinstance(current, int) or (current is None and value.lstrip("-").isdigit()):
+            out[name] = int(value)  # a None default (e.g. height) takes an int when given one
         elif isinstance(current, float) or current is None:
             out[name] = float(value)
         else:

@@ -542,9 +542,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             filled = ~measured & seen & (out > 0)
             seen[filled] = ~geometry.seen_past(_points(out, grid, geometry.reference, filled))
         out = np.where(~measured & ~seen, 0.0, out).astype(np.float32)
-    kept = weak & (out <= 0)  # where the completion found nothing better, a weak match stays (as inferred)
-    out = np.where(kept, depth, out).astype(np.float32)
-    support = np.where(kept, confidence, support)
+    restored = weak & (out <= 0)  # where the completion found nothing better, a weak match stays (as inferred)
+    out = np.where(restored, depth, out).astype(np.float32)
+    support = np.where(restored, confidence, support)
     conf = np.where(measured, confidence, np.minimum(support, config.inferred_confidence)).astype(np.float32)
     return out, np.where(out > 0, conf, 0.0).astype(np.float32), measured
 
