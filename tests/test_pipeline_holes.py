@@ -166,3 +166,43 @@ def test_the_edge_band_is_off_on_coarse_grids_and_weak_pixels_still_anchor_the_f
     forced, _, m_forced = complete_prediction(truth, conf, pairs, image, grid,
                                               PipelineConfig(segment_planes=False, edge_min_height=0))
     assert (m_off & ~m_forced).any() and (forced > 0).all()
+
+
+def _old_erp_gap(measured: np.ndarray) -> np.ndarray:
+    """The earlier gap measure: ERP pixel distance in degrees of latitude, columns wrapping."""
+    import cv2
+
+    h, w = measured.shape
+    m = np.concatenate([measured[:, -w // 2:], measured, measured[:, :w // 2]], axis=1)
+    return cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 5)[:, w // 2:w // 2 + w] * (180.0 / h)
+
+
+def test_the_gap_limit_is_an_angle_on_the_sphere_so_a_ceiling_is_filled_across_the_zenith():
+    """A ceiling measured only on one side of the zenith: the pixels just across the pole are a few degrees
+    from the measurements on the sphere but half the image width away in the ERP. The gap limit measures the
+    angle, so they are filled (with the ceiling's range); pixels far from every measurement still are not."""
+    from mcpdepth.geometry.erp import ERP
+    from mcpdepth.pipeline import PipelineConfig, complete_prediction
+
+    grid = ERP(64, 128)
+    up = -grid.rays()[0][..., 1]
+    truth = np.where(up > 0.2, 2.5 / np.maximum(up, 0.2), 0.0).astype(np.float32)  # a ceiling 2.5 m up
+    seen = np.zeros(grid.shape, bool)
+    seen[0:12, 0:40] = True                                     # measured around longitudes -180..-67 degrees
+    fused = np.where(seen, truth, 0.0).astype(np.float32)
+    pairs = np.stack([fused, fused * 1.005])
+    conf = np.where(seen, 0.9, 0.0).astype(np.float32)
+    image = np.full(grid.shape + (3,), 120, np.uint8)
+    config = PipelineConfig(segment_planes=False, edge_band=0, max_gap_deg=20.0)
+    out, _, measured = complete_prediction(fused, conf, pairs, image, grid, config)
+    across = np.zeros(grid.shape, bool)
+    across[0:3, 96:104] = True           # within 8.5 degrees of the zenith, 24-32 columns (34-45 degrees) away
+    assert not measured[across].any()
+    assert (_old_erp_gap(measured)[across] > config.max_gap_deg).all()  # what the ERP pixel distance said
+    assert (out[across] > 0).all() and np.abs(out[across] / truth[across] - 1).max() < 0.05
+    far = np.zeros(grid.shape, bool)
+    far[22:26, 10:30] = True                                     # 28-39 degrees below the measured rows
+    assert (out[far] == 0).all()
+    wide, _, _ = complete_prediction(fused, conf, pairs, image, grid, PipelineConfig(segment_planes=False, edge_band=0,
+                                                                                     max_gap_deg=90.0))
+    assert (wide[far] > 0).all()                                 # it is the gap limit that leaves them empty

@@ -47,7 +47,7 @@ from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
 from .geometry.cylindrical import Cylindrical
-from .geometry.erp import ERP
+from .geometry.erp import ERP, erp_angular_distance
 from .io.images import read_image
 from .matching.base import Matcher, disparity_search_range, min_resolvable_disparity
 from .matching.consistency import reprojection_residual
@@ -132,10 +132,10 @@ class PipelineConfig:
     max_auto_height: when neither ``height`` nor ``pair_height`` is given, the output is at most this many
         rows (0 = the images' size): a 2880x5760 top-bottom pair at full size took 7.3 GB and 64 s, at 1024
         rows 1.9 GB and 18 s (docs/results.md section j).
-    max_gap_deg: inferred pixels farther than this from every measured pixel stay unknown (ERP pixel distance
-        in degrees of latitude, columns wrapping; near the poles it overstates the angle): beyond it a fill is
-        an extrapolation (on the synthetic capture scenes inferred pixels 20-45° away were still mostly right,
-        AbsRel 0.02-0.07, except on one rig).
+    max_gap_deg: inferred pixels farther than this from every measured pixel stay unknown (the angle on the
+        sphere, :func:`~mcpdepth.geometry.erp.erp_angular_distance`): beyond it a fill is an extrapolation (on
+        the synthetic capture scenes inferred pixels 20-45° away were still mostly right, AbsRel 0.02-0.07,
+        except on one rig).
     outlier_ratio, outlier_confidence: a fused pixel whose range is more than ``outlier_ratio`` times (or
         less than ``1 / outlier_ratio`` of) the median of its 5x5 neighbourhood, with a fused confidence
         below ``outlier_confidence``, is dropped (:func:`drop_isolated_outliers`): a lone wrong match, e.g.
@@ -485,14 +485,8 @@ def _blocked_in_any(views: Sequence[PairView], camera: Camera, points: np.ndarra
 
 
 def _gap_degrees(measured: np.ndarray) -> np.ndarray:
-    """Distance (degrees of latitude) of every ERP pixel to the nearest ``measured`` one, columns wrapping."""
-    h, w = measured.shape
-    pad = w // 2
-    m = np.concatenate([measured[:, -pad:], measured, measured[:, :pad]], axis=1)
-    if not m.any():
-        return np.full(measured.shape, np.inf, np.float32)
-    dist = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 5)[:, pad:pad + w]
-    return dist * np.float32(180.0 / h)
+    """Angle (degrees on the sphere) of every ERP pixel to the nearest ``measured`` one (:func:`erp_angular_distance`)."""
+    return erp_angular_distance(measured)
 
 
 def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: np.ndarray, image: np.ndarray,
