@@ -27,7 +27,8 @@ exact rig. ``--suite capture`` runs the spec's six rigs instead of the README's 
 its time is part of ``predict`` and also reported alone, with each camera's recovered rotation error.
 With the completion on (the default; ``--no-complete`` turns it off) each case also reports the measured and
 the inferred pixels apart (``Prediction.measured``), how many unobservable pixels were filled, and the
-completion's time. ``--no-tones`` matches without the pairs' tone mapping.
+completion's time. ``--no-tones`` matches without the pairs' tone mapping. Outdoors it also reports how much of
+the sky (the renderer's 1000 m, left out of the metrics) was given a range: none of it should be.
 
 ``--matcher reference`` times the official weights' path (issue 22) where the weights themselves cannot be
 had: checkpoints in the reference's layout (``MCPDepth_disparity_Deep360.tar``'s network, 272 disparities,
@@ -180,6 +181,7 @@ def main(argv=None) -> int:
     from mcpdepth.metrics import depth_metrics, format_metrics_table, mean_metrics
     from mcpdepth.pipeline import PipelineConfig
     from mcpdepth.synth import builtin_rig
+    from mcpdepth.synth.scene import OUTDOOR_MAX_RANGE_M
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--height", type=int, default=512)
@@ -237,6 +239,7 @@ def main(argv=None) -> int:
         measurable, on_measurable = [], []
         refine_seconds, rotation_error, completion_seconds = [], [], []
         measured, inferred, unobservable_filled = [], [], []
+        sky_share, sky_filled = [], []
         stage_seconds = []
         for i in range(args.scenes):
             # the case's place in CASES (not in this run) picks its scenes, so a subset reproduces the full run
@@ -268,6 +271,10 @@ def main(argv=None) -> int:
                 inferred.append(depth_metrics(np.where(m, 0.0, r.prediction.depth), r.gt, max_depth=max_depth, mask=obs))
                 unseen = evaluated & ~obs
                 unobservable_filled.append(float(((r.prediction.depth > 0) & unseen).sum() / max(int(unseen.sum()), 1)))
+            sky = r.gt >= np.float32(OUTDOOR_MAX_RANGE_M)  # the renderer's sky: no surface, any range is wrong
+            if sky.any():
+                sky_share.append(float(sky.mean()))
+                sky_filled.append(float(((r.prediction.depth > 0) & sky).sum() / sky.sum()))
             for t in args.thresholds:
                 kept = np.where(r.prediction.confidence >= t, r.prediction.depth, 0.0)
                 gated[t].append(depth_metrics(kept, r.gt, max_depth=max_depth))
@@ -295,6 +302,9 @@ def main(argv=None) -> int:
             results[name]["measured"] = {k: mm[k] for k in ("absrel", "delta1", "coverage")}
             results[name]["inferred"] = {k: mi[k] for k in ("absrel", "delta1", "coverage")}
             results[name]["unobservable_filled"] = float(np.mean(unobservable_filled))
+        if sky_share:
+            results[name]["sky"] = float(np.mean(sky_share))
+            results[name]["sky_given_a_range"] = float(np.mean(sky_filled))
         print(f"{name}: AbsRel {m['absrel']:.4f}  d1 {m['delta1']:.2f}%  coverage {m['coverage']:.2%}  "
               f"predict {np.mean(seconds):.1f} s  {'OK' if ok else 'below target'}"
               + "".join(f" | conf>={t}: AbsRel {v['absrel']:.4f} d1 {v['delta1']:.2f}% cov {v['coverage']:.2%}"
@@ -310,6 +320,9 @@ def main(argv=None) -> int:
                   f"inferred: {mi['coverage']:.2%}, AbsRel {mi['absrel']:.4f} d1 {mi['delta1']:.2f}% | "
                   f"unobservable filled {results[name]['unobservable_filled']:.1%} | completion "
                   f"{results[name]['completion_seconds']:.2f} s", flush=True)
+        if sky_share:
+            print(f"    sky: {results[name]['sky']:.1%} of the view, given a range at "
+                  f"{results[name]['sky_given_a_range']:.1%} of it (left out of the metrics)", flush=True)
         st = results[name]["stage_seconds"]
         print("    time per stage: " + ", ".join(f"{k} {v:.2f} s" for k, v in st.items())
               + f" (the rest of predict's {np.mean(seconds):.1f} s: rectification maps, alignment, outputs)", flush=True)

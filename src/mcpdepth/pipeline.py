@@ -43,6 +43,7 @@ from .errors import InputError
 from .fusion.classical import fuse_classical
 from .fusion.completion import _points, complete_range, cross_checked, pairs_covering, seen_by_another_camera
 from .fusion.planes import segment_image, segment_planes
+from .fusion.far import far_segments, splat_directions
 from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
@@ -136,6 +137,11 @@ class PipelineConfig:
         sphere, :func:`~mcpdepth.geometry.erp.erp_angular_distance`): beyond it a fill is an extrapolation (on
         the synthetic capture scenes inferred pixels 20-45° away were still mostly right, AbsRel 0.02-0.07,
         except on one rig).
+    far_evidence, far_confidence, far_agreement: pixels where at least ``far_agreement`` pairs (all of them,
+        when fewer) matched beyond their resolvable range with at least ``far_confidence`` see nothing near;
+        their points lie beyond that pair's reach (``R B / d_min``), and the completion keeps no nearer fill
+        there, nor over the colour segments such pixels dominate (:mod:`~mcpdepth.fusion.far`): otherwise a
+        sky is filled at the skyline's range.
     outlier_ratio, outlier_confidence: a fused pixel whose range is more than ``outlier_ratio`` times (or
         less than ``1 / outlier_ratio`` of) the median of its 5x5 neighbourhood, with a fused confidence
         below ``outlier_confidence``, is dropped (:func:`drop_isolated_outliers`): a lone wrong match, e.g.
@@ -174,6 +180,9 @@ class PipelineConfig:
     plane_extent: float = 1.25
     edge_min_height: int = 256
     plane_inlier_fraction: float = 0.6
+    far_evidence: bool = True
+    far_confidence: float = 0.3
+    far_agreement: int = 2
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -370,12 +379,20 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     checked = config.photo_max > 0 and len(rig.cameras) > 2
     grays = {c.name: _gray(ref_img if c.name == ref.name else images[c.name]) for c in rig.cameras} if checked else {}
     results = []
+    far_votes = np.zeros(grid.shape, np.int32)
+    far_bound = np.full(grid.shape, np.inf)
     t0 = time.perf_counter()
     for pair in tqdm(rig.pairs(), desc="pairs", unit="pair", disable=not progress, leave=False):
         proj, lp, rp, disp, conf = match_pair(matcher, images[pair.left.name], images[pair.right.name], pair,
                                               pair_h, config.min_depth, config.max_margin, device,
                                               config.max_disparity, config.match_tones)
         resolvable = disp >= min_resolvable_disparity(matcher, pair_h, config.max_range_error)
+        if config.far_evidence and config.complete:  # matched, but beyond what this pair resolves
+            beyond = splat_directions((disp > 0) & ~resolvable & (conf >= config.far_confidence), pair, proj, ref, grid)
+            far_votes += beyond
+            reach = proj.radius * pair.baseline / max(min_resolvable_disparity(matcher, pair_h, config.max_range_error),
+                                                      1e-6)
+            far_bound = np.where(beyond, np.minimum(far_bound, reach), far_bound)
         disp = np.where((conf >= config.min_confidence) & resolvable, disp, 0.0).astype(np.float32)
         conf = np.where(disp > 0, conf, 0.0).astype(np.float32)
         d_t = torch.from_numpy(disp).to(device)
@@ -427,8 +444,11 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
                                pair_h, min_resolvable_disparity(matcher, pair_h, config.max_range_error),
                                [PairView(r.pair, r.projection, r.disparity, r.confidence) for r in results
                                 if isinstance(r.projection, Cylindrical)])
+        far = None
+        if config.far_evidence:
+            far = np.where(far_votes >= min(config.far_agreement, len(results)), far_bound, 0.0).astype(np.float32)
         depth, conf, measured = complete_prediction(depth, conf, pair_ranges, ref_img, grid, config, geometry,
-                                                    np.stack([r.range_confidence for r in results]))
+                                                    np.stack([r.range_confidence for r in results]), far=far)
     timings = {"pairs": t1 - t0, "fusion": t2 - t1, "completion": time.perf_counter() - t2}
     return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results,
                       measured=measured, timings=timings)
@@ -491,7 +511,8 @@ def _gap_degrees(measured: np.ndarray) -> np.ndarray:
 
 def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: np.ndarray, image: np.ndarray,
                         grid: ERP, config: PipelineConfig, geometry: RigGeometry | None = None,
-                        pair_confidences: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                        pair_confidences: np.ndarray | None = None, far: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(range, confidence, measured)`` of a fused map completed by :func:`complete_range`.
 
     Measured pixels keep their range and confidence: ``config.measured_agreement`` pairs of ``pair_ranges``
@@ -502,7 +523,10 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     one, else the local fits) and its support, capped at ``config.inferred_confidence``, within
     ``config.max_gap_deg`` of a measured pixel, and, with ``geometry``, where some pair could have measured
     that range and some other camera sees it (:func:`pairs_covering`, :func:`seen_by_another_camera`);
-    elsewhere they stay unknown (the rig cannot observe them: a fill there would be a guess).
+    elsewhere they stay unknown (the rig cannot observe them: a fill there would be a guess). ``far``
+    ``(H, W)`` float: where some pairs matched beyond their range, the range (m) the point lies beyond (0 = no
+    evidence); there, and over the colour segments such pixels dominate
+    (:func:`~mcpdepth.fusion.far.far_segments`), no fill nearer than that is kept.
     """
     if len(pair_ranges) < 2:  # one pair: nothing to cross-check, and a fill from its lone matches was worse
         return depth, confidence, depth > 0
@@ -520,8 +544,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         measured &= ~weak
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(depth, weight, image, grid, smoothness=config.completion_smoothness)
+    labels = segment_image(image) if config.segment_planes or far is not None else None
     if config.segment_planes:
-        plane, _ = segment_planes(depth, measured, segment_image(image), grid, extent=config.plane_extent,
+        plane, _ = segment_planes(depth, measured, labels, grid, extent=config.plane_extent,
                                   min_inlier_fraction=config.plane_inlier_fraction)
         fit = np.where(plane > 0, plane, fit)
     if geometry is not None:
@@ -536,6 +561,11 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             filled = ~measured & seen & (out > 0)
             seen[filled] = ~geometry.seen_past(_points(out, grid, geometry.reference, filled))
         out = np.where(~measured & ~seen, 0.0, out).astype(np.float32)
+    if far is not None and (np.asarray(far) > 0).any():  # fills nearer than what the pairs saw past: dropped
+        limit = np.maximum(np.asarray(far, np.float32), far_segments(far, measured, labels))
+        nothing = ~measured & (limit > 0) & (out < limit)
+        out = np.where(nothing, 0.0, out).astype(np.float32)
+        weak &= ~nothing
     restored = weak & (out <= 0)  # where the completion found nothing better, a weak match stays (as inferred)
     out = np.where(restored, depth, out).astype(np.float32)
     support = np.where(restored, confidence, support)

@@ -35,6 +35,9 @@ from .base import disparity_search_range
 __all__ = ["SGBMConfig", "SGBMMatcher", "sgbm_disparity", "lr_discrepancy", "refine_subpixel",
            "texture_strength", "disparity_search_range"]
 
+#: what a consistent match at disparity 0 is returned as (px): half SGBM's 1/16 px step, below any resolvable range
+ZERO_DISPARITY = 1.0 / 32.0
+
 _MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "hh": cv2.STEREO_SGBM_MODE_HH,
           "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY, "hh4": cv2.STEREO_SGBM_MODE_HH4}
 
@@ -256,8 +259,10 @@ def _match_level(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, pad: i
     tex = texture_strength(fl, c.refine_window)
     conf = (np.exp(-np.square(e_lr / c.lr_scale)) * (1.0 - np.exp(-np.square(tex / c.texture_scale)))
             * np.exp(-np.square(res / c.photo_scale)))
-    ok = np.isfinite(d_l) & (d_l > 0) & np.isfinite(conf)
-    disp = np.where(ok, d_l, 0.0)[pad:pad + h].astype(np.float32)
+    # a consistent match at disparity 0 is a point too far to resolve (the sky), not a failure: it is returned
+    # as ZERO_DISPARITY (0 means no match), for the pipeline's far evidence (:mod:`mcpdepth.fusion.far`)
+    ok = np.isfinite(d_l) & (d_l >= 0) & np.isfinite(conf)
+    disp = np.where(ok, np.maximum(d_l, ZERO_DISPARITY), 0.0)[pad:pad + h].astype(np.float32)
     conf = np.clip(np.where(ok, conf, 0.0), 0.0, 1.0)[pad:pad + h].astype(np.float32)
     return disp, conf
 
