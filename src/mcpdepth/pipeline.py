@@ -138,7 +138,9 @@ class PipelineConfig:
         the synthetic capture scenes inferred pixels 20-45° away were still mostly right, AbsRel 0.02-0.07,
         except on one rig).
     far_evidence, far_confidence, far_agreement: pixels where at least ``far_agreement`` pairs (all of them,
-        when fewer) matched beyond their resolvable range with at least ``far_confidence`` see nothing near;
+        when fewer) matched beyond their resolvable range with at least ``far_confidence``, and no pair
+        confidently measured a surface, see nothing near (two parallel pairs of a square agreed on zero
+        disparity on a checkered floor; three never did, docs/results.md section r);
         their points lie beyond that pair's reach (``R B / d_min``), and the completion keeps no nearer fill
         there, nor over the colour segments such pixels dominate (:mod:`~mcpdepth.fusion.far`): otherwise a
         sky is filled at the skyline's range.
@@ -182,7 +184,7 @@ class PipelineConfig:
     plane_inlier_fraction: float = 0.6
     far_evidence: bool = True
     far_confidence: float = 0.3
-    far_agreement: int = 2
+    far_agreement: int = 3
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -445,8 +447,10 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
                                [PairView(r.pair, r.projection, r.disparity, r.confidence) for r in results
                                 if isinstance(r.projection, Cylindrical)])
         far = None
-        if config.far_evidence:
-            far = np.where(far_votes >= min(config.far_agreement, len(results)), far_bound, 0.0).astype(np.float32)
+        if config.far_evidence:  # agreed on, and no pair confidently measured a surface there instead
+            seen_far = far_votes >= min(config.far_agreement, len(results))
+            seen_far &= ~(np.stack([r.range_confidence for r in results]) >= config.far_confidence).any(axis=0)
+            far = np.where(seen_far, far_bound, 0.0).astype(np.float32)
         depth, conf, measured = complete_prediction(depth, conf, pair_ranges, ref_img, grid, config, geometry,
                                                     np.stack([r.range_confidence for r in results]), far=far)
     timings = {"pairs": t1 - t0, "fusion": t2 - t1, "completion": time.perf_counter() - t2}
