@@ -137,10 +137,10 @@ class PipelineConfig:
         sphere, :func:`~mcpdepth.geometry.erp.erp_angular_distance`): beyond it a fill is an extrapolation (on
         the synthetic capture scenes inferred pixels 20-45° away were still mostly right, AbsRel 0.02-0.07,
         except on one rig).
-    far_evidence, far_confidence, far_agreement: pixels where at least ``far_agreement`` pairs (all of them,
-        when fewer) matched beyond their resolvable range with at least ``far_confidence``, and no pair
-        confidently measured a surface, see nothing near (two parallel pairs of a square agreed on zero
-        disparity on a checkered floor; three never did, docs/results.md section r);
+    far_evidence, far_confidence, far_min_angle_deg: pixels where two pairs whose baselines are at least
+        ``far_min_angle_deg`` apart matched beyond their resolvable range with at least ``far_confidence``,
+        and no pair confidently measured a surface, see nothing near (two parallel pairs of a square agreed
+        on zero disparity on a checkered floor, docs/results.md section r);
         their points lie beyond that pair's reach (``R B / d_min``), and the completion keeps no nearer fill
         there, nor over the colour segments such pixels dominate (:mod:`~mcpdepth.fusion.far`): otherwise a
         sky is filled at the skyline's range.
@@ -184,7 +184,7 @@ class PipelineConfig:
     plane_inlier_fraction: float = 0.6
     far_evidence: bool = True
     far_confidence: float = 0.3
-    far_agreement: int = 3
+    far_min_angle_deg: float = 30.0
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -381,7 +381,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     checked = config.photo_max > 0 and len(rig.cameras) > 2
     grays = {c.name: _gray(ref_img if c.name == ref.name else images[c.name]) for c in rig.cameras} if checked else {}
     results = []
-    far_votes = np.zeros(grid.shape, np.int32)
+    far_votes = []
     far_bound = np.full(grid.shape, np.inf)
     t0 = time.perf_counter()
     for pair in tqdm(rig.pairs(), desc="pairs", unit="pair", disable=not progress, leave=False):
@@ -391,7 +391,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         resolvable = disp >= min_resolvable_disparity(matcher, pair_h, config.max_range_error)
         if config.far_evidence and config.complete:  # matched, but beyond what this pair resolves
             beyond = splat_directions((disp > 0) & ~resolvable & (conf >= config.far_confidence), pair, proj, ref, grid)
-            far_votes += beyond
+            far_votes.append(beyond)
             reach = proj.radius * pair.baseline / max(min_resolvable_disparity(matcher, pair_h, config.max_range_error),
                                                       1e-6)
             far_bound = np.where(beyond, np.minimum(far_bound, reach), far_bound)
@@ -448,7 +448,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
                                 if isinstance(r.projection, Cylindrical)])
         far = None
         if config.far_evidence:  # agreed on, and no pair confidently measured a surface there instead
-            seen_far = far_votes >= min(config.far_agreement, len(results))
+            seen_far = _crossed_votes(far_votes, [r.pair for r in results], config.far_min_angle_deg)
             seen_far &= ~(np.stack([r.range_confidence for r in results]) >= config.far_confidence).any(axis=0)
             far = np.where(seen_far, far_bound, 0.0).astype(np.float32)
         depth, conf, measured = complete_prediction(depth, conf, pair_ranges, ref_img, grid, config, geometry,
@@ -499,6 +499,20 @@ class RigGeometry:
     def _others(self) -> list[Camera]:
         names = {c.name: c for p in self.pairs for c in (p.left, p.right)}
         return [c for n, c in names.items() if n != self.reference.name]
+
+
+def _crossed_votes(votes: Sequence[np.ndarray], pairs: Sequence[StereoPair], min_angle_deg: float) -> np.ndarray:
+    """``(H, W)`` bool: pixels two of ``votes`` (one mask per pair) mark, from pairs whose baselines are at least
+    ``min_angle_deg`` apart (as lines): parallel pairs alias a repeated texture alike."""
+    out = np.zeros(votes[0].shape, bool) if votes else np.zeros((0, 0), bool)
+    axes = [np.asarray(p.right.position, np.float64) - np.asarray(p.left.position, np.float64) for p in pairs]
+    axes = [a / np.linalg.norm(a) for a in axes]
+    cos_max = math.cos(math.radians(min_angle_deg))
+    for i in range(len(votes)):
+        for j in range(i + 1, len(votes)):
+            if abs(float(axes[i] @ axes[j])) <= cos_max:
+                out |= votes[i] & votes[j]
+    return out
 
 
 def _blocked_in_any(views: Sequence[PairView], camera: Camera, points: np.ndarray) -> np.ndarray:

@@ -153,7 +153,7 @@ def summary_figure(path: str | Path, inputs: Sequence[tuple[str, np.ndarray]],
         show(r, c, np.rot90(colorize_disparity(disp)), f"pair {name}: disparity")
         show(r, c + 1, np.rot90(colorize_confidence(conf)), f"pair {name}: confidence")
     last = rows - 1
-    show(last, 0, colorize_depth(d, top, near), f"fused range ({ok.mean():.1%} of all pixels, sky too)")
+    show(last, 0, colorize_depth(d, top, near), f"fused range ({ok.mean():.1%} of all pixels, the sky counted)")
     if gt is not None:
         show(last, 1, colorize_depth(g, top, near), "ground truth range")
         both = ok & ok_g

@@ -16,7 +16,7 @@ import torch
 
 from ..geometry.base import Projection
 from ..rig import Camera, StereoPair
-from .planes import _interior
+from .planes import segment_interior
 from .splat import pair_to_grid_transform, pixel_rays
 
 __all__ = ["splat_directions", "far_segments"]
@@ -72,7 +72,7 @@ def far_segments(bound: np.ndarray, measured: np.ndarray, labels: np.ndarray, mi
     size = np.bincount(flat, minlength=n)
     n_far = np.bincount(flat, weights=far.ravel(), minlength=n)
     sum_bound = np.bincount(flat, weights=np.where(far, bound, 0.0).ravel(), minlength=n)
-    inner = measured & _interior(labels, margin)
+    inner = measured & segment_interior(labels, margin)
     n_meas = np.bincount(flat, weights=inner.ravel(), minlength=n)
     is_far = (n_far >= min_pixels) & (n_far >= min_share * size) & (n_far > ratio * n_meas)
     seg_bound = np.where(is_far, sum_bound / np.maximum(n_far, 1), 0.0)

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..geometry.erp import ERP
 
-__all__ = ["segment_image", "segment_planes"]
+__all__ = ["segment_image", "segment_interior", "segment_planes"]
 
 
 def segment_image(image: np.ndarray, sigma: float = 0.8, k: float = 300.0, min_size: int = 200) -> np.ndarray:
@@ -36,7 +36,7 @@ def segment_image(image: np.ndarray, sigma: float = 0.8, k: float = 300.0, min_s
     return seg.processImage(np.ascontiguousarray(image[..., ::-1])).astype(np.int32)
 
 
-def _interior(labels: np.ndarray, margin: int) -> np.ndarray:
+def segment_interior(labels: np.ndarray, margin: int) -> np.ndarray:
     """Pixels at least ``margin`` px from another segment (columns wrap): a rim pixel's range may be its neighbour's."""
     edge = np.zeros(labels.shape, bool)
     dx = labels != np.roll(labels, 1, axis=1)
@@ -81,7 +81,7 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
                          f"the grid's {grid.shape}")
     rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
     flat = labels.ravel()
-    data = (measured & (depth > 0) & np.isfinite(depth) & _interior(labels, margin)).ravel()
+    data = (measured & (depth > 0) & np.isfinite(depth) & segment_interior(labels, margin)).ravel()
     inv = np.where(data, 1.0 / np.where(data, depth.ravel(), 1.0), 0.0)
     out = np.zeros(flat.size, np.float32)
     accepted = np.zeros(flat.size, bool)

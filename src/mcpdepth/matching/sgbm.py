@@ -222,6 +222,9 @@ class SGBMMatcher:
             return _match_level(gl, gr, num, c, min(c.ring_pad, gl.shape[0]))
         d_f, c_f = _match_level(gl, gr, fine, c, min(c.ring_pad, gl.shape[0]))
         d_c, c_c = _coarse_match(gl, gr, num, c)
+        # the levels are combined on their real matches; a zero-disparity one fills in only where neither has one
+        zero_f, zero_c = d_f == ZERO_DISPARITY, d_c == ZERO_DISPARITY
+        d_f, d_c = np.where(zero_f, 0.0, d_f), np.where(zero_c, 0.0, d_c)
         reach = fine - c.limit_guard
         # beyond the full-resolution reach only the coarse pass can be right; within it the fine match is
         # kept unless the coarse pass, where it has an answer, contradicts it
@@ -235,6 +238,9 @@ class SGBMMatcher:
         use_coarse = beyond | ((d_f <= 0) & (d_c > 0))
         disp = np.where(use_fine, d_f, np.where(use_coarse, d_c, 0.0)).astype(np.float32)
         conf = np.where(use_fine, c_f, np.where(use_coarse, c_c, 0.0)).astype(np.float32)
+        none = disp <= 0
+        disp = np.where(none & (zero_f | zero_c), ZERO_DISPARITY, disp).astype(np.float32)
+        conf = np.where(none & zero_f, c_f, np.where(none & zero_c, c_c, conf)).astype(np.float32)
         return disp, conf
 
 
