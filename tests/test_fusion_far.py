@@ -96,3 +96,26 @@ def test_the_completion_leaves_a_far_segment_and_the_far_pixels_unknown():
     # a bound nearer than the fills (a coarse pair's 30 m reach) contradicts none of them: they stay
     near, _, _ = complete_prediction(fused, conf, pairs, image, grid, config, far=np.where(far > 0, 30.0, 0.0))
     np.testing.assert_array_equal(near, plain)
+
+
+def test_far_votes_count_only_from_pairs_whose_baselines_cross():
+    """Two parallel pairs of a square alias a repeated texture alike (a checkered floor matched at zero
+    disparity in both): their agreement is no evidence; a crossing pair's is."""
+    from mcpdepth.pipeline import _crossed_votes
+
+    rig = square_rig()
+    pairs = rig.pairs()
+    axes = [p.right.position - p.left.position for p in pairs]
+    parallel = [(i, j) for i in range(len(pairs)) for j in range(i + 1, len(pairs))
+                if abs(np.dot(axes[i], axes[j])) > 0.99 * np.linalg.norm(axes[i]) * np.linalg.norm(axes[j])]
+    assert parallel, "a square rig has parallel pairs"
+    i, j = parallel[0]
+    k = next(n for n in range(len(pairs)) if n not in (i, j)
+             and abs(np.dot(axes[i], axes[n])) < 0.9 * np.linalg.norm(axes[i]) * np.linalg.norm(axes[n]))
+    shape = (8, 16)
+    votes = [np.zeros(shape, bool) for _ in pairs]
+    votes[i][2, 3] = votes[j][2, 3] = True   # only the two parallel pairs
+    votes[i][5, 9] = votes[k][5, 9] = True   # a parallel-free couple
+    got = _crossed_votes(votes, pairs, 30.0)
+    assert not got[2, 3] and got[5, 9] and got.sum() == 1
+    assert not _crossed_votes(votes[:1], pairs[:1], 30.0).any()
