@@ -381,6 +381,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     checked = config.photo_max > 0 and len(rig.cameras) > 2
     grays = {c.name: _gray(ref_img if c.name == ref.name else images[c.name]) for c in rig.cameras} if checked else {}
     results = []
+    d_min = min_resolvable_disparity(matcher, pair_h, config.max_range_error)
     far_votes = []
     far_bound = np.full(grid.shape, np.inf)
     t0 = time.perf_counter()
@@ -388,12 +389,11 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         proj, lp, rp, disp, conf = match_pair(matcher, images[pair.left.name], images[pair.right.name], pair,
                                               pair_h, config.min_depth, config.max_margin, device,
                                               config.max_disparity, config.match_tones)
-        resolvable = disp >= min_resolvable_disparity(matcher, pair_h, config.max_range_error)
+        resolvable = disp >= d_min
         if config.far_evidence and config.complete:  # matched, but beyond what this pair resolves
             beyond = splat_directions((disp > 0) & ~resolvable & (conf >= config.far_confidence), pair, proj, ref, grid)
             far_votes.append(beyond)
-            reach = proj.radius * pair.baseline / max(min_resolvable_disparity(matcher, pair_h, config.max_range_error),
-                                                      1e-6)
+            reach = proj.radius * pair.baseline / max(d_min, 1e-6)
             far_bound = np.where(beyond, np.minimum(far_bound, reach), far_bound)
         disp = np.where((conf >= config.min_confidence) & resolvable, disp, 0.0).astype(np.float32)
         conf = np.where(disp > 0, conf, 0.0).astype(np.float32)
@@ -406,8 +406,9 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         results.append(PairResult(pair, proj, lp, rp, disp, conf, rng, rc))
     t1 = time.perf_counter()
     pair_ranges = np.stack([r.range for r in results])
+    pair_confs = np.stack([r.range_confidence for r in results])
     ranges = torch.from_numpy(pair_ranges)[None].to(device)
-    confs = torch.from_numpy(np.stack([r.range_confidence for r in results]))[None].to(device)
+    confs = torch.from_numpy(pair_confs)[None].to(device)
     tolerance, weighting = fusion_settings(config, matcher)
     relative = None
     # the pairs' relative precision: for the disparity weighting and the select head of a fusion network only
@@ -443,16 +444,16 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     t2 = time.perf_counter()
     if config.complete:
         geometry = RigGeometry(ref, [r.pair for r in results], {c.name: images[c.name].shape[:2] for c in rig.cameras},
-                               pair_h, min_resolvable_disparity(matcher, pair_h, config.max_range_error),
+                               pair_h, d_min,
                                [PairView(r.pair, r.projection, r.disparity, r.confidence) for r in results
                                 if isinstance(r.projection, Cylindrical)])
         far = None
         if config.far_evidence:  # agreed on, and no pair confidently measured a surface there instead
             seen_far = _crossed_votes(far_votes, [r.pair for r in results], config.far_min_angle_deg)
-            seen_far &= ~(np.stack([r.range_confidence for r in results]) >= config.far_confidence).any(axis=0)
+            seen_far &= ~(pair_confs >= config.far_confidence).any(axis=0)
             far = np.where(seen_far, far_bound, 0.0).astype(np.float32)
         depth, conf, measured = complete_prediction(depth, conf, pair_ranges, ref_img, grid, config, geometry,
-                                                    np.stack([r.range_confidence for r in results]), far=far)
+                                                    pair_confs, far=far)
     timings = {"pairs": t1 - t0, "fusion": t2 - t1, "completion": time.perf_counter() - t2}
     return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results,
                       measured=measured, timings=timings)
