@@ -256,3 +256,18 @@ def test_occlusion_edge_is_the_plate_or_the_wall_not_a_smear():
                        0.0)
     s = _occlusion_edge_errors(smeared, label, truth, d_wall, d_plate, reach)
     assert s["wrong"] > 0 and s["between"] > 0, s
+
+
+@pytest.mark.parametrize("fine", [256, 16])  # one level; a fine and a half-resolution coarse level
+def test_a_match_at_zero_disparity_is_returned_as_the_zero_marker_at_either_level(fine):
+    """Identical images match at disparity 0 everywhere textured: a point too far to resolve, not a failure.
+    It comes back as exactly ``ZERO_DISPARITY`` (0 means no match), also through the coarse level, whose
+    disparities are scaled by 2 but whose marker is not."""
+    from mcpdepth.matching.sgbm import ZERO_DISPARITY
+
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur((rng.random((128, 96)) * 255).astype(np.uint8), (0, 0), 1.0)
+    disp, conf = SGBMMatcher(SGBMConfig(fine_disparities=fine)).match_numpy(img, img, 64)
+    assert (disp > 0).mean() > 0.9
+    np.testing.assert_array_equal(np.unique(disp[disp > 0]), [np.float32(ZERO_DISPARITY)])
+    assert (conf[disp > 0] > 0).all()

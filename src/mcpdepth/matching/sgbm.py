@@ -284,6 +284,8 @@ def _coarse_match(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig) -> tu
     small = [cv2.resize(g, (wc, hc), interpolation=cv2.INTER_AREA) for g in (gl, gr)]
     num_c = max(16, int(-(-num // 32)) * 16)
     d, conf = _match_level(small[0], small[1], num_c, c, min(c.ring_pad // 2, hc))
+    zero = cv2.resize((d == ZERO_DISPARITY).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
     d = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST) * (w / wc)
+    d = np.where(zero, ZERO_DISPARITY, d)  # a marker, not a disparity: not scaled
     conf = cv2.resize(conf, (w, h), interpolation=cv2.INTER_NEAREST)
     return d.astype(np.float32), conf.astype(np.float32)
