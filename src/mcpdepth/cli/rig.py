@@ -157,6 +157,26 @@ def _draw_pair(path: Path, left, right, pl, pr) -> Path:
     return write_image(path, canvas)
 
 
+def _print_off_axis(rig, matches) -> None:
+    """For each camera that is not a panorama, its matches' row error by angle off its optical axis: a lens
+    model that is wrong toward a fisheye's rim shows as an error that grows there (:mod:`..calibration.diagnostics`)."""
+    from ..calibration.diagnostics import row_error_by_off_axis_angle
+    from ..cameras import MODELS
+
+    bands = row_error_by_off_axis_angle(matches)
+    for cam in rig.cameras:
+        if MODELS[cam.model].panoramic or not bands.get(cam.name):
+            continue
+        text = ", ".join(f"{b.low_deg:.0f}-{b.high_deg:.0f}° {b.median_px:.2f} px ({b.count}, {b.within_1px:.0%} "
+                         f"within 1 px)" for b in bands[cam.name])
+        inner = [b for b in bands[cam.name] if b.high_deg <= 85 and b.count >= 10]
+        rim = [b for b in bands[cam.name] if b.low_deg >= 85 and b.count >= 10]
+        hint = ""
+        if inner and rim and min(b.median_px for b in rim) > 1.5 * max(b.median_px for b in inner):
+            hint = "; grows toward the rim: the lens model there, not the pose (self-calibration does not fix it)"
+        print(f"  {cam.name} ({cam.model}) row error by angle off its axis: {text}{hint}")
+
+
 def run_check(args) -> int:
     from ..calibration.refine import pair_feature_matches, refine_rig
     from ..io.atomic import check_writable_dir
@@ -180,6 +200,7 @@ def run_check(args) -> int:
         left, right = rectify_pair(images[pair.left.name], images[pair.right.name], pair, dst)
         picture = _draw_pair(out / f"{pair.name}.png", left, right, m.pixels_left, m.pixels_right)
         print(f"  {pair.name} ({pair.baseline:.3f} m): {_row_stats(dy, args.pair_height)}; {picture.name}")
+    _print_off_axis(rig, matches)
     refinement = refine_rig(rig, images, args.pair_height, matches=matches)
     print(refinement.summary())
     for name, (before, after) in refinement.row_error_px.items():
