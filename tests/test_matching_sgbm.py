@@ -271,3 +271,39 @@ def test_a_match_at_zero_disparity_is_returned_as_the_zero_marker_at_either_leve
     assert (disp > 0).mean() > 0.9
     np.testing.assert_array_equal(np.unique(disp[disp > 0]), [np.float32(ZERO_DISPARITY)])
     assert (conf[disp > 0] > 0).all()
+
+
+def _wide_pair(shift: int, w: int = 480, h: int = 96) -> tuple[np.ndarray, np.ndarray]:
+    """Left(u) = right(u - shift): a widened pair whose middle columns are the ones kept."""
+    tex = _u8(_texture(12, h, w + shift, sigma=2.0))
+    return tex[:, :w].copy(), tex[:, shift:].copy()
+
+
+@pytest.mark.parametrize("fine", [256, 16])  # one level; a fine and a half-resolution coarse level
+def test_matching_only_the_kept_columns_finds_the_same_disparity_there_and_skips_the_rest(fine):
+    """``columns=(a, b)``: the disparity in ``a:b`` is the true one wherever the whole pair's is, and the left
+    columns beyond ``b`` plus the context (which nothing kept needs) are not matched at all: the work is skipped."""
+    from mcpdepth.matching.sgbm import COLUMN_CONTEXT
+
+    shift, a, b = 24, 160, 320
+    left, right = _wide_pair(shift)
+    matcher = SGBMMatcher(SGBMConfig(fine_disparities=fine))
+    whole, _ = matcher.match_numpy(left, right, 48)
+    part, conf = matcher.match_numpy(left, right, 48, columns=(a, b))
+    good_whole = np.abs(whole[:, a:b] - shift) < 1.0
+    good_part = np.abs(part[:, a:b] - shift) < 1.0
+    assert good_whole.mean() > 0.9
+    assert good_part.mean() >= good_whole.mean() - 0.01
+    stop = b + 2 * COLUMN_CONTEXT if fine == 16 else b + COLUMN_CONTEXT  # the coarse level works in 2-px columns
+    assert (part[:, stop:] == 0).all() and (conf[:, stop:] == 0).all()
+    assert (whole[:, stop:] > 0).mean() > 0.9  # the whole pair's are matched there
+
+
+def test_kept_columns_must_lie_in_the_image():
+    left, right = _wide_pair(8, w=64, h=32)
+    for columns in [(10, 10), (-1, 20), (0, 65)]:
+        with pytest.raises(ValueError, match="columns"):
+            SGBMMatcher().match_numpy(left, right, 16, columns=columns)
+    full, _ = SGBMMatcher().match_numpy(left, right, 16)
+    same, _ = SGBMMatcher().match_numpy(left, right, 16, columns=(0, 64))  # all of them: the whole pair
+    np.testing.assert_array_equal(full, same)

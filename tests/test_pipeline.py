@@ -316,3 +316,35 @@ def test_ranges_beyond_what_a_pair_resolves_stay_unknown(max_range_error):
     else:  # the check off: the same matcher gives ranges tens of times the room
         far = cylindrical_disparity_to_range(np.full((1, 32), 0.05), Cylindrical(height=64, width=32), 0.3)
         assert (pred.depth > 0).mean() > 0.5 and pred.depth.max() > 10 * RADIUS and far.min() > 10 * RADIUS
+
+
+def test_match_pair_asks_a_matcher_that_takes_columns_only_for_the_columns_it_keeps():
+    """The pair is widened by the matching margin on both sides and cropped after matching: a matcher that says
+    it takes ``columns`` is told which (the crop), one that does not is called as the protocol says."""
+    import torch
+
+    from mcpdepth.pipeline import match_pair
+
+    calls = []
+
+    class Spy:
+        name = "spy"
+
+        def match(self, left, right, max_disparity, **kwargs):
+            calls.append((left.shape[-1], kwargs))
+            zeros = torch.zeros(left.shape[0], *left.shape[-2:])
+            return zeros, zeros
+
+    class Cropping(Spy):
+        takes_columns = True
+
+    rig = make_rig({"a": (0, 0, 0), "b": (1.0, 0, 0)})
+    images = {n: np.full((32, 64, 3), 128, np.uint8) for n in ("a", "b")}
+    pair = rig.pairs()[0]
+    for matcher in (Spy(), Cropping()):
+        proj, _, _, disp, _ = match_pair(matcher, images["a"], images["b"], pair, 64)
+        assert disp.shape == (64, proj.width)
+    (wide, plain), (wide2, cropping) = calls
+    assert plain == {} and wide == wide2 > proj.width
+    margin = (wide - proj.width) // 2
+    assert cropping == {"columns": (margin, margin + proj.width)}

@@ -329,7 +329,8 @@ def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: Ster
     if match_tones:  # over what both see: each fisheye also sees parts of the room the other does not
         both = seen_l & seen_r
         rw = match_histograms(rw, lw, both, both)
-    disp, conf = matcher.match(_to_tensor(lw, device), _to_tensor(rw, device), float(search))
+    extra = {"columns": (margin, margin + proj.width)} if getattr(matcher, "takes_columns", False) else {}
+    disp, conf = matcher.match(_to_tensor(lw, device), _to_tensor(rw, device), float(search), **extra)
     disp = disp[0].float().cpu().numpy()
     conf = conf[0].float().cpu().numpy()
     if not (seen_l.all() and seen_r.all()):

@@ -8,7 +8,8 @@
 ``check`` rectifies every pair with the rig, matches features in it, and prints per pair the row error of
 the matches (median and 90th percentile, in pixels of the pair and in degrees), then the correction that
 self-calibration (``predict``'s default) would apply; it draws each rectified pair with its match lines
-into ``--out`` (green: within 1 px of the same row, red: not).
+into ``--out`` (green: within 1 px of the same row, red: not). For cameras that are not panoramas it also
+prints the row error by angle off the optical axis: one that grows toward a fisheye's rim is the lens model.
 
 The rig is validated (as ``load_rig`` would) before it is written, atomically; image paths are stored
 relative to the rig file.

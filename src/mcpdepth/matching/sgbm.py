@@ -114,13 +114,17 @@ def _sample_rows(image: np.ndarray, u: np.ndarray, interpolation: int) -> np.nda
     return np.where(inside, out, np.nan).astype(np.float32)
 
 
-def sgbm_disparity(left: np.ndarray, right: np.ndarray, num_disparities: int, config: SGBMConfig) -> np.ndarray:
+def sgbm_disparity(left: np.ndarray, right: np.ndarray, num_disparities: int, config: SGBMConfig,
+                   front_pad: int | None = None) -> np.ndarray:
     """Raw SGBM disparity of ``left`` (gray uint8 ``(H, W)``) against ``right``: float32 px, NaN = no match.
 
     ``num_disparities`` is rounded up to a multiple of 16. Rows are matched as given (pad the ring first).
     Left pixels whose match would lie left of the right image still get a (meaningless) disparity.
+    ``front_pad``: columns padded in front (default: the rounded ``num_disparities``, so that every column
+    is matched); fewer leave the first ``num - front_pad`` columns unmatched (NaN).
     """
     num = max(16, int(-(-int(num_disparities) // 16) * 16))
+    fill = num if front_pad is None else max(0, min(num, int(front_pad)))
     bs = config.block_size
     cn = 1 if left.ndim == 2 else left.shape[2]
     sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, blockSize=bs,
@@ -131,8 +135,10 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, num_disparities: int, co
                                  mode=_MODES[config.mode])
     # SGBM leaves the first ``num`` columns unmatched (their full range is not searchable): pad them in
     # front, so that every real column gets a disparity (the LR check rejects matches into the pad)
-    pad = ((0, 0), (num, 0)) + ((0, 0),) * (left.ndim - 2)
-    raw = sgbm.compute(np.pad(left, pad, mode="edge"), np.pad(right, pad, mode="edge"))[:, num:]
+    if fill:
+        pad = ((0, 0), (fill, 0)) + ((0, 0),) * (left.ndim - 2)
+        left, right = np.pad(left, pad, mode="edge"), np.pad(right, pad, mode="edge")
+    raw = sgbm.compute(left, right)[:, fill:]
     d = raw.astype(np.float32) / 16.0
     return np.where(raw >= 0, d, np.nan).astype(np.float32)
 
@@ -200,28 +206,40 @@ class SGBMMatcher:
     def __init__(self, config: SGBMConfig | None = None):
         self.config = config or SGBMConfig()
 
-    def match(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(B, 3, H, W)`` float images in [0, 1] -> disparity, confidence ``(B, H, W)`` float32."""
+    #: ``match`` takes ``columns``: it matches only what the left columns kept need (see :func:`_match_level`)
+    takes_columns = True
+
+    def match(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float,
+              columns: tuple[int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, 3, H, W)`` float images in [0, 1] -> disparity, confidence ``(B, H, W)`` float32.
+
+        ``columns=(start, stop)``: only the left columns ``start:stop`` are wanted; the others may come back
+        unmatched (0), and SGBM runs only on the columns those need (the pipeline's pairs are widened by a
+        matching margin on both sides that is cropped afterwards).
+        """
         if left.shape != right.shape or left.ndim != 4:
             raise ValueError(f"left and right must both be (B, C, H, W), got {tuple(left.shape)} and {tuple(right.shape)}")
-        outs = [self.match_numpy(a, b, max_disparity) for a, b in zip(_channels_last(left), _channels_last(right))]
+        outs = [self.match_numpy(a, b, max_disparity, columns)
+                for a, b in zip(_channels_last(left), _channels_last(right))]
         disp = torch.from_numpy(np.stack([o[0] for o in outs])).to(left.device)
         conf = torch.from_numpy(np.stack([o[1] for o in outs])).to(left.device)
         return disp, conf
 
-    def match_numpy(self, left: np.ndarray, right: np.ndarray, max_disparity: float) -> tuple[np.ndarray, np.ndarray]:
+    def match_numpy(self, left: np.ndarray, right: np.ndarray, max_disparity: float,
+                    columns: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """One pair: ``(H, W, 3)`` or ``(H, W)`` images (uint8, or float in [0, 1]) -> float32 ``(H, W)`` maps.
 
-        Disparity in pixels (0 = no match), confidence in [0, 1] (0 = no match).
+        Disparity in pixels (0 = no match), confidence in [0, 1] (0 = no match); ``columns`` as in :meth:`match`.
         """
         c = self.config
         gl, gr = to_gray(left), to_gray(right)
+        columns = _checked_columns(columns, gl.shape[1])
         num = max(16, int(-(-float(max_disparity) // 16) * 16))
         fine = max(16, int(c.fine_disparities) // 16 * 16)
         if num <= fine or min(gl.shape) < 32:
-            return _match_level(gl, gr, num, c, min(c.ring_pad, gl.shape[0]))
-        d_f, c_f = _match_level(gl, gr, fine, c, min(c.ring_pad, gl.shape[0]))
-        d_c, c_c = _coarse_match(gl, gr, num, c)
+            return _match_level(gl, gr, num, c, min(c.ring_pad, gl.shape[0]), columns)
+        d_f, c_f = _match_level(gl, gr, fine, c, min(c.ring_pad, gl.shape[0]), columns)
+        d_c, c_c = _coarse_match(gl, gr, num, c, columns)
         # the levels are combined on their real matches; a zero-disparity one fills in only where neither has one
         zero_f, zero_c = d_f == ZERO_DISPARITY, d_c == ZERO_DISPARITY
         d_f, d_c = np.where(zero_f, 0.0, d_f), np.where(zero_c, 0.0, d_c)
@@ -244,13 +262,62 @@ class SGBMMatcher:
         return disp, conf
 
 
-def _match_level(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, pad: int) -> tuple[np.ndarray, np.ndarray]:
-    """SGBM with LR check, optional refinement and confidence on gray uint8 ``(H, W)``; ``num`` disparities."""
+#: columns (px) matched on each side of the wanted ones (``columns``), so that SGBM's horizontal cost paths
+#: reach the wanted columns with some of the image behind them, as they would on the whole image
+COLUMN_CONTEXT = 32
+
+
+def _checked_columns(columns: tuple[int, int] | None, width: int) -> tuple[int, int] | None:
+    if columns is None:
+        return None
+    start, stop = int(columns[0]), int(columns[1])
+    if not 0 <= start < stop <= width:
+        raise ValueError(f"columns must satisfy 0 <= start < stop <= {width}, got {columns}")
+    return None if (start, stop) == (0, width) else (start, stop)
+
+
+def _sgbm_columns(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, columns: tuple[int, int] | None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Raw left and right SGBM disparities (the right one by mirroring), NaN where not matched.
+
+    With ``columns=(a, b)`` only what the left columns ``a:b`` and their left-right check need is matched:
+    the left image over ``a - num .. b`` (each left column's candidates lie up to ``num`` px to its left in
+    R), the right one over ``a - num .. b + num`` (the right columns those matches land on, with their own
+    candidates up to ``num`` px to their right in L); both with :data:`COLUMN_CONTEXT` more on each side.
+    On the pipeline's widened pairs this is about two thirds of the work.
+    """
+    w = gl.shape[1]
+    if columns is None:
+        return (sgbm_disparity(gl, gr, num, c),
+                np.ascontiguousarray(sgbm_disparity(gr[:, ::-1], gl[:, ::-1], num, c)[:, ::-1]))
+    num = max(16, int(-(-int(num) // 16) * 16))
+    a, b = columns
+    d_l = np.full(gl.shape, np.nan, np.float32)
+    d_r = np.full(gl.shape, np.nan, np.float32)
+    # the real columns in front of the first one needed stand in for SGBM's front pad (which only the
+    # image's own edge needs)
+    first = max(0, a - COLUMN_CONTEXT)
+    s0, e0 = max(0, first - num), min(w, b + COLUMN_CONTEXT)
+    d_l[:, s0:e0] = sgbm_disparity(np.ascontiguousarray(gl[:, s0:e0]), np.ascontiguousarray(gr[:, s0:e0]), num, c,
+                                   front_pad=num - (first - s0))
+    last = min(w, b + COLUMN_CONTEXT)  # mirrored, the right image is matched from its right end
+    s1, e1 = max(0, a - num - COLUMN_CONTEXT), min(w, last + num)
+    mirrored = sgbm_disparity(np.ascontiguousarray(gr[:, s1:e1][:, ::-1]), np.ascontiguousarray(gl[:, s1:e1][:, ::-1]),
+                              num, c, front_pad=num - (e1 - last))
+    d_r[:, s1:e1] = mirrored[:, ::-1]
+    return d_l, d_r
+
+
+def _match_level(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, pad: int,
+                 columns: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """SGBM with LR check, optional refinement and confidence on gray uint8 ``(H, W)``; ``num`` disparities.
+
+    ``columns=(a, b)``: only the left columns ``a:b`` are wanted (:func:`_sgbm_columns`); the rest may be 0.
+    """
     h = gl.shape[0]
     gl, gr = _wrap_rows(gl, pad), _wrap_rows(gr, pad)
-    d_l = sgbm_disparity(gl, gr, num, c)
-    d_r = sgbm_disparity(gr[:, ::-1], gl[:, ::-1], num, c)[:, ::-1]
-    e_lr = lr_discrepancy(d_l, np.ascontiguousarray(d_r))
+    d_l, d_r = _sgbm_columns(gl, gr, num, c, columns)
+    e_lr = lr_discrepancy(d_l, d_r)
     keep = np.isfinite(e_lr) & (e_lr <= c.lr_max) & (d_l < num - c.limit_guard)
     d_l = np.where(keep, d_l, np.nan)
 
@@ -273,7 +340,8 @@ def _match_level(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, pad: i
     return disp, conf
 
 
-def _coarse_match(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig) -> tuple[np.ndarray, np.ndarray]:
+def _coarse_match(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, columns: tuple[int, int] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_match_level` at half resolution over ``num`` (full-resolution) px, back at full size (px).
 
     Halving maps a full-resolution column ``u`` to ``(u + 0.5) / 2 - 0.5``, so disparities scale by 2
@@ -283,7 +351,9 @@ def _coarse_match(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig) -> tu
     hc, wc = (h + 1) // 2, (w + 1) // 2
     small = [cv2.resize(g, (wc, hc), interpolation=cv2.INTER_AREA) for g in (gl, gr)]
     num_c = max(16, int(-(-num // 32)) * 16)
-    d, conf = _match_level(small[0], small[1], num_c, c, min(c.ring_pad // 2, hc))
+    if columns is not None:
+        columns = (columns[0] // 2, min(wc, -(-columns[1] // 2)))
+    d, conf = _match_level(small[0], small[1], num_c, c, min(c.ring_pad // 2, hc), columns)
     zero = cv2.resize((d == ZERO_DISPARITY).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
     d = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST) * (w / wc)
     d = np.where(zero, ZERO_DISPARITY, d)  # a marker, not a disparity: not scaled
