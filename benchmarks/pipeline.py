@@ -206,6 +206,9 @@ def main(argv=None) -> int:
     ap.add_argument("--net-height", default="trained", choices=["auto", "trained"],
                     help="--matcher net: match at the trained pair height (as predict), or up to 4x it with the "
                          "range grown (auto)")
+    ap.add_argument("--sgbm-all-columns", action="store_true",
+                    help="SGBM on the whole widened pair images, as before it matched only the columns kept "
+                         "(docs/results.md section s)")
     args = ap.parse_args(argv)
     from mcpdepth.calibration.refine import rotation_angle_deg
     from mcpdepth.synth.capture import parse_effects
@@ -229,6 +232,8 @@ def main(argv=None) -> int:
         config = dataclasses.replace(config, fusion="net")
     else:
         matcher = SGBMMatcher()
+        if args.sgbm_all_columns:
+            matcher.takes_columns = False  # match_pair then passes no columns
     rows, results = {}, {}
     for name in cases:
         kind, rig_name, baseline, rotate = CASES[name]

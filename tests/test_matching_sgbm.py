@@ -273,7 +273,7 @@ def test_a_match_at_zero_disparity_is_returned_as_the_zero_marker_at_either_leve
     assert (conf[disp > 0] > 0).all()
 
 
-def _wide_pair(shift: int, w: int = 480, h: int = 96) -> tuple[np.ndarray, np.ndarray]:
+def _wide_pair(shift: int, w: int = 720, h: int = 96) -> tuple[np.ndarray, np.ndarray]:
     """Left(u) = right(u - shift): a widened pair whose middle columns are the ones kept."""
     tex = _u8(_texture(12, h, w + shift, sigma=2.0))
     return tex[:, :w].copy(), tex[:, shift:].copy()

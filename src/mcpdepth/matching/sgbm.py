@@ -16,7 +16,9 @@ perspective matcher works on them unchanged. Three things make it work on a 360Â
   reach has no right answer there, and SGBM then returns some wrong, often confident, match: the
   half-resolution pass says where that is (its disparity lies beyond the reach, or disagrees), and gives
   the answer there instead. Matches within ``limit_guard`` px of a pass's search limit are dropped: a
-  disparity that piles up at the limit is usually a point beyond it.
+  disparity that piles up at the limit is usually a point beyond it;
+- a caller that keeps only some columns (the pipeline crops its widened pairs) says which, and SGBM runs
+  only on the columns those and their left-right check need, plus some context.
 
 Everything is vectorized per image (OpenCV and numpy); there is no loop over pixels or disparities.
 """
@@ -262,9 +264,10 @@ class SGBMMatcher:
         return disp, conf
 
 
-#: columns (px) matched on each side of the wanted ones (``columns``), so that SGBM's horizontal cost paths
-#: reach the wanted columns with some of the image behind them, as they would on the whole image
-COLUMN_CONTEXT = 32
+#: columns (px) matched on each side of the wanted ones (``columns``): SGBM's horizontal cost paths carry a
+#: disparity far along plain rows, and with less context the results on plain surfaces drift (measured at 64
+#: and 128 in docs/results.md section s)
+COLUMN_CONTEXT = 128
 
 
 def _checked_columns(columns: tuple[int, int] | None, width: int) -> tuple[int, int] | None:
@@ -284,7 +287,8 @@ def _sgbm_columns(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, colum
     the left image over ``a - num .. b`` (each left column's candidates lie up to ``num`` px to its left in
     R), the right one over ``a - num .. b + num`` (the right columns those matches land on, with their own
     candidates up to ``num`` px to their right in L); both with :data:`COLUMN_CONTEXT` more on each side.
-    On the pipeline's widened pairs this is about two thirds of the work.
+    The pipeline widens each pair by its search range on both sides, so most of the rest is margin that
+    nothing kept needs (the time saved and the effect on the results: docs/results.md section s).
     """
     w = gl.shape[1]
     if columns is None:
