@@ -524,11 +524,6 @@ def _blocked_in_any(views: Sequence[PairView], camera: Camera, points: np.ndarra
     return blocked
 
 
-def _gap_degrees(measured: np.ndarray) -> np.ndarray:
-    """Angle (degrees on the sphere) of every ERP pixel to the nearest ``measured`` one (:func:`erp_angular_distance`)."""
-    return erp_angular_distance(measured)
-
-
 def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: np.ndarray, image: np.ndarray,
                         grid: ERP, config: PipelineConfig, geometry: RigGeometry | None = None,
                         pair_confidences: np.ndarray | None = None, far: np.ndarray | None = None
@@ -572,7 +567,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     if geometry is not None:
         kept = (fit > 0) & ~measured  # measured pixels keep their own range below
         fit = np.where(kept & (geometry.covering(fit, grid, kept) > 0), fit, 0.0)
-    fit = np.where(_gap_degrees(measured | weak) <= config.max_gap_deg, fit, 0.0)
+    fit = np.where(erp_angular_distance(measured | weak) <= config.max_gap_deg, fit, 0.0)
     out = np.where(measured, depth, fit).astype(np.float32)
     if geometry is not None:  # a fill no other camera sees is a guess: left unknown
         seen = seen_by_another_camera(out, grid, geometry.reference, geometry.observers(), query=~measured,

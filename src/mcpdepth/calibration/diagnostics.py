@@ -15,10 +15,12 @@ import numpy as np
 
 from .refine import PairMatches
 
-__all__ = ["AngleBand", "OFF_AXIS_EDGES_DEG", "row_error_by_off_axis_angle"]
+__all__ = ["AngleBand", "OFF_AXIS_EDGES_DEG", "RIM_DEG", "row_error_by_off_axis_angle"]
 
+#: where a fisheye's rim begins (degrees off axis): beyond, its lens model is usually extrapolated
+RIM_DEG = 85.0
 #: band edges (degrees from the optical axis): the middle of a fisheye, its usual calibrated zone, the rim
-OFF_AXIS_EDGES_DEG = (0.0, 60.0, 85.0, 95.0, 180.0)
+OFF_AXIS_EDGES_DEG = (0.0, 60.0, RIM_DEG, 95.0, 180.0)
 
 
 @dataclass(frozen=True)

@@ -161,7 +161,7 @@ def _draw_pair(path: Path, left, right, pl, pr) -> Path:
 def _print_off_axis(rig, matches) -> None:
     """For each camera that is not a panorama, its matches' row error by angle off its optical axis: a lens
     model that is wrong toward a fisheye's rim shows as an error that grows there (:mod:`..calibration.diagnostics`)."""
-    from ..calibration.diagnostics import row_error_by_off_axis_angle
+    from ..calibration.diagnostics import RIM_DEG, row_error_by_off_axis_angle
     from ..cameras import MODELS
 
     bands = row_error_by_off_axis_angle(matches)
@@ -170,8 +170,8 @@ def _print_off_axis(rig, matches) -> None:
             continue
         text = ", ".join(f"{b.low_deg:.0f}-{b.high_deg:.0f}° {b.median_px:.2f} px ({b.count}, {b.within_1px:.0%} "
                          f"within 1 px)" for b in bands[cam.name])
-        inner = [b for b in bands[cam.name] if b.high_deg <= 85 and b.count >= 10]
-        rim = [b for b in bands[cam.name] if b.low_deg >= 85 and b.count >= 10]
+        inner = [b for b in bands[cam.name] if b.high_deg <= RIM_DEG and b.count >= 10]
+        rim = [b for b in bands[cam.name] if b.low_deg >= RIM_DEG and b.count >= 10]
         hint = ""
         if inner and rim and min(b.median_px for b in rim) > 1.5 * max(b.median_px for b in inner):
             hint = "; grows toward the rim: the lens model there, not the pose (self-calibration does not fix it)"

@@ -25,6 +25,8 @@ class Matcher(Protocol):
     the pipeline's fusion defaults. ``disparity_precision(pair_height)`` (optional) is the backend's
     sub-pixel precision in pixels of ``pair_height``-row pairs (default :data:`DISPARITY_PRECISION`); the
     pipeline drops disparities too small to be resolved at it (:func:`min_resolvable_disparity`).
+    ``takes_columns`` (optional, default False) says ``match`` also takes ``columns=(start, stop)``, the left
+    columns the caller keeps (the pipeline crops its widened pairs), and may leave the others unmatched.
     """
 
     name: str

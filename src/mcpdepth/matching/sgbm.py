@@ -116,6 +116,11 @@ def _sample_rows(image: np.ndarray, u: np.ndarray, interpolation: int) -> np.nda
     return np.where(inside, out, np.nan).astype(np.float32)
 
 
+def _disparity_count(n: float) -> int:
+    """``n`` disparities rounded up to SGBM's multiple of 16 (at least 16)."""
+    return max(16, int(-(-n // 16) * 16))
+
+
 def sgbm_disparity(left: np.ndarray, right: np.ndarray, num_disparities: int, config: SGBMConfig,
                    front_pad: int | None = None) -> np.ndarray:
     """Raw SGBM disparity of ``left`` (gray uint8 ``(H, W)``) against ``right``: float32 px, NaN = no match.
@@ -125,7 +130,7 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, num_disparities: int, co
     ``front_pad``: columns padded in front (default: the rounded ``num_disparities``, so that every column
     is matched); fewer leave the first ``num - front_pad`` columns unmatched (NaN).
     """
-    num = max(16, int(-(-int(num_disparities) // 16) * 16))
+    num = _disparity_count(int(num_disparities))
     fill = num if front_pad is None else max(0, min(num, int(front_pad)))
     bs = config.block_size
     cn = 1 if left.ndim == 2 else left.shape[2]
@@ -236,7 +241,7 @@ class SGBMMatcher:
         c = self.config
         gl, gr = to_gray(left), to_gray(right)
         columns = _checked_columns(columns, gl.shape[1])
-        num = max(16, int(-(-float(max_disparity) // 16) * 16))
+        num = _disparity_count(float(max_disparity))
         fine = max(16, int(c.fine_disparities) // 16 * 16)
         if num <= fine or min(gl.shape) < 32:
             return _match_level(gl, gr, num, c, min(c.ring_pad, gl.shape[0]), columns)
@@ -294,7 +299,7 @@ def _sgbm_columns(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, colum
     if columns is None:
         return (sgbm_disparity(gl, gr, num, c),
                 np.ascontiguousarray(sgbm_disparity(gr[:, ::-1], gl[:, ::-1], num, c)[:, ::-1]))
-    num = max(16, int(-(-int(num) // 16) * 16))
+    num = _disparity_count(int(num))  # as sgbm_disparity rounds it: the pads below depend on it
     a, b = columns
     d_l = np.full(gl.shape, np.nan, np.float32)
     d_r = np.full(gl.shape, np.nan, np.float32)
