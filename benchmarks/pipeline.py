@@ -155,14 +155,14 @@ def reference_layout_backend():
         return matcher, load_fusion_model(tmp / "fusion.safetensors")  # prepared as predict prepares it
 
 
-def config_overrides(items: list[str], config) -> dict:
-    """``["plane_extent=1.25", "segment_planes=false"]`` -> PipelineConfig fields, typed like the defaults."""
+def config_overrides(items: list[str], config, flag: str = "--set") -> dict:
+    """``["plane_extent=1.25", "segment_planes=false"]`` -> fields of the dataclass ``config``, typed like its values."""
     out = {}
     names = {f.name for f in dataclasses.fields(config)}
     for item in items:
         name, sep, value = item.partition("=")
         if not sep or name not in names:
-            raise SystemExit(f"--set {item}: expected FIELD=VALUE with a PipelineConfig field")
+            raise SystemExit(f"{flag} {item}: expected FIELD=VALUE with a {type(config).__name__} field")
         current = getattr(config, name)
         if isinstance(current, bool):
             out[name] = value.lower() in ("1", "true", "yes")
@@ -209,6 +209,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sgbm-all-columns", action="store_true",
                     help="SGBM on the whole widened pair images, as before it matched only the columns kept "
                          "(docs/results.md section s)")
+    ap.add_argument("--sgbm-set", nargs="*", default=[], metavar="FIELD=VALUE",
+                    help="override SGBMConfig fields, e.g. --sgbm-set texture_scale=1.2")
     args = ap.parse_args(argv)
     from mcpdepth.calibration.refine import rotation_angle_deg
     from mcpdepth.synth.capture import parse_effects
@@ -231,7 +233,10 @@ def main(argv=None) -> int:
         matcher, fusion_model = reference_layout_backend()
         config = dataclasses.replace(config, fusion="net")
     else:
-        matcher = SGBMMatcher()
+        from mcpdepth.matching.sgbm import SGBMConfig
+
+        sgbm = SGBMConfig()
+        matcher = SGBMMatcher(dataclasses.replace(sgbm, **config_overrides(args.sgbm_set, sgbm, "--sgbm-set")))
         if args.sgbm_all_columns:
             matcher.takes_columns = False  # match_pair then passes no columns
     rows, results = {}, {}
@@ -339,7 +344,7 @@ def main(argv=None) -> int:
     four = [v["predict_seconds"] for v in results.values() if v["cameras"] == 4]
     summary = {"benchmark": "pipeline", "matcher": matcher.name, "height": args.height, "scenes_per_case": args.scenes,
                "capture": names, "refine": bool(args.refine), "complete": config.complete,
-               "match_tones": config.match_tones, "overrides": overrides,
+               "match_tones": config.match_tones, "overrides": overrides, "sgbm_overrides": args.sgbm_set,
                "cases": results, "all_meet_target": all(v["meets_target"] for v in results.values()),
                "predict_seconds_4cam_max": max(four) if four else None}
     print(json.dumps(summary, default=lambda v: None if isinstance(v, float) and math.isnan(v) else v))

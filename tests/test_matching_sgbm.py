@@ -307,3 +307,37 @@ def test_kept_columns_must_lie_in_the_image():
     full, _ = SGBMMatcher().match_numpy(left, right, 16)
     same, _ = SGBMMatcher().match_numpy(left, right, 16, columns=(0, 64))  # all of them: the whole pair
     np.testing.assert_array_equal(full, same)
+
+
+def test_window_ncc_is_one_on_the_true_shift_and_near_zero_on_unshared_noise():
+    from mcpdepth.matching.sgbm import window_ncc
+
+    d = np.full((H, W), 8.0, np.float32)
+    left, right = _pair(d, seed=11)
+    inner = (slice(4, -4), slice(MARGIN, W - 8))  # the cubic sampler has no rows beyond the image's edge rows
+    assert np.nanmin(window_ncc(left, right, d, 7)[inner]) > 0.99
+    assert np.nanmedian(window_ncc(left, right, d + 3.0, 7)[inner]) < 0.9  # a wrong shift correlates less
+    rng = np.random.default_rng(0)
+    noise = window_ncc(rng.normal(128, 3, (H, W)).astype(np.float32), rng.normal(128, 3, (H, W)).astype(np.float32), d, 7)
+    assert abs(float(np.nanmedian(noise))) < 0.05
+    flat = window_ncc(np.full((H, W), 90, np.float32), right, d, 7)
+    assert np.all(flat[np.isfinite(flat)] == 0)  # nothing to correlate
+    holes = d.copy()
+    holes[:, :20] = np.nan
+    out = window_ncc(left, right, holes, 7)
+    assert np.isnan(out[:, :20]).all() and out.dtype == np.float32
+
+
+def test_ncc_floor_lowers_confidence_where_the_images_share_no_signal():
+    """Two cameras' independent noise on a plain surface looks like texture to the gradient term, not to the
+    correlation term."""
+    rng = np.random.default_rng(5)
+    d_true = np.full((H, W), 8.0, np.float32)
+    left, right = _pair(d_true, seed=7)
+    left[:, 100:140] = 128.0 + rng.normal(0, 3, (H, 40))
+    right[:, 92:132] = 128.0 + rng.normal(0, 3, (H, 40))
+    _, c0 = SGBMMatcher().match_numpy(_u8(left), _u8(right), 32)
+    _, c1 = SGBMMatcher(SGBMConfig(ncc_floor=0.3)).match_numpy(_u8(left), _u8(right), 32)
+    band, textured = (slice(None), slice(110, 130)), (slice(None), slice(MARGIN, 90))
+    assert np.mean(c1[band]) < 0.5 * np.mean(c0[band])
+    assert np.median(c1[textured]) > 0.9 * np.median(c0[textured])

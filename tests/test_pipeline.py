@@ -348,3 +348,35 @@ def test_match_pair_asks_a_matcher_that_takes_columns_only_for_the_columns_it_ke
     assert plain == {} and wide == wide2 > proj.width
     margin = (wide - proj.width) // 2
     assert cropping == {"columns": (margin, margin + proj.width)}
+
+
+def test_pairs_matched_in_threads_give_the_same_prediction():
+    """``pair_threads`` changes when pairs are matched, not what: every output is byte-equal to one at a time."""
+    rig = make_rig({"a": (0.0, 0.0, 0.0), "b": (0.3, 0.0, 0.0), "c": (0.0, -0.3, 0.0), "d": (0.3, -0.3, 0.0)})
+    images = {n: v[0] for n, v in render_sphere_room(rig, 64, seed=3).items()}
+    one = predict(rig, images, SGBMMatcher(), PipelineConfig(pair_threads=1))
+    two = predict(rig, images, SGBMMatcher(), PipelineConfig(pair_threads=3))
+    assert np.count_nonzero(one.depth) > 0.5 * one.depth.size
+    for a, b in ((one.depth, two.depth), (one.confidence, two.confidence), (one.measured, two.measured)):
+        np.testing.assert_array_equal(a, b)
+    assert [p.pair.name for p in one.pairs] == [p.pair.name for p in two.pairs]
+    for p, q in zip(one.pairs, two.pairs):
+        np.testing.assert_array_equal(p.range, q.range)
+
+
+def test_pair_threads_follow_the_matcher_and_the_thread_budget(monkeypatch):
+    import torch
+
+    from mcpdepth.pipeline import pair_threads
+
+    class Serial:
+        name = "serial"
+
+    auto = PipelineConfig()
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
+    assert pair_threads(auto, SGBMMatcher(), 6) == 2
+    assert pair_threads(auto, SGBMMatcher(), 1) == 1
+    assert pair_threads(auto, Serial(), 6) == 1  # a matcher that does not say it may run concurrently
+    assert pair_threads(PipelineConfig(pair_threads=4), Serial(), 3) == 3  # asked for: at most one per pair
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 1)  # e.g. a frame worker given one thread
+    assert pair_threads(auto, SGBMMatcher(), 6) == 1

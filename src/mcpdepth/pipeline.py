@@ -29,6 +29,7 @@ from __future__ import annotations
 import functools
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Mapping, Sequence
@@ -148,6 +149,8 @@ class PipelineConfig:
         less than ``1 / outlier_ratio`` of) the median of its 5x5 neighbourhood, with a fused confidence
         below ``outlier_confidence``, is dropped (:func:`drop_isolated_outliers`): a lone wrong match, e.g.
         a near-zero disparity on a weakly textured wall, is otherwise tens of meters off. 0 = off.
+    pair_threads: pairs matched at once (:func:`pair_threads`; 0 = chosen from the matcher and the cores).
+        The outputs do not depend on it.
     """
 
     height: int | None = None
@@ -185,6 +188,7 @@ class PipelineConfig:
     far_evidence: bool = True
     far_confidence: float = 0.3
     far_min_angle_deg: float = 30.0
+    pair_threads: int = 0
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -195,6 +199,21 @@ class PipelineConfig:
 #: precision (0.149 -> 0.108): the nearest-supported-candidate rule then picks among noisy far candidates less
 #: well than their precisions do, and near candidates (large disparities) outweigh far ones anyway.
 FUSION_DEFAULTS = {"sparse": (1.0, "baseline"), "dense": (5.0, "disparity")}
+
+
+def pair_threads(config: PipelineConfig, matcher, n_pairs: int) -> int:
+    """How many pairs :func:`predict` matches at once: ``config.pair_threads``, or (0) two where the matcher
+    says it may run concurrently (``matcher.concurrent``, e.g. SGBM) and this process may use two threads
+    (``torch.get_num_threads()``: ``predict --frames --workers N`` shares the cores among its workers); else one.
+
+    SGBM leaves most of a pair's own work (rectification, the left-right check, splatting) on one thread, so
+    a second pair in flight keeps the other core busy; a network matcher already uses every core.
+    """
+    if config.pair_threads > 0:
+        return min(config.pair_threads, max(n_pairs, 1))
+    if not getattr(matcher, "concurrent", False) or torch.get_num_threads() < 2:
+        return 1
+    return min(2, max(n_pairs, 1))
 
 
 def fusion_settings(config: PipelineConfig, matcher) -> tuple[float, str]:
@@ -381,21 +400,16 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     # gray images for the photometric check of the pairs without the reference camera (3+ cameras), once each
     checked = config.photo_max > 0 and len(rig.cameras) > 2
     grays = {c.name: _gray(ref_img if c.name == ref.name else images[c.name]) for c in rig.cameras} if checked else {}
-    results = []
     d_min = min_resolvable_disparity(matcher, pair_h, config.max_range_error)
-    far_votes = []
-    far_bound = np.full(grid.shape, np.inf)
-    t0 = time.perf_counter()
-    for pair in tqdm(rig.pairs(), desc="pairs", unit="pair", disable=not progress, leave=False):
+
+    def one_pair(pair: StereoPair) -> tuple[PairResult, np.ndarray | None]:
         proj, lp, rp, disp, conf = match_pair(matcher, images[pair.left.name], images[pair.right.name], pair,
                                               pair_h, config.min_depth, config.max_margin, device,
                                               config.max_disparity, config.match_tones)
         resolvable = disp >= d_min
+        beyond = None
         if config.far_evidence and config.complete:  # matched, but beyond what this pair resolves
             beyond = splat_directions((disp > 0) & ~resolvable & (conf >= config.far_confidence), pair, proj, ref, grid)
-            far_votes.append(beyond)
-            reach = proj.radius * pair.baseline / max(d_min, 1e-6)
-            far_bound = np.where(beyond, np.minimum(far_bound, reach), far_bound)
         disp = np.where((conf >= config.min_confidence) & resolvable, disp, 0.0).astype(np.float32)
         conf = np.where(disp > 0, conf, 0.0).astype(np.float32)
         d_t = torch.from_numpy(disp).to(device)
@@ -404,7 +418,24 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         rng, rc = rng.float().cpu().numpy(), rc.float().cpu().numpy()
         if checked and ref.name not in (pair.left.name, pair.right.name):
             rng, rc = _photo_check(rng, rc, pair, grays, rig, grid, config)
-        results.append(PairResult(pair, proj, lp, rp, disp, conf, rng, rc))
+        return PairResult(pair, proj, lp, rp, disp, conf, rng, rc), beyond
+
+    t0 = time.perf_counter()
+    pairs = rig.pairs()
+    threads = pair_threads(config, matcher, len(pairs))
+    bar = functools.partial(tqdm, total=len(pairs), desc="pairs", unit="pair", disable=not progress, leave=False)
+    if threads > 1:  # each pair is independent: while one pair's SGBM runs, another's numpy work fills the core
+        with ThreadPoolExecutor(threads) as pool:
+            done = list(bar(pool.map(one_pair, pairs)))
+    else:
+        done = [one_pair(pair) for pair in bar(pairs)]
+    results = [r for r, _ in done]
+    far_votes = [b for _, b in done if b is not None]
+    far_bound = np.full(grid.shape, np.inf)
+    for r, beyond in done:
+        if beyond is not None:
+            reach = r.projection.radius * r.pair.baseline / max(d_min, 1e-6)
+            far_bound = np.where(beyond, np.minimum(far_bound, reach), far_bound)
     t1 = time.perf_counter()
     pair_ranges = np.stack([r.range for r in results])
     pair_confs = np.stack([r.range_confidence for r in results])

@@ -72,9 +72,9 @@ def inside(xp, u: Array, v: Array, height: int, width: int, periodic_axis: Perio
 
 
 @lru_cache(maxsize=16)
-def cached_rays(projection: Projection) -> tuple[np.ndarray, np.ndarray]:
-    """``projection.rays(np.float64)`` computed once per projection: read-only ``(H, W, 3)`` rays and validity."""
-    rays, valid = projection.rays(np.float64)
+def cached_rays(projection: Projection, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
+    """``projection.rays(dtype)`` computed once per projection and dtype: read-only ``(H, W, 3)`` rays and validity."""
+    rays, valid = projection.rays(dtype)
     for a in (rays, valid):
         a.flags.writeable = False
     return rays, valid

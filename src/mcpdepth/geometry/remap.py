@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 
 from .backend import Array, apply_rotation
-from .base import Projection
+from .base import Projection, cached_rays
 
 Mode = Literal["bilinear", "nearest"]
 
@@ -106,7 +106,7 @@ def map_coordinates(src: Projection, dst: Projection, rotation=None, dtype=MAP_D
     ~3e-3 px in ERP columns next to the poles, where a column spans a tiny angle (``benchmarks/geometry.py``
     prints the figures, ``tests/test_geometry_remap.py`` bounds them).
     """
-    rays, valid = dst.rays(dtype)
+    rays, valid = cached_rays(dst, dtype)  # one destination serves many rotations (a rig's pairs, a calibration)
     if rotation is not None:
         rays = apply_rotation(np.asarray(rotation, dtype=dtype).reshape(3, 3), rays)
     u, v, ok = src.ray_to_pixel(rays)

@@ -35,7 +35,7 @@ import torch
 from .base import disparity_search_range
 
 __all__ = ["SGBMConfig", "SGBMMatcher", "sgbm_disparity", "lr_discrepancy", "refine_subpixel",
-           "texture_strength", "disparity_search_range"]
+           "texture_strength", "window_ncc", "disparity_search_range"]
 
 #: what a consistent match at disparity 0 is returned as (px): half SGBM's 1/16 px step, below any resolvable range
 ZERO_DISPARITY = 1.0 / 32.0
@@ -72,6 +72,10 @@ class SGBMConfig:
     texture_scale: float = 0.8
     #: photometric term exp(-(e / photo_scale)^2), e the mean absolute residual (gray levels)
     photo_scale: float = 8.0
+    #: correlation term clip((z - ncc_floor) / (1 - ncc_floor), 0, 1), z the zero-mean normalized cross
+    #: correlation of the matched windows (``refine_window``); 0 = off. Sensor noise is texture to the
+    #: gradient term but does not correlate between two cameras
+    ncc_floor: float = 0.0
     #: largest search (px) run at full resolution; a longer one adds a half-resolution pass over it all
     fine_disparities: int = 256
     #: matches within this many px of a pass's search limit are dropped (points beyond it pile up there)
@@ -167,6 +171,35 @@ def texture_strength(gray: np.ndarray, window: int) -> np.ndarray:
     return np.sqrt(np.maximum(_box(gx * gx, window), 0.0))  # the box sum can round below 0
 
 
+_FLAT_VARIANCE = 0.1  # gray levels squared
+
+
+def window_ncc(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, window: int) -> np.ndarray:
+    """Zero-mean normalized cross-correlation of ``left`` and ``right`` warped by ``disparity`` (``L(u) ~ R(u - d)``).
+
+    ``left``/``right`` float32 gray ``(H, W)``, ``disparity`` px (NaN = none); a ``window`` box around each
+    pixel, over its pixels whose match lies inside R. Returns ``(H, W)`` float32 in [-1, 1], NaN where there is
+    no disparity, and 0 where either window is flat (no shared signal to correlate).
+    """
+    cols = np.arange(left.shape[1], dtype=np.float32)[None, :]
+    warped = _sample_rows(right, cols - np.nan_to_num(disparity, nan=-1e4), cv2.INTER_CUBIC)
+    seen = np.isfinite(warped)
+    if not seen.any():
+        return np.where(np.isfinite(disparity), 0.0, np.nan).astype(np.float32)
+    # centred first: the window moments are differences of large float32 sums otherwise
+    r = np.where(seen, warped - np.mean(warped[seen]), 0.0).astype(np.float32)
+    l_ = np.where(seen, left - np.mean(left[seen]), 0.0).astype(np.float32)
+    n = np.maximum(_box(seen.astype(np.float32), window), 1e-6)
+    ml, mr = _box(l_, window) / n, _box(r, window) / n
+    vl = _box(l_ * l_, window) / n - ml * ml
+    vr = _box(r * r, window) / n - mr * mr
+    cov = _box(l_ * r, window) / n - ml * mr
+    # a window varying by less than 8-bit quantization (variance 1/12) has no signal to correlate
+    flat = (vl < _FLAT_VARIANCE) | (vr < _FLAT_VARIANCE)
+    ncc = np.where(flat, 0.0, cov / np.sqrt(np.maximum(vl * vr, 1e-12)))
+    return np.where(np.isfinite(disparity), np.clip(ncc, -1.0, 1.0), np.nan).astype(np.float32)
+
+
 def refine_subpixel(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, window: int = 7,
                     iterations: int = 3, max_step: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Refine ``disparity`` (px, NaN = none) by Gauss-Newton steps on ``L(u) = R(u - d)`` along the rows.
@@ -215,6 +248,8 @@ class SGBMMatcher:
 
     #: ``match`` takes ``columns``: it matches only what the left columns kept need (see :func:`_match_level`)
     takes_columns = True
+    #: ``match`` may run in several threads at once (it holds no state; OpenCV and numpy release the GIL)
+    concurrent = True
 
     def match(self, left: torch.Tensor, right: torch.Tensor, max_disparity: float,
               columns: tuple[int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -341,6 +376,9 @@ def _match_level(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, pad: i
     tex = texture_strength(fl, c.refine_window)
     conf = (np.exp(-np.square(e_lr / c.lr_scale)) * (1.0 - np.exp(-np.square(tex / c.texture_scale)))
             * np.exp(-np.square(res / c.photo_scale)))
+    if c.ncc_floor > 0:
+        ncc = window_ncc(fl, fr, d_l, c.refine_window)
+        conf = conf * np.clip((ncc - c.ncc_floor) / (1.0 - c.ncc_floor), 0.0, 1.0)
     # a consistent match at disparity 0 is a point too far to resolve (the sky), not a failure: it is returned
     # as ZERO_DISPARITY (0 means no match), for the pipeline's far evidence (:mod:`mcpdepth.fusion.far`)
     ok = np.isfinite(d_l) & (d_l >= 0) & np.isfinite(conf)
