@@ -142,8 +142,12 @@ def seen_by_another_camera(depth: np.ndarray, grid: ERP, reference, centers, que
         seen = np.zeros(len(r), bool)
         world = p_ref @ rot.T + origin if blockers is not None else None
         for k, center in enumerate(centers):
+            todo = np.flatnonzero(~seen)  # a point one camera sees needs no other
+            if len(todo) == 0:
+                break
+            p = p_ref[todo]
             c_ref = (np.asarray(center, np.float64) - origin) @ rot  # the camera center in the reference frame
-            q = p_ref[:, None] + t * (c_ref - p_ref)[:, None]  # (n, samples, 3)
+            q = p[:, None] + t * (c_ref - p)[:, None]  # (n, samples, 3)
             u, v, _ = grid.ray_to_pixel(q)
             ui = np.mod(np.rint(u).astype(np.int64), w)
             vi = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
@@ -151,8 +155,8 @@ def seen_by_another_camera(depth: np.ndarray, grid: ERP, reference, centers, que
             behind = (surface > 0) & (np.linalg.norm(q, axis=-1) > surface * (1 + tolerance))
             sees = ~behind.any(axis=1)
             if blockers is not None and blockers[k] is not None:
-                sees &= ~np.asarray(blockers[k](world), bool)
-            seen |= sees
+                sees &= ~np.asarray(blockers[k](world[todo]), bool)
+            seen[todo] = sees
         out[r, c] = seen
     return out
 
