@@ -334,8 +334,10 @@ def main(argv=None) -> int:
             print(f"    sky: {results[name]['sky']:.1%} of the view, given a range at "
                   f"{results[name]['sky_given_a_range']:.1%} of it (left out of the metrics)", flush=True)
         st = results[name]["stage_seconds"]
+        rest = np.mean(seconds) - np.mean(refine_seconds) - sum(st.values())
         print("    time per stage: " + ", ".join(f"{k} {v:.2f} s" for k, v in st.items())
-              + f" (the rest of predict's {np.mean(seconds):.1f} s: rectification maps, alignment, outputs)", flush=True)
+              + f", self-calibration {np.mean(refine_seconds):.2f} s, the rest {rest:.2f} s (reference image, "
+              f"fused outputs) of predict's {np.mean(seconds):.1f} s", flush=True)
         if args.refine:
             print(f"    self-calibration {np.mean(refine_seconds):.2f} s; worst camera rotation error after it "
                   f"{results[name]['max_rotation_error_deg']:.3f}°", flush=True)
