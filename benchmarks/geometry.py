@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from mcpdepth.geometry import ERP, Cassini, Cylindrical, build_map, remap
+from mcpdepth.geometry.base import cached_rays
 from mcpdepth.geometry.remap import clear_cache, map_coordinates
 from mcpdepth.geometry.stereo import cassini_to_cylindrical_disparity
 from mcpdepth.pairs import rectification_map, rectify_pair
@@ -92,7 +93,14 @@ def main() -> None:
         clear_cache()
         build_map(erp, cyl, rot)
 
-    build_ms = best_ms(build, max(args.repeat // 4, 3))
+    build_ms = best_ms(build, max(args.repeat // 4, 3))  # the destination's rays stay cached, as for a rig's pairs
+
+    def build_cold():
+        clear_cache()
+        cached_rays.cache_clear()
+        build_map(erp, cyl, rot)
+
+    build_cold_ms = best_ms(build_cold, max(args.repeat // 4, 3))
     build_cas_ms = best_ms(lambda: (clear_cache(), build_map(cas, cyl)), max(args.repeat // 4, 3))
 
     def build64():
@@ -121,7 +129,8 @@ def main() -> None:
     print(f"cassini -> cylindrical disparity  : {disp_ms:8.2f} ms  (values converted; nearest remap alone "
           f"{disp_remap_ms:.2f} ms)")
     print(f"ERP -> cylindrical, rotated pair  : {pair_ms:8.2f} ms  (both images)")
-    print(f"map build ERP -> cylinder rotated : {build_ms:8.2f} ms  (float64 coordinates: {build64_ms:.1f} ms)")
+    print(f"map build ERP -> cylinder rotated : {build_ms:8.2f} ms  (the cylinder's rays cached; computed too: "
+          f"{build_cold_ms:.1f} ms; float64 coordinates: {build64_ms:.1f} ms)")
     print(f"map build Cassini -> cylinder     : {build_cas_ms:8.2f} ms")
     print(f"float32 map error vs float64      : max {map_err_max:.2e} px, 99% {map_err_p99:.2e} px")
     print(f"python loop (extrapolated)        : {loop_ms:8.0f} ms  from {args.loop_rows} rows; max diff "
@@ -133,6 +142,7 @@ def main() -> None:
         "cassini_to_cylindrical_disp_remap_ms": round(disp_remap_ms, 3),
         "erp_to_cylindrical_pair_ms": round(pair_ms, 3),
         "map_build_ms": round(build_ms, 3),
+        "map_build_cold_ms": round(build_cold_ms, 3),
         "map_build_cassini_ms": round(build_cas_ms, 3),
         "map_build_float64_ms": round(build64_ms, 3),
         "map_float32_err_max_px": map_err_max,

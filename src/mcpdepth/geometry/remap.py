@@ -101,8 +101,10 @@ def _build_map_cached(src: Projection, dst: Projection, rot_key: tuple) -> Sampl
 def map_coordinates(src: Projection, dst: Projection, rotation=None, dtype=MAP_DTYPE):
     """Source index coordinates ``u, v`` (unpadded, periodic ones wrapped) and ``valid``, each ``(H_dst, W_dst)``.
 
-    Computed in ``dtype``: float32 is 3-4x faster than float64 (SIMD transcendentals) and the cached map
-    is stored in float32 anyway. Against float64 it moves coordinates by ~1e-4 px at 1024 px, up to
+    Computed in ``dtype``: float32, where numpy has SIMD transcendentals for it (e.g. with AVX-512), is several
+    times faster than float64 (on an AVX2-only CPU about as fast), and the cached map is stored in float32
+    anyway; ``benchmarks/geometry.py`` times both. The destination's rays are cached (:func:`cached_rays`):
+    a rig's pairs and a calibration's rotations share a few destinations. Against float64 it moves coordinates by ~1e-4 px at 1024 px, up to
     ~3e-3 px in ERP columns next to the poles, where a column spans a tiny angle (``benchmarks/geometry.py``
     prints the figures, ``tests/test_geometry_remap.py`` bounds them).
     """
