@@ -66,3 +66,26 @@ def test_residual_ignores_a_global_exposure_difference():
     assert np.nanmax(np.abs(darker - same)) < 1e-3
     other = reprojection_residual(depth, grid, g, ref, cam, g[::-1].copy())
     assert np.nanmean(other) > 5 * np.nanmean(same)
+
+
+def test_correlation_term_keeps_shared_texture_and_drops_unshared_noise():
+    import pytest
+
+    from mcpdepth.matching.consistency import correlation_term
+
+    rng = np.random.default_rng(2)
+    h, w, d = 96, 160, 6
+    tex = cv2.GaussianBlur(rng.uniform(0, 255, (h, w + d)).astype(np.float32), (0, 0), 1.5)
+    right = np.clip(tex[:, d:], 0, 255).astype(np.uint8)
+    left = np.clip(tex[:, :w], 0, 255).astype(np.uint8)  # left(u) = right(u - d)
+    disp = np.full((h, w), float(d), np.float32)
+    disp[:, :20] = 0.0  # no match: term 0
+    term = correlation_term(left, right, disp, 0.2)
+    assert term.dtype == np.float32 and term.shape == (h, w)
+    assert (term[:, :20] == 0).all()
+    assert np.median(term[4:-4, 30:-8]) > 0.95
+    plain_l = np.clip(128 + rng.normal(0, 2.5, (h, w)), 0, 255).astype(np.uint8)  # two cameras' own noise
+    plain_r = np.clip(128 + rng.normal(0, 2.5, (h, w)), 0, 255).astype(np.uint8)
+    assert np.median(correlation_term(plain_l, plain_r, np.full((h, w), 4.0, np.float32), 0.2)) < 0.1
+    with pytest.raises(ValueError):
+        correlation_term(left, right, disp, 1.0)

@@ -380,3 +380,28 @@ def test_pair_threads_follow_the_matcher_and_the_thread_budget(monkeypatch):
     assert pair_threads(PipelineConfig(pair_threads=4), Serial(), 3) == 3  # asked for: at most one per pair
     monkeypatch.setattr(torch, "get_num_threads", lambda: 1)  # e.g. a frame worker given one thread
     assert pair_threads(auto, SGBMMatcher(), 6) == 1
+
+
+def test_a_one_pair_rig_checks_its_matches_correlation_and_fills_only_near_them():
+    """A top-bottom pair has no second pair: each match must also correlate, and its holes are filled only
+    within ``single_pair_gap_deg`` of a match; with both off it is predicted as before (all matched, no fill)."""
+    rig = make_rig({"a": (0.0, 0.0, 0.0), "b": (0.0, -0.3, 0.0)})
+    renders = render_sphere_room(rig, 128, seed=5)
+    rays, _ = ERP(128, 256).rays()
+    spot = np.array([RADIUS, 0.0, 0.0])  # a plain disc of 0.9 m radius on the wall, seen by both cameras
+    images = {}
+    for cam in rig.cameras:
+        rgb, rng = renders[cam.name]
+        points = cam.position + rng[..., None] * (rays @ cam.rotation.T)
+        images[cam.name] = np.where((np.linalg.norm(points - spot, axis=-1) < 0.9)[..., None], 128, rgb).astype(np.uint8)
+    off = predict(rig, images, SGBMMatcher(), PipelineConfig(single_pair_gap_deg=0, single_pair_ncc_floor=0))
+    on = predict(rig, images, SGBMMatcher(), PipelineConfig())
+    from mcpdepth.geometry.erp import erp_angular_distance
+
+    np.testing.assert_array_equal(off.measured, off.depth > 0)
+    assert on.measured.sum() <= off.measured.sum()  # the correlation term only lowers confidences
+    assert on.confidence[on.measured].mean() < off.confidence[on.measured].mean()
+    inferred = (on.depth > 0) & ~on.measured
+    assert inferred.any() and (erp_angular_distance(on.measured)[inferred] <= 15.0 + 2 * 180 / 128).all()
+    # the cameras are within 0.3 m of the 3 m sphere's centre: its range from the reference is 2.7-3.3 m
+    assert (on.depth[inferred] > 2.6).all() and (on.depth[inferred] < 3.4).all()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -72,6 +74,7 @@ def test_isolated_outliers_ignore_holes_and_wrap_columns():
 
 def test_completion_keeps_measured_pixels_and_marks_the_rest_inferred():
     from mcpdepth.geometry.erp import ERP
+    from mcpdepth.geometry.erp import erp_angular_distance
     from mcpdepth.pipeline import PipelineConfig, complete_prediction
 
     grid = ERP(64, 128)
@@ -95,10 +98,24 @@ def test_completion_keeps_measured_pixels_and_marks_the_rest_inferred():
     filled = ~measured & (truth > 0)
     assert np.abs(out[filled] / truth[filled] - 1).max() < 0.02
     assert (out_conf[filled] > 0).all() and out_conf[~measured].max() <= config.inferred_confidence
-    # one pair: nothing to cross-check, nothing filled
-    one, one_conf, one_measured = complete_prediction(fused, conf, pairs[:1], image, grid, config)
+    # one pair: nothing to cross-check, so every match is measured; holes are filled only near matches
+    solo = dataclasses.replace(config, single_pair_gap_deg=0.0)
+    one, one_conf, one_measured = complete_prediction(fused, conf, pairs[:1], image, grid, solo)
     np.testing.assert_array_equal(one, fused)
     np.testing.assert_array_equal(one_measured, fused > 0)
+    hole = np.zeros_like(truth, bool)
+    hole[48:54, 40:50] = True  # 6 x 10 px of 2.8° each
+    wide = dataclasses.replace(config, single_pair_gap_deg=15.0)
+    near, near_conf, near_measured = complete_prediction(fused, conf, pairs[:1], image, grid, wide)
+    np.testing.assert_array_equal(near_measured, fused > 0)
+    np.testing.assert_array_equal(near[fused > 0], fused[fused > 0])
+    assert (near[hole] > 0).all() and np.abs(near[hole] / truth[hole] - 1).max() < 0.02
+    assert near_conf[hole].max() <= config.inferred_confidence
+    angle = erp_angular_distance(fused > 0)
+    assert not (near[angle > 15.0] > 0).any()  # nothing farther from every match than the gap is filled
+    rim, _, _ = complete_prediction(fused, conf, pairs[:1], image, grid, config)  # the default 3°: the rim only
+    reach = angle <= config.single_pair_gap_deg
+    assert (rim[hole] > 0).any() and not (rim[hole & ~reach] > 0).any() and not (rim[~reach] > 0).any()
 
 
 def test_near_range_jump_flags_a_band_on_both_sides_of_a_step_and_wraps_the_seam():

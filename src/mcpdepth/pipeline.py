@@ -52,7 +52,7 @@ from .geometry.cylindrical import Cylindrical
 from .geometry.erp import ERP, erp_angular_distance
 from .io.images import read_image
 from .matching.base import Matcher, disparity_search_range, min_resolvable_disparity
-from .matching.consistency import reprojection_residual
+from .matching.consistency import correlation_term, reprojection_residual
 from .matching.photometric import match_histograms
 from .pairs import pair_projection, rectification_map, rectify_pair
 from .rig import Camera, Rig, StereoPair
@@ -108,8 +108,8 @@ class PipelineConfig:
         ``measured.png`` tell measured pixels from inferred ones.
     measured_agreement: a fused pixel is *measured* when at least this many pairs agree with it (within
         10 %, :func:`~mcpdepth.fusion.completion.cross_checked`). The other pixels take the completion's
-        value (on plain surfaces one pair's lone match is often wrong). A rig of one pair is not completed:
-        all its pixels are measured.
+        value (on plain surfaces one pair's lone match is often wrong). In a rig of one pair all its matches
+        are measured (see ``single_pair_gap_deg``).
     measured_confidence: only pair candidates at least this confident count toward that agreement. On plain
         slanted walls two pairs' weak SGBM matches can agree with each other and both be 10-30 % too far
         (the disparity of the wall's rim, spread by the smoothness penalty): docs/results.md section l.
@@ -151,6 +151,13 @@ class PipelineConfig:
         a near-zero disparity on a weakly textured wall, is otherwise tens of meters off. 0 = off.
     pair_threads: pairs matched at once (:func:`pair_threads`; 0 = chosen from the matcher and the cores).
         The outputs do not depend on it.
+    single_pair_ncc_floor, single_pair_gap_deg: a rig of one pair (a top-bottom pair) has no second pair to
+        cross-check its matches, so each match's confidence is also multiplied by the correlation of its
+        windows (:func:`~mcpdepth.matching.consistency.correlation_term` above this floor; 0 = off), and its
+        holes are completed by the local fits only within ``single_pair_gap_deg`` of a match (0 = not
+        completed; no segment planes: one pair's wrong plane is contradicted by nothing). On the capture
+        suite's top-bottom pair both together took the pair-measurable coverage from 61–65 % to 80–82 % at a
+        lower AbsRel on both scene sets (docs/results.md section u).
     """
 
     height: int | None = None
@@ -189,6 +196,8 @@ class PipelineConfig:
     far_confidence: float = 0.3
     far_min_angle_deg: float = 30.0
     pair_threads: int = 0
+    single_pair_gap_deg: float = 3.0
+    single_pair_ncc_floor: float = 0.2
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -319,7 +328,7 @@ def _to_tensor(image: np.ndarray, device) -> torch.Tensor:
 
 def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: StereoPair, pair_height: int,
                min_depth: float = 0.3, max_margin: float = 1.0, device: str | torch.device = "cpu",
-               max_disparity: float = 0.75, match_tones: bool = True
+               max_disparity: float = 0.75, match_tones: bool = True, ncc_floor: float = 0.0
                ) -> tuple[Cylindrical, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Rectify one pair (on a cylinder widened by the matching margin), match, crop back.
 
@@ -352,6 +361,8 @@ def match_pair(matcher: Matcher, left: np.ndarray, right: np.ndarray, pair: Ster
     disp, conf = matcher.match(_to_tensor(lw, device), _to_tensor(rw, device), float(search), **extra)
     disp = disp[0].float().cpu().numpy()
     conf = conf[0].float().cpu().numpy()
+    if ncc_floor > 0:  # the matched windows must share signal: independent noise on a plain wall does not
+        conf = conf * correlation_term(lw, rw, disp, ncc_floor)
     if not (seen_l.all() and seen_r.all()):
         cols = np.rint(np.arange(wide.width)[None, :] - disp).astype(np.int64)
         hit = seen_r[np.arange(wide.height)[:, None], np.clip(cols, 0, wide.width - 1)] & (cols >= 0)
@@ -401,11 +412,13 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     checked = config.photo_max > 0 and len(rig.cameras) > 2
     grays = {c.name: _gray(ref_img if c.name == ref.name else images[c.name]) for c in rig.cameras} if checked else {}
     d_min = min_resolvable_disparity(matcher, pair_h, config.max_range_error)
+    pairs = rig.pairs()
 
     def one_pair(pair: StereoPair) -> tuple[PairResult, np.ndarray | None]:
         proj, lp, rp, disp, conf = match_pair(matcher, images[pair.left.name], images[pair.right.name], pair,
                                               pair_h, config.min_depth, config.max_margin, device,
-                                              config.max_disparity, config.match_tones)
+                                              config.max_disparity, config.match_tones,
+                                              config.single_pair_ncc_floor if len(pairs) == 1 else 0.0)
         resolvable = disp >= d_min
         beyond = None
         if config.far_evidence and config.complete:  # matched, but beyond what this pair resolves
@@ -421,7 +434,6 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         return PairResult(pair, proj, lp, rp, disp, conf, rng, rc), beyond
 
     t0 = time.perf_counter()
-    pairs = rig.pairs()
     threads = pair_threads(config, matcher, len(pairs))
     bar = functools.partial(tqdm, total=len(pairs), desc="pairs", unit="pair", disable=not progress, leave=False)
     if threads > 1:  # each pair is independent: while one pair's SGBM runs, another's numpy work fills the core
@@ -574,14 +586,18 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     evidence); there, and over the colour segments such pixels dominate
     (:func:`~mcpdepth.fusion.far.far_segments`), no fill nearer than that is kept.
     """
-    if len(pair_ranges) < 2:  # one pair: nothing to cross-check, and a fill from its lone matches was worse
+    single = len(pair_ranges) < 2  # one pair: nothing to cross-check, its matches are the measurements
+    if single and config.single_pair_gap_deg <= 0:
         return depth, confidence, depth > 0
-    agree = cross_checked(pair_ranges, depth)
-    confident = pair_ranges
-    if pair_confidences is not None:
-        confident = np.where(np.asarray(pair_confidences) >= config.measured_confidence, pair_ranges, 0.0)
-    measured = (depth > 0) & (cross_checked(confident, depth) >= config.measured_agreement)
-    if geometry is not None:  # where one pair alone could see the point, its confident match is the measurement
+    if single:
+        measured = depth > 0
+    else:
+        agree = cross_checked(pair_ranges, depth)
+        confident = pair_ranges
+        if pair_confidences is not None:
+            confident = np.where(np.asarray(pair_confidences) >= config.measured_confidence, pair_ranges, 0.0)
+        measured = (depth > 0) & (cross_checked(confident, depth) >= config.measured_agreement)
+    if geometry is not None and not single:  # where one pair alone could see the point, its confident match is the measurement
         candidates = (depth > 0) & ~measured & (agree >= 1) & (confidence >= config.single_cover_confidence)
         measured |= candidates & (geometry.covering(depth, grid, candidates) <= 1)
     weak = np.zeros_like(measured)
@@ -591,14 +607,15 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(depth, weight, image, grid, smoothness=config.completion_smoothness)
     labels = segment_image(image) if config.segment_planes or far is not None else None
-    if config.segment_planes:
+    if config.segment_planes and not single:  # one pair's wrong plane is nowhere contradicted
         plane, _ = segment_planes(depth, measured, labels, grid, extent=config.plane_extent,
                                   min_inlier_fraction=config.plane_inlier_fraction)
         fit = np.where(plane > 0, plane, fit)
     if geometry is not None:
         kept = (fit > 0) & ~measured  # measured pixels keep their own range below
         fit = np.where(kept & (geometry.covering(fit, grid, kept) > 0), fit, 0.0)
-    fit = np.where(erp_angular_distance(measured | weak) <= config.max_gap_deg, fit, 0.0)
+    gap = config.single_pair_gap_deg if single else config.max_gap_deg
+    fit = np.where(erp_angular_distance(measured | weak) <= gap, fit, 0.0)
     out = np.where(measured, depth, fit).astype(np.float32)
     if geometry is not None:  # a fill no other camera sees is a guess: left unknown
         seen = seen_by_another_camera(out, grid, geometry.reference, geometry.observers(), query=~measured,
