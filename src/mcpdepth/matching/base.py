@@ -27,6 +27,8 @@ class Matcher(Protocol):
     pipeline drops disparities too small to be resolved at it (:func:`min_resolvable_disparity`).
     ``takes_columns`` (optional, default False) says ``match`` also takes ``columns=(start, stop)``, the left
     columns the caller keeps (the pipeline crops its widened pairs), and may leave the others unmatched.
+    ``concurrent`` (optional, default False) says ``match`` may run in several threads at once and leaves
+    cores idle while it does (the pipeline then matches two pairs at a time, :func:`mcpdepth.pipeline.pair_threads`).
     """
 
     name: str
