@@ -597,17 +597,19 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if pair_confidences is not None:
             confident = np.where(np.asarray(pair_confidences) >= config.measured_confidence, pair_ranges, 0.0)
         measured = (depth > 0) & (cross_checked(confident, depth) >= config.measured_agreement)
-    if geometry is not None and not single:  # where one pair alone could see the point, its confident match is the measurement
-        candidates = (depth > 0) & ~measured & (agree >= 1) & (confidence >= config.single_cover_confidence)
-        measured |= candidates & (geometry.covering(depth, grid, candidates) <= 1)
+        if geometry is not None:  # where one pair alone could see the point, its confident match is the measurement
+            candidates = (depth > 0) & ~measured & (agree >= 1) & (confidence >= config.single_cover_confidence)
+            measured |= candidates & (geometry.covering(depth, grid, candidates) <= 1)
     weak = np.zeros_like(measured)
     if config.edge_band > 0 and grid.height >= config.edge_min_height:  # SGBM's windows straddle a jump
         weak = measured & near_range_jump(depth, config.edge_band, config.edge_ratio)
         measured &= ~weak
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(depth, weight, image, grid, smoothness=config.completion_smoothness)
-    labels = segment_image(image) if config.segment_planes or far is not None else None
-    if config.segment_planes and not single:  # one pair's wrong plane is nowhere contradicted
+    planes = config.segment_planes and not single  # one pair's wrong plane is nowhere contradicted
+    far_known = far is not None and bool((np.asarray(far) > 0).any())
+    labels = segment_image(image) if planes or far_known else None
+    if planes:
         plane, _ = segment_planes(depth, measured, labels, grid, extent=config.plane_extent,
                                   min_inlier_fraction=config.plane_inlier_fraction)
         fit = np.where(plane > 0, plane, fit)
@@ -624,7 +626,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             filled = ~measured & seen & (out > 0)
             seen[filled] = ~geometry.seen_past(_points(out, grid, geometry.reference, filled))
         out = np.where(~measured & ~seen, 0.0, out).astype(np.float32)
-    if far is not None and (np.asarray(far) > 0).any():  # fills nearer than what the pairs saw past: dropped
+    if far_known:  # fills nearer than what the pairs saw past: dropped
         limit = np.maximum(np.asarray(far, np.float32), far_segments(far, measured, labels))
         nothing = ~measured & (limit > 0) & (out < limit)
         out = np.where(nothing, 0.0, out).astype(np.float32)
