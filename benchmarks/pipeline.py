@@ -339,7 +339,7 @@ def main(argv=None) -> int:
               + f", self-calibration {np.mean(refine_seconds):.2f} s, the rest {rest:.2f} s (reference image, "
               f"fused outputs) of predict's {np.mean(seconds):.1f} s", flush=True)
         if args.refine:
-            print(f"    self-calibration {np.mean(refine_seconds):.2f} s; worst camera rotation error after it "
+            print(f"    worst camera rotation error after the self-calibration "
                   f"{results[name]['max_rotation_error_deg']:.3f}°", flush=True)
     print()
     print(format_metrics_table(rows))

@@ -16,7 +16,7 @@ import numpy as np
 from ..cameras import camera_projection
 from ..geometry.base import Projection, cached_rays
 from ..rig import Camera
-from .sgbm import to_gray, window_ncc
+from .sgbm import ncc_weight, to_gray, window_ncc
 
 __all__ = ["correlation_term", "reprojection_residual"]
 
@@ -73,7 +73,7 @@ def reprojection_residual(depth: np.ndarray, grid: Projection, reference_gray: n
 
 def correlation_term(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, floor: float, window: int = 7,
                      blur: float = 0.8) -> np.ndarray:
-    """``(H, W)`` float32 in [0, 1]: ``clip((z - floor) / (1 - floor), 0, 1)`` of each match (0 = none).
+    """``(H, W)`` float32 in [0, 1]: :func:`~mcpdepth.matching.sgbm.ncc_weight` of each match's correlation z (0 = none).
 
     ``left``/``right`` are a rectified pair's images (``(H, W, 3)`` or ``(H, W)``, uint8 or float in [0, 1]),
     ``disparity`` px along the rows (``L(u) ~ R(u - d)``, 0 = no match); z is the zero-mean normalized
@@ -82,11 +82,8 @@ def correlation_term(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     plain wall that only the noise "textures" scores about 0, and a match on shared texture about 1, whatever
     the matcher.
     """
-    if not 0.0 <= floor < 1.0:
-        raise ValueError(f"floor must be in [0, 1), got {floor}")
     gl, gr = (to_gray(x).astype(np.float32) for x in (left, right))
     if blur > 0:
         gl, gr = (cv2.GaussianBlur(g, (0, 0), blur) for g in (gl, gr))
     d = np.asarray(disparity, np.float32)
-    z = window_ncc(gl, gr, np.where(d > 0, d, np.nan).astype(np.float32), window)
-    return np.nan_to_num(np.clip((z - floor) / (1.0 - floor), 0.0, 1.0), nan=0.0).astype(np.float32)
+    return ncc_weight(window_ncc(gl, gr, np.where(d > 0, d, np.nan).astype(np.float32), window), floor)

@@ -35,7 +35,7 @@ import torch
 from .base import disparity_search_range
 
 __all__ = ["SGBMConfig", "SGBMMatcher", "sgbm_disparity", "lr_discrepancy", "refine_subpixel",
-           "texture_strength", "window_ncc", "disparity_search_range"]
+           "texture_strength", "window_ncc", "ncc_weight", "disparity_search_range"]
 
 #: what a consistent match at disparity 0 is returned as (px): half SGBM's 1/16 px step, below any resolvable range
 ZERO_DISPARITY = 1.0 / 32.0
@@ -198,6 +198,13 @@ def window_ncc(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, windo
     flat = (vl < _FLAT_VARIANCE) | (vr < _FLAT_VARIANCE)
     ncc = np.where(flat, 0.0, cov / np.sqrt(np.maximum(vl * vr, 1e-12)))
     return np.where(np.isfinite(disparity), np.clip(ncc, -1.0, 1.0), np.nan).astype(np.float32)
+
+
+def ncc_weight(ncc: np.ndarray, floor: float) -> np.ndarray:
+    """A match's correlation as a confidence factor: ``clip((ncc - floor) / (1 - floor), 0, 1)``, 0 where NaN."""
+    if not 0.0 <= floor < 1.0:
+        raise ValueError(f"floor must be in [0, 1), got {floor}")
+    return np.nan_to_num(np.clip((ncc - floor) / (1.0 - floor), 0.0, 1.0), nan=0.0).astype(np.float32)
 
 
 def refine_subpixel(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, window: int = 7,
@@ -377,8 +384,7 @@ def _match_level(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, pad: i
     conf = (np.exp(-np.square(e_lr / c.lr_scale)) * (1.0 - np.exp(-np.square(tex / c.texture_scale)))
             * np.exp(-np.square(res / c.photo_scale)))
     if c.ncc_floor > 0:
-        ncc = window_ncc(fl, fr, d_l, c.refine_window)
-        conf = conf * np.clip((ncc - c.ncc_floor) / (1.0 - c.ncc_floor), 0.0, 1.0)
+        conf = conf * ncc_weight(window_ncc(fl, fr, d_l, c.refine_window), c.ncc_floor)
     # a consistent match at disparity 0 is a point too far to resolve (the sky), not a failure: it is returned
     # as ZERO_DISPARITY (0 means no match), for the pipeline's far evidence (:mod:`mcpdepth.fusion.far`)
     ok = np.isfinite(d_l) & (d_l >= 0) & np.isfinite(conf)
