@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mcpdepth.fusion.planes import segment_image, segment_planes
+from mcpdepth.fusion.planes import occluded_rims, segment_image, segment_planes
 from mcpdepth.geometry.erp import ERP
 
 GRID = ERP(128, 256)
@@ -129,3 +129,48 @@ def test_a_plane_is_trusted_only_over_the_ranges_its_inliers_span():
     np.testing.assert_allclose(fill[inside], free[inside])                # within the span: the same plane
     near = (free > 0) & (free <= hi)
     assert (fill[near] == free[near]).all()
+
+
+def _occluded_wall(measure_all: bool = False):
+    """A plain wall (segment 1) 6 m away with a near board (segment 2, 2.5 m) in front of it. The wall is
+    measured along its top and left rims at its own range, and in a 6 px strip beside the board at the
+    board's range (a window matcher's fattening); the board inside, at its own range."""
+    wall = _plane_range(GRID.rays()[0][64, 128], 6.0)
+    labels = np.zeros(GRID.shape, np.int32)
+    labels[30:101, 80:181] = 1
+    labels[40:91, 140:171] = 2
+    depth = np.zeros(GRID.shape, np.float32)
+    measured = np.zeros(GRID.shape, bool)
+    own = np.zeros(GRID.shape, bool)
+    own[30:40, 80:181] = own[30:101, 80:90] = True
+    own &= labels == 1
+    if measure_all:
+        own = labels == 1
+    depth[own], measured[own] = wall[own], True
+    strip = np.zeros(GRID.shape, bool)
+    strip[40:91, 134:140] = True
+    depth[strip], measured[strip] = 2.5, True
+    board = labels == 2
+    depth[board], measured[board] = 2.5, True
+    return depth, measured, labels, strip, own
+
+
+def test_a_plain_walls_rim_at_the_range_of_the_board_in_front_is_found():
+    depth, measured, labels, strip, own = _occluded_wall()
+    found = occluded_rims(depth, measured, labels, GRID)
+    assert found[strip].all()
+    assert not found[own].any() and not found[labels == 2].any()  # the wall's own rims, the board itself
+    assert found.sum() == strip.sum()
+
+
+def test_rims_beside_a_far_segment_or_on_a_mostly_measured_segment_are_kept():
+    depth, measured, labels, strip, own = _occluded_wall()
+    sky = np.where(labels == 2, 1000.0, 0.0).astype(np.float32)  # the "board" sees far: its rim is not its own
+    assert not occluded_rims(depth, measured, labels, GRID, sky).any()
+    depth, measured, labels, strip, own = _occluded_wall(measure_all=True)  # a textured wall: its matches are its own
+    assert not occluded_rims(depth, measured, labels, GRID).any()
+
+
+def test_occluded_rims_rejects_mismatched_shapes():
+    with pytest.raises(ValueError, match="grid"):
+        occluded_rims(np.zeros((8, 16), np.float32), np.zeros((8, 16), bool), np.zeros((8, 16), np.int32), GRID)

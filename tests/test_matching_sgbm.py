@@ -158,6 +158,16 @@ def test_texture_strength_is_zero_on_flat_and_grows_with_contrast():
     assert np.allclose(texture_strength(ramp, 5)[5:-5, 5:-5], 3.0, atol=1e-4)  # 3 gray levels per px
 
 
+def test_two_sided_texture_leaves_out_the_plain_pixels_beside_a_lone_edge():
+    step = np.zeros((20, 40), np.float32)
+    step[:, 20:] = 50  # the central difference is 25 at columns 19 and 20
+    one, two = texture_strength(step, 7), texture_strength(step, 7, sides=True)
+    assert one[10, 17] > 10 and one[10, 22] > 10  # the edge is inside their windows
+    assert np.allclose(two[10, :19], 0) and np.allclose(two[10, 21:], 0)  # but on one side only
+    assert np.all(two[10, 19:21] > 10)  # the edge's own pixels see it on both sides
+    ramp = np.tile(np.arange(40, dtype=np.float32) * 3, (20, 1))
+    assert np.allclose(texture_strength(ramp, 7, sides=True)[5:-5, 5:-5], 3.0, atol=1e-4)  # texture everywhere
+
 def _far_pair(shift: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Left(u) = right(u - shift) for a whole-pixel ``shift``, textured far enough left for every match."""
     h, w = 96, 160

@@ -223,3 +223,27 @@ def test_the_gap_limit_is_an_angle_on_the_sphere_so_a_ceiling_is_filled_across_t
     wide, _, _ = complete_prediction(fused, conf, pairs, image, grid, PipelineConfig(segment_planes=False, edge_band=0,
                                                                                      max_gap_deg=90.0))
     assert (wide[far] > 0).all()                                 # it is the gap limit that leaves them empty
+
+
+def test_a_plain_walls_strip_at_the_range_of_the_board_in_front_is_given_the_walls_range():
+    """The wall of ``tests.test_fusion_planes._occluded_wall``, matched by two agreeing pairs: its strip at the
+    board's range is measured without ``rim_front`` and keeps that range; with it, the strip is inferred, from
+    the wall's own rims (its segment's plane). The strip's last pixels beside the board fall into the thin
+    segments the segmentation cuts along the edge, and stay measured."""
+    from mcpdepth.pipeline import PipelineConfig, complete_prediction
+    from tests.test_fusion_planes import GRID, _occluded_wall, _plane_range
+
+    depth, _, labels, strip, _ = _occluded_wall()
+    wall = _plane_range(GRID.rays()[0][64, 128], 6.0)
+    image = np.full(GRID.shape + (3,), 200, np.uint8)
+    image[labels == 1] = (120, 120, 120)
+    image[labels == 2] = (40, 90, 40)
+    pairs = np.stack([depth, depth * 1.005])
+    conf = np.where(depth > 0, 0.9, 0.0).astype(np.float32)
+    inner = strip & (np.arange(GRID.width) < 138)[None, :]  # the strip's 4 columns away from the board
+    inner[40:45] = inner[86:91] = False  # its ends touch the wall's top rim and the board's corner
+    kept, _, measured = complete_prediction(depth, conf, pairs, image, GRID, PipelineConfig(rim_front=0.0))
+    assert measured[inner].all() and np.allclose(kept[inner], 2.5)
+    out, out_conf, measured = complete_prediction(depth, conf, pairs, image, GRID, PipelineConfig())
+    assert not measured[inner].any() and (out_conf[inner] <= PipelineConfig().inferred_confidence).all()
+    assert np.abs(out[inner] / wall[inner] - 1).max() < 0.05

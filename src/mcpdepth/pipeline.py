@@ -43,7 +43,7 @@ from .cameras import MODELS, ImageSizes
 from .errors import InputError
 from .fusion.classical import fuse_classical
 from .fusion.completion import _points, complete_range, cross_checked, pairs_covering, seen_by_another_camera
-from .fusion.planes import segment_image, segment_planes
+from .fusion.planes import occluded_rims, segment_image, segment_planes
 from .fusion.far import far_segments, splat_directions
 from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
@@ -158,6 +158,10 @@ class PipelineConfig:
         completed; no segment planes: one pair's wrong plane is contradicted by nothing). On the capture
         suite's top-bottom pair both together took the pair-measurable coverage from 61–65 % to 80–82 % at a
         lower AbsRel on both scene sets (docs/results.md section u).
+    rim_front: with two or more pairs, measured pixels on the rim of a plain colour segment that lie more
+        than this (relative) in front of the segment's far plane, at the range of another segment's pixels
+        beside them, are not measurements (:func:`~mcpdepth.fusion.planes.occluded_rims`): every pair gave
+        them the occluding edge's disparity, and the completion spread it over the surface behind. 0 = off.
     """
 
     height: int | None = None
@@ -198,6 +202,7 @@ class PipelineConfig:
     pair_threads: int = 0
     single_pair_gap_deg: float = 3.0
     single_pair_ncc_floor: float = 0.2
+    rim_front: float = 0.3
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -604,13 +609,20 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     if config.edge_band > 0 and grid.height >= config.edge_min_height:  # SGBM's windows straddle a jump
         weak = measured & near_range_jump(depth, config.edge_band, config.edge_ratio)
         measured &= ~weak
-    weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
-    fit, support = complete_range(depth, weight, image, grid, smoothness=config.completion_smoothness)
     planes = config.segment_planes and not single  # one pair's wrong plane is nowhere contradicted
+    rims = config.rim_front > 0 and not single
     far_known = far is not None and bool((np.asarray(far) > 0).any())
-    labels = segment_image(image) if planes or far_known else None
+    labels = segment_image(image) if planes or rims or far_known else None
+    data = depth
+    if rims:  # a plain surface's rim measured at the range of the edge in front of it: not data
+        sky = far_segments(far, measured, labels) if far_known else None
+        borrowed = occluded_rims(depth, measured, labels, grid, sky, front=config.rim_front)
+        measured &= ~borrowed
+        data = np.where(borrowed, 0.0, depth).astype(np.float32)
+    weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
+    fit, support = complete_range(data, weight, image, grid, smoothness=config.completion_smoothness)
     if planes:
-        plane, _ = segment_planes(depth, measured, labels, grid, extent=config.plane_extent,
+        plane, _ = segment_planes(data, measured, labels, grid, extent=config.plane_extent,
                                   min_inlier_fraction=config.plane_inlier_fraction)
         fit = np.where(plane > 0, plane, fit)
     if geometry is not None:

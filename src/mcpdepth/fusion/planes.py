@@ -19,7 +19,7 @@ import numpy as np
 
 from ..geometry.erp import ERP
 
-__all__ = ["segment_image", "segment_interior", "segment_planes"]
+__all__ = ["segment_image", "segment_interior", "segment_planes", "occluded_rims"]
 
 
 def segment_image(image: np.ndarray, sigma: float = 0.8, k: float = 300.0, min_size: int = 200) -> np.ndarray:
@@ -47,6 +47,27 @@ def segment_interior(labels: np.ndarray, margin: int) -> np.ndarray:
     if margin > 1:
         edge = cv2.dilate(edge.astype(np.uint8), np.ones((2 * margin - 1,) * 2, np.uint8)).astype(bool)
     return ~edge
+
+
+def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypotheses: int, max_samples: int,
+                  tolerance: float, behind_weight: float = 0.0) -> np.ndarray | None:
+    """The plane ``a`` (inverse range ``a . ray``) of 3-pixel samples that scores best on rays ``x`` ``(n, 3)``
+    with inverse ranges ``y`` ``(n,)``: its inliers (log range within ``tolerance``), less ``behind_weight``
+    times the data it puts farther than the plane (None when no sample's rays fix a plane)."""
+    score = rng.choice(len(x), max_samples, replace=False) if len(x) > max_samples else np.arange(len(x))
+    pick = rng.integers(0, len(x), (hypotheses, 3))
+    a_mat, b = x[pick], y[pick]
+    ok = np.abs(np.linalg.det(a_mat)) > 1e-6  # three rays far enough apart to fix a plane
+    if not ok.any():
+        return None
+    a = np.linalg.solve(a_mat[ok], b[ok][..., None])[..., 0]  # (n, 3)
+    pred = x[score] @ a.T
+    # log(measured range / plane range)
+    off = np.log(np.maximum(pred, 1e-12)) - np.log(y[score])[:, None]
+    votes = ((pred > 0) & (np.abs(off) < tolerance)).sum(0).astype(np.float64)
+    if behind_weight:
+        votes -= behind_weight * ((pred > 0) & (off > tolerance)).sum(0)
+    return a[int(votes.argmax())]
 
 
 def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, tolerance: float = 0.05,
@@ -94,16 +115,9 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         if len(di) < max(min_inliers, min_data_fraction * len(idx)):
             continue
         x, y = rays[di], inv[di]
-        score = rng.choice(len(di), max_samples, replace=False) if len(di) > max_samples else np.arange(len(di))
-        pick = rng.integers(0, len(di), (hypotheses, 3))
-        a_mat, b = x[pick], y[pick]
-        ok = np.abs(np.linalg.det(a_mat)) > 1e-6  # three rays far enough apart to fix a plane
-        if not ok.any():
+        best = _ransac_plane(x, y, rng, hypotheses, max_samples, tolerance)
+        if best is None:
             continue
-        a = np.linalg.solve(a_mat[ok], b[ok][..., None])[..., 0]  # (n, 3)
-        pred = x[score] @ a.T
-        inl = (pred > 0) & (np.abs(np.log(np.maximum(pred, 1e-12)) - np.log(y[score])[:, None]) < tolerance)
-        best = a[int(inl.sum(0).argmax())]
         pred = x @ best
         inliers = (pred > 0) & (np.abs(np.log(np.maximum(pred, 1e-12)) - np.log(y)) < tolerance)
         if inliers.sum() < min_inliers or inliers.mean() < min_inlier_fraction:
@@ -117,3 +131,85 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         out[idx[front]] = 1.0 / p[front]
         accepted[idx] = True
     return out.reshape(grid.shape), accepted.reshape(grid.shape)
+
+
+def occluded_rims(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP,
+                  far_segment: np.ndarray | None = None, front: float = 0.3, rim: int = 10, owner_radius: int = 12,
+                  owner_margin: int = 4, max_measured_share: float = 0.5, tolerance: float = 0.05,
+                  behind_weight: float = 2.0, max_behind: float = 0.1, min_inliers: int = 100,
+                  owner_tolerance: float = 0.05, hypotheses: int = 300, max_samples: int = 4000,
+                  seed: int = 0) -> np.ndarray:
+    """``(H, W)`` bool: measured pixels on a plain segment's rim that carry the range of the surface in front of it.
+
+    A window matcher gives a plain surface's pixels beside an occluding edge the edge's disparity, that of
+    the near side; every pair does, so they agree, and the completion spreads that range over the plain
+    surface behind. Such a pixel is told by three things (docs/results.md section v):
+
+    - its segment is plain: the matcher measured at most ``max_measured_share`` of it;
+    - it lies within ``rim`` px of the segment's edge and more than ``front`` (relative) nearer than the
+      segment's far plane: a RANSAC plane of the segment's measured pixels that counts the data behind it
+      ``behind_weight`` times against it (a surface's own measurements cannot lie behind it; an occluder's
+      lie in front), accepted with ``min_inliers`` and at most ``max_behind`` of the data behind it;
+    - within ``owner_radius`` px another segment, not one that sees far (``far_segment`` > 0, a sky: the
+      skyline's matches along its rim are not its own), has measured pixels ``owner_margin`` px or more
+      inside it at its range (within ``owner_tolerance`` in log range): the occluder it took its range from.
+
+    Pixel sizes are in the output grid, for pairs twice its height (the default); columns wrap.
+    """
+    depth = np.asarray(depth, np.float32)
+    measured = np.asarray(measured, bool) & (depth > 0)
+    labels = np.asarray(labels)
+    if not (depth.shape == measured.shape == labels.shape == grid.shape):
+        raise ValueError(f"depth {depth.shape}, measured {measured.shape} and labels {labels.shape} must all be "
+                         f"the grid's {grid.shape}")
+    rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
+    flat = labels.ravel()
+    data = measured.ravel()
+    on_rim = (~segment_interior(labels, rim)).ravel()
+    inv = np.where(data, 1.0 / np.where(data, depth.ravel(), 1.0), 0.0)
+    flagged = np.zeros(flat.size, bool)
+    rng = np.random.default_rng(seed)
+    order = np.argsort(flat, kind="stable")
+    starts = np.searchsorted(flat[order], np.arange(int(flat.max()) + 2))
+    for s in range(int(flat.max()) + 1):
+        idx = order[starts[s]:starts[s + 1]]
+        di = idx[data[idx]]
+        if len(di) < min_inliers or len(di) > max_measured_share * len(idx):
+            continue
+        x, y = rays[di], inv[di]
+        best = _ransac_plane(x, y, rng, hypotheses, max_samples, tolerance, behind_weight)
+        if best is None:
+            continue
+        p = x @ best
+        off = np.log(np.maximum(p, 1e-12)) - np.log(y)
+        inliers = (p > 0) & (np.abs(off) < tolerance)
+        if inliers.sum() < min_inliers or ((p > 0) & (off > tolerance)).mean() > max_behind:
+            continue
+        best, *_ = np.linalg.lstsq(x[inliers], y[inliers], rcond=None)
+        p = x @ best
+        off = np.log(np.maximum(p, 1e-12)) - np.log(y)
+        flagged[di[(p > 0) & (off < -np.log1p(front)) & on_rim[di]]] = True
+    flagged = flagged.reshape(grid.shape)
+    owners = segment_interior(labels, owner_margin) & measured
+    if far_segment is not None:
+        owners &= ~(np.asarray(far_segment) > 0)
+    return flagged & _owner_nearby(flagged, depth, labels, owners, owner_radius, owner_tolerance)
+
+
+def _owner_nearby(query: np.ndarray, depth: np.ndarray, labels: np.ndarray, owners: np.ndarray, radius: int,
+                  tolerance: float, chunk: int = 4096) -> np.ndarray:
+    """``query`` pixels with an ``owners`` pixel of another segment within ``radius`` px (a square; rows
+    clamp, columns wrap) whose log range is within ``tolerance`` of theirs."""
+    h, w = depth.shape
+    ys, xs = np.nonzero(query)
+    out = np.zeros(query.shape, bool)
+    off = np.arange(-radius, radius + 1)
+    dy, dx = (o.ravel() for o in np.meshgrid(off, off, indexing="ij"))
+    log_d = np.log(np.maximum(depth, 1e-6))
+    for s in range(0, len(ys), chunk):
+        y, x = ys[s:s + chunk, None], xs[s:s + chunk, None]
+        yy, xx = np.clip(y + dy, 0, h - 1), np.mod(x + dx, w)
+        near = owners[yy, xx] & (labels[yy, xx] != labels[y, x]) & (np.abs(log_d[yy, xx] - log_d[y, x]) < tolerance)
+        hit = near.any(1)
+        out[ys[s:s + chunk][hit], xs[s:s + chunk][hit]] = True
+    return out

@@ -70,6 +70,9 @@ class SGBMConfig:
     lr_scale: float = 0.6
     #: texture term 1 - exp(-(g / texture_scale)^2), g the RMS horizontal gradient (gray levels / px)
     texture_scale: float = 0.8
+    #: the texture term asks for texture on both sides of the pixel along the epipolar line
+    #: (:func:`texture_strength`'s ``sides``)
+    texture_sides: bool = False
     #: photometric term exp(-(e / photo_scale)^2), e the mean absolute residual (gray levels)
     photo_scale: float = 8.0
     #: correlation term clip((z - ncc_floor) / (1 - ncc_floor), 0, 1), z the zero-mean normalized cross
@@ -165,10 +168,22 @@ def lr_discrepancy(disp_left: np.ndarray, disp_right: np.ndarray) -> np.ndarray:
     return np.abs(disp_left - d_r)
 
 
-def texture_strength(gray: np.ndarray, window: int) -> np.ndarray:
-    """RMS horizontal (epipolar) gradient over a ``window`` box, gray levels per pixel, ``(H, W)`` float32."""
+def texture_strength(gray: np.ndarray, window: int, sides: bool = False) -> np.ndarray:
+    """RMS horizontal (epipolar) gradient over a ``window`` box, gray levels per pixel, ``(H, W)`` float32.
+
+    ``sides``: the smaller of the RMS over the box's left and right halves (each with the centre column).
+    A pixel of a plain surface a few pixels beside a lone edge has the edge in its window, and SGBM gives it
+    the edge's disparity: that of the occluding side. Texture on both sides of it says its window matched
+    its own surface.
+    """
     gx = cv2.Sobel(gray.astype(np.float32), cv2.CV_32F, 1, 0, ksize=1) * 0.5  # central difference
-    return np.sqrt(np.maximum(_box(gx * gx, window), 0.0))  # the box sum can round below 0
+    e = gx * gx
+    if not sides:
+        return np.sqrt(np.maximum(_box(e, window), 0.0))  # the box sum can round below 0
+    r = window // 2
+    half = {a: cv2.boxFilter(e, cv2.CV_32F, (r + 1, window), anchor=(a, r), borderType=cv2.BORDER_REFLECT)
+            for a in (r, 0)}  # anchor r: columns x - r .. x; anchor 0: x .. x + r
+    return np.sqrt(np.maximum(np.minimum(half[r], half[0]), 0.0))
 
 
 _FLAT_VARIANCE = 0.1  # gray levels squared
@@ -380,7 +395,7 @@ def _match_level(gl: np.ndarray, gr: np.ndarray, num: int, c: SGBMConfig, pad: i
         d_l, res = refine_subpixel(fl, fr, d_l, c.refine_window, c.refine_iterations)
     else:
         _, res = refine_subpixel(fl, fr, d_l, c.refine_window, 0)
-    tex = texture_strength(fl, c.refine_window)
+    tex = texture_strength(fl, c.refine_window, c.texture_sides)
     conf = (np.exp(-np.square(e_lr / c.lr_scale)) * (1.0 - np.exp(-np.square(tex / c.texture_scale)))
             * np.exp(-np.square(res / c.photo_scale)))
     if c.ncc_floor > 0:
