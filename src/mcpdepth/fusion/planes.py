@@ -49,6 +49,21 @@ def segment_interior(labels: np.ndarray, margin: int) -> np.ndarray:
     return ~edge
 
 
+def _check_shapes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP) -> None:
+    if not (depth.shape == measured.shape == labels.shape == grid.shape):
+        raise ValueError(f"depth {depth.shape}, measured {measured.shape} and labels {labels.shape} must all be "
+                         f"the grid's {grid.shape}")
+
+
+def _segment_pixels(labels: np.ndarray):
+    """Each segment's flat pixel indices, segment by segment in label order (labels ``0..n-1``)."""
+    flat = labels.ravel()
+    order = np.argsort(flat, kind="stable")
+    starts = np.searchsorted(flat[order], np.arange(int(flat.max()) + 2))
+    for s in range(int(flat.max()) + 1):
+        yield order[starts[s]:starts[s + 1]]
+
+
 def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypotheses: int, max_samples: int,
                   tolerance: float, behind_weight: float = 0.0) -> np.ndarray | None:
     """The plane ``a`` (inverse range ``a . ray``) of 3-pixel samples that scores best on rays ``x`` ``(n, 3)``
@@ -97,20 +112,14 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
     depth = np.asarray(depth, np.float32)
     measured = np.asarray(measured, bool)
     labels = np.asarray(labels)
-    if not (depth.shape == measured.shape == labels.shape == grid.shape):
-        raise ValueError(f"depth {depth.shape}, measured {measured.shape} and labels {labels.shape} must all be "
-                         f"the grid's {grid.shape}")
+    _check_shapes(depth, measured, labels, grid)
     rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
-    flat = labels.ravel()
     data = (measured & (depth > 0) & np.isfinite(depth) & segment_interior(labels, margin)).ravel()
     inv = np.where(data, 1.0 / np.where(data, depth.ravel(), 1.0), 0.0)
-    out = np.zeros(flat.size, np.float32)
-    accepted = np.zeros(flat.size, bool)
+    out = np.zeros(labels.size, np.float32)
+    accepted = np.zeros(labels.size, bool)
     rng = np.random.default_rng(seed)
-    order = np.argsort(flat, kind="stable")
-    starts = np.searchsorted(flat[order], np.arange(int(flat.max()) + 2))
-    for s in range(int(flat.max()) + 1):
-        idx = order[starts[s]:starts[s + 1]]
+    for idx in _segment_pixels(labels):
         di = idx[data[idx]]
         if len(di) < max(min_inliers, min_data_fraction * len(idx)):
             continue
@@ -159,20 +168,14 @@ def occluded_rims(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, g
     depth = np.asarray(depth, np.float32)
     measured = np.asarray(measured, bool) & (depth > 0)
     labels = np.asarray(labels)
-    if not (depth.shape == measured.shape == labels.shape == grid.shape):
-        raise ValueError(f"depth {depth.shape}, measured {measured.shape} and labels {labels.shape} must all be "
-                         f"the grid's {grid.shape}")
+    _check_shapes(depth, measured, labels, grid)
     rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
-    flat = labels.ravel()
     data = measured.ravel()
     on_rim = (~segment_interior(labels, rim)).ravel()
     inv = np.where(data, 1.0 / np.where(data, depth.ravel(), 1.0), 0.0)
-    flagged = np.zeros(flat.size, bool)
+    flagged = np.zeros(labels.size, bool)
     rng = np.random.default_rng(seed)
-    order = np.argsort(flat, kind="stable")
-    starts = np.searchsorted(flat[order], np.arange(int(flat.max()) + 2))
-    for s in range(int(flat.max()) + 1):
-        idx = order[starts[s]:starts[s + 1]]
+    for idx in _segment_pixels(labels):
         di = idx[data[idx]]
         if len(di) < min_inliers or len(di) > max_measured_share * len(idx):
             continue
