@@ -226,12 +226,12 @@ def test_the_gap_limit_is_an_angle_on_the_sphere_so_a_ceiling_is_filled_across_t
 
 
 def test_a_plain_walls_strip_at_the_range_of_the_board_in_front_is_given_the_walls_range():
-    """The wall of ``tests.test_fusion_planes._occluded_wall``, matched by two agreeing pairs: its strip at the
+    """The wall of ``test_fusion_planes._occluded_wall``, matched by two agreeing pairs: its strip at the
     board's range is measured without ``rim_front`` and keeps that range; with it, the strip is inferred, from
     the wall's own rims (its segment's plane). The strip's last pixels beside the board fall into the thin
     segments the segmentation cuts along the edge, and stay measured."""
     from mcpdepth.pipeline import PipelineConfig, complete_prediction
-    from tests.test_fusion_planes import GRID, _occluded_wall, _plane_range
+    from test_fusion_planes import GRID, _occluded_wall, _plane_range  # a sibling module (tests/ is on the path)
 
     depth, _, labels, strip, _ = _occluded_wall()
     wall = _plane_range(GRID.rays()[0][64, 128], 6.0)

@@ -581,7 +581,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     Measured pixels keep their range and confidence: ``config.measured_agreement`` pairs of ``pair_ranges``
     ``(N, H, W)`` agree there (counting only candidates of ``pair_confidences`` ``(N, H, W)`` at least
     ``config.measured_confidence``, when given), or, with ``geometry``, only one pair could have measured the point
-    (:func:`pairs_covering`) and its match has at least ``config.single_cover_confidence``. The rest take
+    (:func:`pairs_covering`) and its match has at least ``config.single_cover_confidence``; not, with
+    ``config.rim_front``, on a plain segment's rim at the range of the occluder beside it
+    (:func:`~mcpdepth.fusion.planes.occluded_rims`). The rest take
     the completion's range (a segment's plane where ``config.segment_planes`` and its measured pixels fit
     one, else the local fits) and its support, capped at ``config.inferred_confidence``, within
     ``config.max_gap_deg`` of a measured pixel, and, with ``geometry``, where some pair could have measured

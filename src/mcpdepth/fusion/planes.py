@@ -64,6 +64,11 @@ def _segment_pixels(labels: np.ndarray):
         yield order[starts[s]:starts[s + 1]]
 
 
+def _log_ratio(plane_inv: np.ndarray, inv: np.ndarray) -> np.ndarray:
+    """``log(measured range / plane range)`` from inverse ranges (> 0: the measurement lies behind the plane)."""
+    return np.log(np.maximum(plane_inv, 1e-12)) - np.log(inv)
+
+
 def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypotheses: int, max_samples: int,
                   tolerance: float, behind_weight: float = 0.0) -> np.ndarray | None:
     """The plane ``a`` (inverse range ``a . ray``) of 3-pixel samples that scores best on rays ``x`` ``(n, 3)``
@@ -77,8 +82,7 @@ def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypoth
         return None
     a = np.linalg.solve(a_mat[ok], b[ok][..., None])[..., 0]  # (n, 3)
     pred = x[score] @ a.T
-    # log(measured range / plane range)
-    off = np.log(np.maximum(pred, 1e-12)) - np.log(y[score])[:, None]
+    off = _log_ratio(pred, y[score][:, None])
     votes = ((pred > 0) & (np.abs(off) < tolerance)).sum(0).astype(np.float64)
     if behind_weight:
         votes -= behind_weight * ((pred > 0) & (off > tolerance)).sum(0)
@@ -128,7 +132,7 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         if best is None:
             continue
         pred = x @ best
-        inliers = (pred > 0) & (np.abs(np.log(np.maximum(pred, 1e-12)) - np.log(y)) < tolerance)
+        inliers = (pred > 0) & (np.abs(_log_ratio(pred, y)) < tolerance)
         if inliers.sum() < min_inliers or inliers.mean() < min_inlier_fraction:
             continue
         best, *_ = np.linalg.lstsq(x[inliers], y[inliers], rcond=None)  # refit on all the inliers
@@ -184,13 +188,13 @@ def occluded_rims(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, g
         if best is None:
             continue
         p = x @ best
-        off = np.log(np.maximum(p, 1e-12)) - np.log(y)
+        off = _log_ratio(p, y)
         inliers = (p > 0) & (np.abs(off) < tolerance)
         if inliers.sum() < min_inliers or ((p > 0) & (off > tolerance)).mean() > max_behind:
             continue
         best, *_ = np.linalg.lstsq(x[inliers], y[inliers], rcond=None)
         p = x @ best
-        off = np.log(np.maximum(p, 1e-12)) - np.log(y)
+        off = _log_ratio(p, y)
         flagged[di[(p > 0) & (off < -np.log1p(front)) & on_rim[di]]] = True
     flagged = flagged.reshape(grid.shape)
     owners = segment_interior(labels, owner_margin) & measured
