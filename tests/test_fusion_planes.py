@@ -3,10 +3,12 @@ not fit one plane (outliers, two surfaces, too little data) are left alone; labe
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
-from mcpdepth.fusion.planes import occluded_rims, segment_image, segment_planes
+from mcpdepth.fusion.planes import (nearest_edge_pixel, occluded_rims, plain_segments, segment_image,
+                                    segment_planes)
 from mcpdepth.geometry.erp import ERP
 
 GRID = ERP(128, 256)
@@ -129,6 +131,75 @@ def test_a_plane_is_trusted_only_over_the_ranges_its_inliers_span():
     np.testing.assert_allclose(fill[inside], free[inside])                # within the span: the same plane
     near = (free > 0) & (free <= hi)
     assert (fill[near] == free[near]).all()
+
+
+def test_nearest_edge_pixel_is_the_segments_own_boundary_and_wraps_the_seam():
+    labels = np.zeros(GRID.shape, np.int32)
+    labels[:, 100:110] = 1
+    labels[:, :4] = 2
+    w = GRID.width
+    nearest = nearest_edge_pixel(labels, reach=8).reshape(GRID.shape)
+    assert nearest[50, 95] == 50 * w + 99        # segment 0's own pixel beside segment 1
+    assert nearest[50, 103] == 50 * w + 100      # inside segment 1: its left boundary (3 px) before its right (6 px)
+    assert nearest[50, w - 3] == 50 * w + w - 1  # across the seam: column 0 is segment 2's
+    assert nearest[50, 99] == 50 * w + 99        # an edge pixel is its own nearest
+    # no edges at all: every pixel is its own
+    np.testing.assert_array_equal(nearest_edge_pixel(np.zeros(GRID.shape, np.int32), 8), np.arange(GRID.height * w))
+
+
+def _edge_biased_wall(width: int = 6):
+    """A plain wall block (segment 1, rows 70-109, columns 90-169; the wall faces the block's centre, 3 m
+    away) measured only along its rim, where each measured pixel carries the wall's range at the nearest
+    point of the block's edge (a window matcher's edge disparity): the edge is farther than the pixels
+    inside it."""
+    wall = _plane_range(GRID.rays()[0][90, 130], 3.0)
+    labels = np.zeros(GRID.shape, np.int32)
+    labels[70:110, 90:170] = 1
+    rim = (labels == 1) & ~np.pad(np.ones((40 - 2 * width, 80 - 2 * width), bool), ((70 + width, 18 + width),
+                                                                                  (90 + width, 86 + width)))
+    depth = np.zeros(GRID.shape, np.float32)
+    for r, c in zip(*np.nonzero(rim)):
+        # the block's edge rows and columns, nearest first (ties: any of them; they share that range)
+        d = {(70, c): r - 70, (109, c): 109 - r, (r, 90): c - 90, (r, 169): 169 - c}
+        depth[r, c] = wall[min(d, key=d.get)]
+    return wall, labels, rim, depth
+
+
+def test_a_plain_segments_rim_is_refit_on_its_edge_rays():
+    wall, labels, rim, depth = _edge_biased_wall()
+    inside = np.zeros(GRID.shape, bool)
+    inside[80:100, 100:160] = True
+    own, accepted = segment_planes(depth, rim, labels, GRID, min_inliers=50)
+    fixed, accepted_fixed = segment_planes(depth, rim, labels, GRID, min_inliers=50, edge_rim=8)
+    assert accepted[labels == 1].all() and accepted_fixed[labels == 1].all()
+    biased = np.median(own[inside] / wall[inside]) - 1
+    assert biased > 0.01, biased                  # on the pixels' own rays the plane lies behind the wall
+    rel = np.abs(fixed[inside] / wall[inside] - 1)
+    assert rel.max() < 1e-3, rel.max()             # on the edge's rays it is the wall
+    # a textured segment: its matches are its own, and with `plain` its refit is left as it was
+    image = np.full(GRID.shape + (3,), 90, np.uint8)
+    image[labels == 1] = np.random.default_rng(0).integers(0, 255, ((labels == 1).sum(), 3), dtype=np.uint8)
+    textured = plain_segments(image, labels)
+    assert textured[labels == 0].all() and not textured[labels == 1].any()
+    kept, _ = segment_planes(depth, rim, labels, GRID, min_inliers=50, edge_rim=8, plain=textured)
+    np.testing.assert_array_equal(kept, own)
+
+
+def test_plain_segments_tell_painted_walls_from_texture_under_noise_and_jpeg():
+    rng = np.random.default_rng(1)
+    labels = np.zeros(GRID.shape, np.int32)
+    labels[:, 128:] = 1
+    ramp = np.linspace(60, 120, GRID.width // 2)[None, :, None]          # a painted wall's slow shading
+    image = np.concatenate([np.broadcast_to(ramp, (GRID.height, GRID.width // 2, 3)),
+                            rng.uniform(40, 200, (GRID.height, GRID.width // 2, 3))], axis=1)
+    image = np.clip(image + rng.normal(0, 2.5, image.shape), 0, 255).astype(np.uint8)  # capture mode's noise
+    ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    image = cv2.imdecode(jpeg, cv2.IMREAD_UNCHANGED)
+    plain = plain_segments(image, labels)
+    assert plain[:, :128].all() and not plain[:, 128:].any()
+    assert not plain_segments(image, labels, max_gradient=0.0).any()  # nothing is perfectly flat under noise
+    with pytest.raises(ValueError, match="same size"):
+        plain_segments(image, labels[:, :10])
 
 
 def _occluded_wall(measure_all: bool = False):

@@ -43,7 +43,7 @@ from .cameras import MODELS, ImageSizes
 from .errors import InputError
 from .fusion.classical import fuse_classical
 from .fusion.completion import _points, complete_range, cross_checked, pairs_covering, seen_by_another_camera
-from .fusion.planes import occluded_rims, segment_image, segment_planes
+from .fusion.planes import occluded_rims, plain_segments, segment_image, segment_planes
 from .fusion.far import far_segments, splat_directions
 from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
@@ -120,6 +120,11 @@ class PipelineConfig:
         ranges its inliers span (0 = anywhere): a segment that runs on past its measured surface (the floor
         and the foot of an object in one colour) is not given the floor's plane out to the horizon.
     plane_inlier_fraction: the share of a segment's data that must fit its plane (:func:`segment_planes`).
+    plane_edge_rim, plane_plain_gradient: a plain segment's plane (median gradient at most
+        ``plane_plain_gradient`` gray levels per px, :func:`~mcpdepth.fusion.planes.plain_segments`) is refit
+        with its measured pixels within ``plane_edge_rim`` px of its edge placed on the edge's ray, where a
+        window matcher took their range from (``segment_planes``' ``edge_rim``; 0 = off): a wall measured
+        along its corners otherwise comes out behind itself.
     edge_band, edge_ratio: measured pixels within ``edge_band`` px of a range jump (the largest and smallest
         range of their window differ by more than ``edge_ratio``) count as weak, not measured: SGBM's windows
         straddle the jump and put the near range on the far side (pairs with similar baselines agree on it).
@@ -203,6 +208,8 @@ class PipelineConfig:
     single_pair_gap_deg: float = 3.0
     single_pair_ncc_floor: float = 0.2
     rim_front: float = 0.3
+    plane_edge_rim: int = 12
+    plane_plain_gradient: float = 0.6
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -624,8 +631,10 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(data, weight, image, grid, smoothness=config.completion_smoothness)
     if planes:
+        plain = plain_segments(image, labels, config.plane_plain_gradient) if config.plane_edge_rim > 0 else None
         plane, _ = segment_planes(data, measured, labels, grid, extent=config.plane_extent,
-                                  min_inlier_fraction=config.plane_inlier_fraction)
+                                  min_inlier_fraction=config.plane_inlier_fraction, edge_rim=config.plane_edge_rim,
+                                  plain=plain)
         fit = np.where(plane > 0, plane, fit)
     if geometry is not None:
         kept = (fit > 0) & ~measured  # measured pixels keep their own range below

@@ -6,7 +6,9 @@ local fits reach the interior from one side and tilt; one plane fitted to the wh
 what the wall is. A plane ``n . X = d`` seen along the unit ray ``r`` has inverse range ``a . r`` with
 ``a = n / d`` (linear in the ray), so each segment's plane is a RANSAC fit of ``a`` to its measured
 pixels' inverse ranges, accepted only when most of them agree with it (curved objects, segments that
-straddle two surfaces, and segments with a few biased matches are left to the local fits).
+straddle two surfaces, and segments with a few biased matches are left to the local fits). A plain
+segment's rim pixels carry the range of its edge (a window matcher matches the edge's contrast), so the
+refit places them on the nearest edge pixel's ray (docs/results.md section w).
 
 Segments are Felzenszwalb and Huttenlocher's graph segmentation (opencv-contrib's ``ximgproc``). The ERP
 seam cuts a wall into two segments, each fitted alone.
@@ -19,7 +21,7 @@ import numpy as np
 
 from ..geometry.erp import ERP
 
-__all__ = ["segment_image", "segment_interior", "segment_planes", "occluded_rims"]
+__all__ = ["segment_image", "segment_interior", "plain_segments", "nearest_edge_pixel", "segment_planes", "occluded_rims"]
 
 
 def segment_image(image: np.ndarray, sigma: float = 0.8, k: float = 300.0, min_size: int = 200) -> np.ndarray:
@@ -47,6 +49,46 @@ def segment_interior(labels: np.ndarray, margin: int) -> np.ndarray:
     if margin > 1:
         edge = cv2.dilate(edge.astype(np.uint8), np.ones((2 * margin - 1,) * 2, np.uint8)).astype(bool)
     return ~edge
+
+
+def plain_segments(image: np.ndarray, labels: np.ndarray, max_gradient: float = 0.6, margin: int = 4,
+                   blur: float = 1.0) -> np.ndarray:
+    """``(H, W)`` bool: the pixels of segments whose interior is plain in the RGB uint8 ``image`` ``(H, W, 3)``.
+
+    A segment is plain when the median gradient magnitude (gray levels per px, after a ``blur`` px Gaussian
+    that brings sensor noise and JPEG to about 0.3) over its pixels ``margin`` px or more inside it is at most
+    ``max_gradient``; a segment with no such pixels is not plain. Painted walls sit at the noise floor,
+    textured surfaces at 0.8 or more (docs/results.md section w).
+    """
+    image = np.asarray(image)
+    labels = np.asarray(labels)
+    if image.shape[:2] != labels.shape:
+        raise ValueError(f"image {image.shape} and labels {labels.shape} must have the same size")
+    gray = cv2.GaussianBlur(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32),
+                            (0, 0), blur)
+    magnitude = np.hypot(cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)) / 8
+    inner = segment_interior(labels, margin).ravel()
+    plain = np.zeros(int(labels.max()) + 1, bool)
+    for s, idx in enumerate(_segment_pixels(labels)):
+        inside = idx[inner[idx]]
+        plain[s] = len(inside) > 0 and float(np.median(magnitude.ravel()[inside])) <= max_gradient
+    return plain[labels]
+
+
+def nearest_edge_pixel(labels: np.ndarray, reach: int) -> np.ndarray:
+    """``(H * W,)`` flat index of each pixel's nearest segment-edge pixel (a pixel with a 4-neighbour of another
+    segment; Euclidean distance, columns wrap), exact for pixels within ``reach`` px of an edge."""
+    h, w = labels.shape
+    pad = min(int(reach) + 1, w)
+    edge = ~segment_interior(labels, 1)
+    wide = np.concatenate([edge[:, w - pad:], edge, edge[:, :pad]], axis=1)
+    if not wide.any():
+        return np.arange(h * w)
+    _, nearest = cv2.distanceTransformWithLabels((~wide).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE,
+                                                 labelType=cv2.DIST_LABEL_PIXEL)
+    ys, xs = np.nonzero(wide)  # DIST_LABEL_PIXEL numbers the zero pixels 1.. in raster order
+    nearest = nearest[:, pad:pad + w] - 1
+    return (ys[nearest] * w + np.mod(xs[nearest] - pad, w)).ravel()
 
 
 def _check_shapes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP) -> None:
@@ -92,7 +134,8 @@ def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypoth
 def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, tolerance: float = 0.05,
                    min_inliers: int = 200, min_inlier_fraction: float = 0.6, min_data_fraction: float = 0.02,
                    margin: int = 3, hypotheses: int = 200,
-                   max_samples: int = 4000, seed: int = 0, extent: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                   max_samples: int = 4000, seed: int = 0, extent: float = 0.0, edge_rim: int = 0,
+                   plain: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Each segment's plane range at its pixels, where the segment's measured pixels fit one plane.
 
     Args:
@@ -108,6 +151,13 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         margin: data pixels keep this distance (px) from other segments.
         hypotheses: RANSAC samples of 3 pixels per segment (seeded: the result is deterministic).
         max_samples: at most this many data pixels score the hypotheses (the inliers' refit uses all).
+        extent: a plane fills only pixels whose plane range lies within this factor of its inliers' ranges
+            (0 = anywhere).
+        edge_rim: on a plain segment (``plain``, ``(H, W)`` bool, e.g. :func:`plain_segments`; every segment
+            when None), the refit puts each inlier within this many px of the segment's edge on the ray of its nearest edge pixel: the window matcher gave it the edge's
+            disparity, and at a wall's corners the edge is farther than the pixel, so on the pixel's own ray
+            the plane comes out behind the wall (0 = off). RANSAC's choice of inliers is made on the pixels'
+            own rays either way; a textured segment's matches are its own and keep their rays.
 
     Returns:
         ``(plane_range, accepted)``: ``(H, W)`` float32 range of the accepted planes (0 elsewhere, and where
@@ -120,6 +170,10 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
     rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
     data = (measured & (depth > 0) & np.isfinite(depth) & segment_interior(labels, margin)).ravel()
     inv = np.where(data, 1.0 / np.where(data, depth.ravel(), 1.0), 0.0)
+    if edge_rim > 0:
+        plain = np.ones(labels.size, bool) if plain is None else np.asarray(plain, bool).ravel()
+        on_rim = (~segment_interior(labels, edge_rim)).ravel()
+        edge_of = nearest_edge_pixel(labels, edge_rim)
     out = np.zeros(labels.size, np.float32)
     accepted = np.zeros(labels.size, bool)
     rng = np.random.default_rng(seed)
@@ -135,6 +189,8 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         inliers = (pred > 0) & (np.abs(_log_ratio(pred, y)) < tolerance)
         if inliers.sum() < min_inliers or inliers.mean() < min_inlier_fraction:
             continue
+        if edge_rim > 0 and plain[idx[0]]:  # a plain segment's rim was matched where its edge is
+            x = np.where(on_rim[di, None], rays[edge_of[di]], x)
         best, *_ = np.linalg.lstsq(x[inliers], y[inliers], rcond=None)  # refit on all the inliers
         p = rays[idx] @ best
         front = p > 0
