@@ -113,9 +113,16 @@ def test_completion_keeps_measured_pixels_and_marks_the_rest_inferred():
     assert near_conf[hole].max() <= config.inferred_confidence
     angle = erp_angular_distance(fused > 0)
     assert not (near[angle > 15.0] > 0).any()  # nothing farther from every match than the gap is filled
-    rim, _, _ = complete_prediction(fused, conf, pairs[:1], image, grid, config)  # the default 3°: the rim only
+    # the default 3° on a segment that is not plain (its matches could have been better): the rim only
+    textured = dataclasses.replace(config, plane_plain_gradient=-1.0)
+    rim, _, _ = complete_prediction(fused, conf, pairs[:1], image, grid, textured)
     reach = angle <= config.single_pair_gap_deg
     assert (rim[hole] > 0).any() and not (rim[hole & ~reach] > 0).any() and not (rim[~reach] > 0).any()
+    # a plain segment (the painted floor): its plane fills the whole hole, and exactly
+    painted, _, painted_measured = complete_prediction(fused, conf, pairs[:1], image, grid, config)
+    np.testing.assert_array_equal(painted_measured, fused > 0)
+    assert (painted[hole] > 0).all() and np.abs(painted[hole] / truth[hole] - 1).max() < 1e-3
+    assert not (painted[angle > config.max_gap_deg] > 0).any()
 
 
 def test_near_range_jump_flags_a_band_on_both_sides_of_a_step_and_wraps_the_seam():
@@ -242,8 +249,11 @@ def test_a_plain_walls_strip_at_the_range_of_the_board_in_front_is_given_the_wal
     conf = np.where(depth > 0, 0.9, 0.0).astype(np.float32)
     inner = strip & (np.arange(GRID.width) < 138)[None, :]  # the strip's 4 columns away from the board
     inner[40:45] = inner[86:91] = False  # its ends touch the wall's top rim and the board's corner
-    kept, _, measured = complete_prediction(depth, conf, pairs, image, GRID, PipelineConfig(rim_front=0.0))
+    # the wall's rims are measured exactly on their own rays, not at their edge's range as SGBM measures a
+    # plain wall: the plane's edge refit (plane_edge_rim) would move them, so it is off here
+    exact = PipelineConfig(plane_edge_rim=0)
+    kept, _, measured = complete_prediction(depth, conf, pairs, image, GRID, dataclasses.replace(exact, rim_front=0.0))
     assert measured[inner].all() and np.allclose(kept[inner], 2.5)
-    out, out_conf, measured = complete_prediction(depth, conf, pairs, image, GRID, PipelineConfig())
+    out, out_conf, measured = complete_prediction(depth, conf, pairs, image, GRID, exact)
     assert not measured[inner].any() and (out_conf[inner] <= PipelineConfig().inferred_confidence).all()
     assert np.abs(out[inner] / wall[inner] - 1).max() < 0.05

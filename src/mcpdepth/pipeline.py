@@ -160,9 +160,10 @@ class PipelineConfig:
         cross-check its matches, so each match's confidence is also multiplied by the correlation of its
         windows (:func:`~mcpdepth.matching.consistency.correlation_term` above this floor; 0 = off), and its
         holes are completed by the local fits only within ``single_pair_gap_deg`` of a match (0 = not
-        completed; no segment planes: one pair's wrong plane is contradicted by nothing). On the capture
-        suite's top-bottom pair both together took the pair-measurable coverage from 61–65 % to 80–82 % at a
-        lower AbsRel on both scene sets (docs/results.md section u).
+        completed). On the capture suite's top-bottom pair both together took the pair-measurable coverage
+        from 61–65 % to 80–82 % at a lower AbsRel on both scene sets (docs/results.md section u). Segment
+        planes fill only plain segments there, as far as ``max_gap_deg``: one pair's wrong plane is
+        contradicted by nothing, but on a painted wall its matches are no better (section w).
     rim_front: with two or more pairs, measured pixels on the rim of a plain colour segment that lie more
         than this (relative) in front of the segment's far plane, at the range of another segment's pixels
         beside them, are not measurements (:func:`~mcpdepth.fusion.planes.occluded_rims`): every pair gave
@@ -618,7 +619,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     if config.edge_band > 0 and grid.height >= config.edge_min_height:  # SGBM's windows straddle a jump
         weak = measured & near_range_jump(depth, config.edge_band, config.edge_ratio)
         measured &= ~weak
-    planes = config.segment_planes and not single  # one pair's wrong plane is nowhere contradicted
+    planes = config.segment_planes
     rims = config.rim_front > 0 and not single
     far_known = far is not None and bool((np.asarray(far) > 0).any())
     labels = segment_image(image) if planes or rims or far_known else None
@@ -631,16 +632,22 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(data, weight, image, grid, smoothness=config.completion_smoothness)
     if planes:
-        plain = plain_segments(image, labels, config.plane_plain_gradient) if config.plane_edge_rim > 0 else None
+        plain = plain_segments(image, labels, config.plane_plain_gradient)
         plane, _ = segment_planes(data, measured, labels, grid, extent=config.plane_extent,
                                   min_inlier_fraction=config.plane_inlier_fraction, edge_rim=config.plane_edge_rim,
                                   plain=plain)
+        if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
+            plane = np.where(plain, plane, 0.0)
         fit = np.where(plane > 0, plane, fit)
     if geometry is not None:
         kept = (fit > 0) & ~measured  # measured pixels keep their own range below
         fit = np.where(kept & (geometry.covering(fit, grid, kept) > 0), fit, 0.0)
     gap = config.single_pair_gap_deg if single else config.max_gap_deg
-    fit = np.where(erp_angular_distance(measured | weak) <= gap, fit, 0.0)
+    distance = erp_angular_distance(measured | weak)
+    reach = distance <= gap
+    if single and planes:  # a plain segment's plane reaches as far as with more pairs
+        reach |= (plane > 0) & (distance <= config.max_gap_deg)
+    fit = np.where(reach, fit, 0.0)
     out = np.where(measured, depth, fit).astype(np.float32)
     if geometry is not None:  # a fill no other camera sees is a guess: left unknown
         seen = seen_by_another_camera(out, grid, geometry.reference, geometry.observers(), query=~measured,
