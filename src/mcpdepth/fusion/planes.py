@@ -56,9 +56,9 @@ def plain_segments(image: np.ndarray, labels: np.ndarray, max_gradient: float = 
     """``(H, W)`` bool: the pixels of segments whose interior is plain in the RGB uint8 ``image`` ``(H, W, 3)``.
 
     A segment is plain when the median gradient magnitude (gray levels per px, after a ``blur`` px Gaussian
-    that brings sensor noise and JPEG to about 0.3) over its pixels ``margin`` px or more inside it is at most
-    ``max_gradient``; a segment with no such pixels is not plain. Painted walls sit at the noise floor,
-    textured surfaces at 0.8 or more (docs/results.md section w).
+    that damps sensor noise and JPEG) over its pixels ``margin`` px or more inside it is at most
+    ``max_gradient``; a segment with no such pixels is not plain. Painted walls sit at the blurred noise's
+    floor, below the default; textured surfaces well above it (docs/results.md section w).
     """
     image = np.asarray(image)
     labels = np.asarray(labels)
