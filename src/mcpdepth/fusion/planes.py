@@ -21,7 +21,8 @@ import numpy as np
 
 from ..geometry.erp import ERP
 
-__all__ = ["segment_image", "segment_interior", "plain_segments", "nearest_edge_pixel", "segment_planes", "occluded_rims"]
+__all__ = ["segment_image", "segment_interior", "plain_segments", "nearest_edge_pixel", "segment_planes",
+           "occluded_rims"]
 
 
 def segment_image(image: np.ndarray, sigma: float = 0.8, k: float = 300.0, min_size: int = 200) -> np.ndarray:
@@ -154,10 +155,11 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         extent: a plane fills only pixels whose plane range lies within this factor of its inliers' ranges
             (0 = anywhere).
         edge_rim: on a plain segment (``plain``, ``(H, W)`` bool, e.g. :func:`plain_segments`; every segment
-            when None), the refit puts each inlier within this many px of the segment's edge on the ray of its nearest edge pixel: the window matcher gave it the edge's
-            disparity, and at a wall's corners the edge is farther than the pixel, so on the pixel's own ray
-            the plane comes out behind the wall (0 = off). RANSAC's choice of inliers is made on the pixels'
-            own rays either way; a textured segment's matches are its own and keep their rays.
+            when None), the refit puts each inlier within this many px of the segment's edge on the ray of
+            its nearest edge pixel: the window matcher gave it the edge's disparity, and at a wall's corners
+            the edge is farther than the pixel, so on the pixel's own ray the plane comes out behind the wall
+            (0 = off). RANSAC's choice of inliers is made on the pixels' own rays either way; a textured
+            segment's matches are its own and keep their rays.
 
     Returns:
         ``(plane_range, accepted)``: ``(H, W)`` float32 range of the accepted planes (0 elsewhere, and where
