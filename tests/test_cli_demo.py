@@ -24,7 +24,7 @@ def test_demo_writes_figure_outputs_and_tables(tmp_path, capsys):
     m = json.loads((out / "metrics.json").read_text())
     assert set(m["pairs"]) == {"cam1-cam2", "cam1-cam3", "cam1-cam4", "cam2-cam3", "cam2-cam4", "cam3-cam4"}
     # a regression band, not a target: SGBM on the 32 x 64 outdoor demo scene measures AbsRel 0.180 at 89 %
-    # coverage (at the demo's 512 x 1024, 0.0105 at 99.8 %); the band fails a change that makes this tiny case
+    # coverage (at the demo's 512 x 1024, 0.0107 at 99.8 %); the band fails a change that makes this tiny case
     # 25 % worse. (0.201 at 92 % before the far evidence: its 64-row pairs reach only ~10 m, and fills nearer
     # than what they matched beyond are dropped.)
     assert m["depth"]["coverage"] > 0.85 and m["depth"]["absrel"] < 1.25 * 0.180
