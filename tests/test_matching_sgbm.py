@@ -168,6 +168,7 @@ def test_two_sided_texture_leaves_out_the_plain_pixels_beside_a_lone_edge():
     ramp = np.tile(np.arange(40, dtype=np.float32) * 3, (20, 1))
     assert np.allclose(texture_strength(ramp, 7, sides=True)[5:-5, 5:-5], 3.0, atol=1e-4)  # texture everywhere
 
+
 def _far_pair(shift: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Left(u) = right(u - shift) for a whole-pixel ``shift``, textured far enough left for every match."""
     h, w = 96, 160
