@@ -1,5 +1,6 @@
 """Segment planes: a plane measured only along its rim is filled as that plane; segments whose measurements do
-not fit one plane (outliers, two surfaces, too little data) are left alone; labels and bad inputs."""
+not fit one plane (outliers, two surfaces, too little data) are left alone; a plain segment measured on one
+side takes its plane from its neighbours' edges; labels and bad inputs."""
 
 from __future__ import annotations
 
@@ -7,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from mcpdepth.fusion.planes import (nearest_edge_pixel, occluded_rims, plain_segments, segment_image,
-                                    segment_planes)
+from mcpdepth.fusion.planes import (nearest_edge_pixel, neighbour_planes, occluded_rims, plain_segments,
+                                    segment_edges, segment_image, segment_interior, segment_planes)
 from mcpdepth.geometry.erp import ERP
 
 GRID = ERP(128, 256)
@@ -245,3 +246,84 @@ def test_rims_beside_a_far_segment_or_on_a_mostly_measured_segment_are_kept():
 def test_occluded_rims_rejects_mismatched_shapes():
     with pytest.raises(ValueError, match="grid"):
         occluded_rims(np.zeros((8, 16), np.float32), np.zeros((8, 16), bool), np.zeros((8, 16), np.int32), GRID)
+
+
+def _box_room():
+    """A box room around the camera (rig frame, y down): ceiling 1.2 m up, floor 1.5 m down, walls at x = -2 / +2.5
+    and z = -3 / +2. Returns its range and labels (0 ceiling, 1 floor, 2-5 walls: every segment is one plane)."""
+    planes = [([0, -1, 0], 1.2), ([0, 1, 0], 1.5), ([-1, 0, 0], 2.0), ([1, 0, 0], 2.5), ([0, 0, -1], 3.0),
+              ([0, 0, 1], 2.0)]
+    ranges = np.stack([_plane_range(n, d) for n, d in planes])
+    ranges = np.where(ranges > 0, ranges, np.inf)
+    return ranges.min(0).astype(np.float32), ranges.argmin(0).astype(np.int32)
+
+
+def _wall_planes(room, labels, walls=(2, 3, 4, 5)):
+    """The walls' planes as segment_planes gives them (range at their pixels, accepted)."""
+    keep = np.isin(labels, walls)
+    return np.where(keep, room, 0.0).astype(np.float32), keep
+
+
+def test_a_ceiling_measured_on_one_side_takes_its_plane_from_the_walls_it_meets():
+    room, labels = _box_room()
+    plane, accepted = _wall_planes(room, labels)
+    # the ceiling measured over a patch by one wall only: too little and too one-sided for a plane of its own
+    ceiling = labels == 0
+    patch = ceiling & (np.arange(GRID.width)[None, :] < 8) & (np.arange(GRID.height)[:, None] > 20)
+    patch &= segment_interior(labels, 3)
+    assert 50 <= patch.sum() < 200
+    depth = np.where(patch, room, 0.0).astype(np.float32)
+    plain = np.ones(GRID.shape, bool)
+    alone, alone_ok = segment_planes(depth, patch, labels, GRID)
+    assert not alone_ok[ceiling].any()                   # below segment_planes' data floor
+    fill, ok = neighbour_planes(depth, patch, labels, GRID, plane, accepted, plain)
+    assert ok[ceiling].all()
+    rel = np.abs(fill[ceiling] / room[ceiling] - 1)
+    assert rel.max() < 5e-3, rel.max()  # the walls' planes are read between pixels 1.4 degrees apart
+    np.testing.assert_array_equal(fill[~ceiling], plane[~ceiling])   # the walls' planes are as they were
+    assert not ok[labels == 1].any()                     # the floor has no data of its own: left alone
+    # a segment that is not plain, or whose own data lie 30 % behind every neighbour's edge, is left alone
+    textured, t_ok = neighbour_planes(depth, patch, labels, GRID, plane, accepted, ~ceiling)
+    assert not t_ok[ceiling].any() and (textured[ceiling] == 0).all()
+    _, far_ok = neighbour_planes(depth * 1.3, patch, labels, GRID, plane, accepted, plain)
+    assert not far_ok[ceiling].any()
+
+
+def test_support_along_one_edge_does_not_fix_a_plane():
+    room, labels = _box_room()
+    ceiling = labels == 0
+    # one wall with a plane, the ceiling measured in a strip along that wall's edge: the plane could turn about it
+    wall = 4
+    plane, accepted = _wall_planes(room, labels, walls=(wall,))
+    near_wall = cv2.dilate((labels == wall).astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
+    strip = ceiling & near_wall & segment_interior(labels, 3)
+    assert strip.sum() >= 50
+    depth = np.where(strip, room, 0.0).astype(np.float32)
+    _, ok = neighbour_planes(depth, strip, labels, GRID, plane, accepted, np.ones(GRID.shape, bool))
+    assert not ok[ceiling].any()
+    # control: without the hull rule it is taken, and turned about the edge by more than 1 % across the room
+    loose, loose_ok = neighbour_planes(depth, strip, labels, GRID, plane, accepted, np.ones(GRID.shape, bool),
+                                       min_hull_share=0.0)
+    assert loose_ok[ceiling].all() and np.abs(loose[ceiling] / room[ceiling] - 1).max() > 0.01
+    # with every wall's edge the same strip is enough
+    plane, accepted = _wall_planes(room, labels)
+    fill, ok = neighbour_planes(depth, strip, labels, GRID, plane, accepted, np.ones(GRID.shape, bool))
+    assert ok[ceiling].all() and np.abs(fill[ceiling] / room[ceiling] - 1).max() < 5e-3
+
+
+def test_segment_edges_pair_neighbours_both_ways_across_the_seam():
+    labels = np.zeros((4, 6), np.int32)
+    labels[:, 0] = 1
+    edges = segment_edges(labels)
+    flat = labels.ravel()
+    assert (flat[edges[:, 0]] != flat[edges[:, 1]]).all()
+    # column 0 meets column 1 and, across the seam, column 5: 4 rows x 2 sides, both orders
+    assert len(edges) == 16
+    assert {(int(p) % 6, int(q) % 6) for p, q in edges} == {(0, 1), (1, 0), (0, 5), (5, 0)}
+
+
+def test_neighbour_planes_rejects_mismatched_shapes():
+    room, labels = _box_room()
+    plane, accepted = _wall_planes(room, labels)
+    with pytest.raises(ValueError, match="grid"):
+        neighbour_planes(room[:-1], labels[:-1] >= 0, labels[:-1], GRID, plane, accepted, accepted)

@@ -43,7 +43,7 @@ from .cameras import MODELS, ImageSizes
 from .errors import InputError
 from .fusion.classical import fuse_classical
 from .fusion.completion import _points, complete_range, cross_checked, pairs_covering, seen_by_another_camera
-from .fusion.planes import occluded_rims, plain_segments, segment_image, segment_planes
+from .fusion.planes import neighbour_planes, occluded_rims, plain_segments, segment_image, segment_planes
 from .fusion.far import far_segments, splat_directions
 from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
@@ -125,6 +125,9 @@ class PipelineConfig:
         with its measured pixels within ``plane_edge_rim`` px of its edge placed on the edge's ray, where a
         window matcher took their range from (``segment_planes``' ``edge_rim``; 0 = off): a wall measured
         along its corners otherwise comes out behind itself.
+    plane_neighbours: a plain segment left without a plane gets one from its own data and the planes of its
+        neighbours along their shared edges (:func:`~mcpdepth.fusion.planes.neighbour_planes`): a ceiling
+        measured on one side meets its walls on lines of their planes.
     edge_band, edge_ratio: measured pixels within ``edge_band`` px of a range jump (the largest and smallest
         range of their window differ by more than ``edge_ratio``) count as weak, not measured: SGBM's windows
         straddle the jump and put the near range on the far side (pairs with similar baselines agree on it).
@@ -211,6 +214,7 @@ class PipelineConfig:
     rim_front: float = 0.3
     plane_edge_rim: int = 12
     plane_plain_gradient: float = 0.6
+    plane_neighbours: bool = True
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -635,9 +639,13 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     fit, support = complete_range(data, weight, image, grid, smoothness=config.completion_smoothness)
     if planes:
         plain = plain_segments(image, labels, config.plane_plain_gradient)
-        plane, _ = segment_planes(data, measured, labels, grid, extent=config.plane_extent,
-                                  min_inlier_fraction=config.plane_inlier_fraction, edge_rim=config.plane_edge_rim,
-                                  plain=plain)
+        plane, accepted = segment_planes(data, measured, labels, grid, extent=config.plane_extent,
+                                         min_inlier_fraction=config.plane_inlier_fraction,
+                                         edge_rim=config.plane_edge_rim, plain=plain)
+        if config.plane_neighbours:  # a plain segment measured on one side: its edges with planes fix it
+            plane, _ = neighbour_planes(data, measured, labels, grid, plane, accepted, plain,
+                                        extent=config.plane_extent, edge_rim=config.plane_edge_rim,
+                                        min_inlier_fraction=config.plane_inlier_fraction)
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)
         fit = np.where(plane > 0, plane, fit)

@@ -22,7 +22,7 @@ import numpy as np
 from ..geometry.erp import ERP
 
 __all__ = ["segment_image", "segment_interior", "plain_segments", "nearest_edge_pixel", "segment_planes",
-           "occluded_rims"]
+           "segment_edges", "neighbour_planes", "occluded_rims"]
 
 
 def segment_image(image: np.ndarray, sigma: float = 0.8, k: float = 300.0, min_size: int = 200) -> np.ndarray:
@@ -113,12 +113,17 @@ def _log_ratio(plane_inv: np.ndarray, inv: np.ndarray) -> np.ndarray:
 
 
 def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypotheses: int, max_samples: int,
-                  tolerance: float, behind_weight: float = 0.0) -> np.ndarray | None:
+                  tolerance: float, behind_weight: float = 0.0, weights: np.ndarray | None = None
+                  ) -> np.ndarray | None:
     """The plane ``a`` (inverse range ``a . ray``) of 3-pixel samples that scores best on rays ``x`` ``(n, 3)``
     with inverse ranges ``y`` ``(n,)``: its inliers (log range within ``tolerance``), less ``behind_weight``
-    times the data it puts farther than the plane (None when no sample's rays fix a plane)."""
+    times the data it puts farther than the plane (None when no sample's rays fix a plane). With ``weights``
+    ``(n,)``, samples are drawn and inliers counted in proportion to them."""
     score = rng.choice(len(x), max_samples, replace=False) if len(x) > max_samples else np.arange(len(x))
-    pick = rng.integers(0, len(x), (hypotheses, 3))
+    if weights is None:
+        pick = rng.integers(0, len(x), (hypotheses, 3))
+    else:
+        pick = rng.choice(len(x), (hypotheses, 3), p=weights / weights.sum())
     a_mat, b = x[pick], y[pick]
     ok = np.abs(np.linalg.det(a_mat)) > 1e-6  # three rays far enough apart to fix a plane
     if not ok.any():
@@ -126,7 +131,8 @@ def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypoth
     a = np.linalg.solve(a_mat[ok], b[ok][..., None])[..., 0]  # (n, 3)
     pred = x[score] @ a.T
     off = _log_ratio(pred, y[score][:, None])
-    votes = ((pred > 0) & (np.abs(off) < tolerance)).sum(0).astype(np.float64)
+    inliers = (pred > 0) & (np.abs(off) < tolerance)
+    votes = (inliers.sum(0) if weights is None else weights[score] @ inliers).astype(np.float64)
     if behind_weight:
         votes -= behind_weight * ((pred > 0) & (off > tolerance)).sum(0)
     return a[int(votes.argmax())]
@@ -195,13 +201,172 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             x = np.where(on_rim[di, None], rays[edge_of[di]], x)
         best, *_ = np.linalg.lstsq(x[inliers], y[inliers], rcond=None)  # refit on all the inliers
         p = rays[idx] @ best
-        front = p > 0
-        if extent > 0:  # trusted only over the ranges its inliers span: past them it may be another surface
-            r_in = 1.0 / y[inliers]
-            front &= (p * r_in.max() * extent > 1.0) & (p * r_in.min() / extent < 1.0)
+        front = _within_extent(p, y[inliers], extent)
         out[idx[front]] = 1.0 / p[front]
         accepted[idx] = True
     return out.reshape(grid.shape), accepted.reshape(grid.shape)
+
+
+def _within_extent(plane_inv: np.ndarray, inlier_inv: np.ndarray, extent: float) -> np.ndarray:
+    """Where a plane (inverse ranges ``plane_inv``) is in front of the camera and, with ``extent`` > 0, within
+    that factor of its inliers' ranges: past them it may be another surface."""
+    front = plane_inv > 0
+    if extent > 0:
+        r_in = 1.0 / inlier_inv
+        front &= (plane_inv * r_in.max() * extent > 1.0) & (plane_inv * r_in.min() / extent < 1.0)
+    return front
+
+
+def segment_edges(labels: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` flat pixel indices ``(p, q)`` of 4-neighbours in different segments, each pair in both orders
+    (columns wrap: the ERP seam is no edge of the scene)."""
+    h, w = labels.shape
+    idx = np.arange(h * w).reshape(h, w)
+    flat = labels.ravel()
+    pairs = []
+    for a, b in ((idx, np.roll(idx, -1, axis=1)), (idx[:-1], idx[1:])):
+        a, b = a.ravel(), b.ravel()
+        cut = flat[a] != flat[b]
+        pairs.append(np.stack([a[cut], b[cut]], axis=1))
+    one_way = np.concatenate(pairs)
+    return np.concatenate([one_way, one_way[:, ::-1]])
+
+
+def _plane_coefficients(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, rays: np.ndarray,
+                        samples: int = 64) -> dict[int, np.ndarray]:
+    """Each accepted segment's plane ``a`` back from its range map (exact: at most ``samples`` pixels each)."""
+    flat, pr, acc = labels.ravel(), plane.ravel(), accepted.ravel()
+    out = {}
+    for s, idx in enumerate(_segment_pixels(labels)):
+        if not acc[idx[0]]:
+            continue
+        idx = idx[pr[idx] > 0]
+        if len(idx) >= 3:
+            idx = idx[:: max(1, len(idx) // samples)]
+            out[s] = np.linalg.lstsq(rays[idx], 1.0 / pr[idx], rcond=None)[0]
+    return out
+
+
+def _hull_share(support: np.ndarray, rays: np.ndarray, margin: float = 0.1, size: int = 512) -> float:
+    """The share of unit ``rays`` ``(m, 3)`` inside the convex hull of the unit ``support`` rays ``(n, 3)``,
+    grown by ``margin`` of its size, in the gnomonic view centred on the rays' mean (rays more than about 78
+    degrees from it count as outside): a plane through support on one side of a segment is extrapolated."""
+    centre = rays.mean(0)
+    centre /= max(float(np.linalg.norm(centre)), 1e-12)
+    e1 = np.cross(centre, [1.0, 0.0, 0.0] if abs(centre[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(centre, e1)
+
+    def view(r):
+        r = r[r @ centre > 0.2]
+        return np.stack([r @ e1, r @ e2], axis=1) / (r @ centre)[:, None]
+
+    s2, p2 = view(support), view(rays)
+    if len(s2) < 3 or len(p2) == 0:
+        return 0.0
+    lo = np.minimum(s2.min(0), p2.min(0))
+    scale = (size - 1) / max(float((np.maximum(s2.max(0), p2.max(0)) - lo).max()), 1e-12)
+    hull = cv2.convexHull(np.round((s2 - lo) * scale).astype(np.int32).reshape(-1, 1, 2))
+    raster = np.zeros((size, size), np.uint8)
+    cv2.fillConvexPoly(raster, hull, 1)
+    grow = max(1, int(round(margin * np.sqrt(max(cv2.contourArea(hull), 1.0)))))
+    raster = cv2.dilate(raster, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1,) * 2))
+    q = np.clip(np.round((p2 - lo) * scale).astype(np.int64), 0, size - 1)
+    return float(raster[q[:, 1], q[:, 0]].sum()) / len(rays)
+
+
+def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
+                     accepted: np.ndarray, plain: np.ndarray, tolerance: float = 0.05, min_data: int = 50,
+                     min_inliers: int = 200, min_inlier_fraction: float = 0.6, own_weight: float = 2.0,
+                     min_edge: int = 5, min_hull_share: float = 0.8, margin: int = 3, hypotheses: int = 2000,
+                     max_samples: int = 6000, seed: int = 1, extent: float = 0.0, edge_rim: int = 0
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """A second plane pass over the plain segments :func:`segment_planes` left without one: their own data
+    plus, along each edge they share with a segment that has a plane, that plane's range at their edge pixels.
+
+    A ceiling measured on one side only (a plain surface's matches cluster where the light makes a gradient)
+    tilts; but it meets its walls along lines that lie on the walls' planes as well as on its own.
+
+    Args:
+        depth, measured, labels, grid, margin, extent, edge_rim: as for :func:`segment_planes` (the data are
+            the measured pixels ``margin`` px inside their segment; rim data are placed on their edge's ray).
+        plane, accepted: :func:`segment_planes`' output (the neighbours' planes; returned with the new ones).
+        plain: ``(H, W)`` bool, the segments this pass may give a plane (:func:`plain_segments`).
+        min_data: a segment needs this many data pixels of its own.
+        own_weight, min_edge: RANSAC draws and counts each neighbour's edge (of at least ``min_edge`` px) as one
+            unit and the segment's own data as ``own_weight`` units, whatever their pixel counts: a long edge
+            with one wall does not outvote three short ones, and a neighbour cannot outvote the data.
+        min_inliers, min_inlier_fraction: the plane needs this many inliers in all, and this share of the
+            segment's own data (a plane its own measurements do not support is a neighbour's, e.g. an
+            occluder's).
+        min_hull_share: at least this share of the segment's pixels must lie within its inliers' convex hull
+            on the sphere (grown by a tenth): support along one edge leaves the plane free to turn about it.
+        hypotheses, max_samples, seed: RANSAC samples, scoring pixels and seed (deterministic).
+
+    Returns:
+        ``(plane_range, accepted)`` as :func:`segment_planes`, with the new planes added.
+    """
+    depth = np.asarray(depth, np.float32)
+    measured = np.asarray(measured, bool)
+    labels = np.asarray(labels)
+    _check_shapes(depth, measured, labels, grid)
+    plain = np.asarray(plain, bool).ravel()
+    rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
+    out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
+    coefficients = _plane_coefficients(out.reshape(labels.shape), acc.reshape(labels.shape), labels, rays)
+    flat = labels.ravel()
+    n_segments = int(flat.max()) + 1
+    has_plane = np.zeros(n_segments, bool)
+    has_plane[list(coefficients)] = True
+    edges = segment_edges(labels)
+    edges = edges[has_plane[flat[edges[:, 1]]] & ~has_plane[flat[edges[:, 0]]]]
+    edges = edges[np.argsort(flat[edges[:, 0]], kind="stable")]
+    starts = np.searchsorted(flat[edges[:, 0]], np.arange(n_segments + 1))
+    data = (measured & (depth > 0) & np.isfinite(depth) & segment_interior(labels, margin)).ravel()
+    inv = np.where(data, 1.0 / np.where(data, depth.ravel(), 1.0), 0.0)
+    if edge_rim > 0:
+        on_rim = (~segment_interior(labels, edge_rim)).ravel()
+        edge_of = nearest_edge_pixel(labels, edge_rim)
+    rng = np.random.default_rng(seed)
+    for s, idx in enumerate(_segment_pixels(labels)):
+        if has_plane[s] or not plain[idx[0]] or starts[s + 1] == starts[s]:
+            continue
+        di = idx[data[idx]]
+        if len(di) < min_data:
+            continue
+        x, y = rays[di], inv[di]
+        if edge_rim > 0:  # as in segment_planes: a plain segment's rim was matched where its edge is
+            x = np.where(on_rim[di, None], rays[edge_of[di]], x)
+        mine, across = edges[starts[s]:starts[s + 1]].T
+        theirs = flat[across]
+        a = np.stack([coefficients[t] for t in theirs])
+        bx = rays[mine] + rays[across]  # the edge lies between the two pixels: both planes meet there
+        bx /= np.linalg.norm(bx, axis=1, keepdims=True)
+        by = np.einsum("ij,ij->i", bx, a)
+        source = np.concatenate([np.full(len(y), -1), theirs])  # -1: the segment's own data
+        xs, ys = np.concatenate([x, bx]), np.concatenate([y, by])
+        keys, which, counts = np.unique(source, return_inverse=True, return_counts=True)
+        units = np.where(keys < 0, own_weight, np.where(counts >= min_edge, 1.0, 0.0))
+        weights = (units / counts)[which]
+        usable = (ys > 0) & (weights > 0)
+        xs, ys, weights, source = xs[usable], ys[usable], weights[usable], source[usable]
+        best = _ransac_plane(xs, ys, rng, hypotheses, max_samples, tolerance, weights=weights)
+        if best is None:
+            continue
+        p = xs @ best
+        inliers = (p > 0) & (np.abs(_log_ratio(p, ys)) < tolerance)
+        own = source < 0
+        if inliers.sum() < min_inliers or inliers[own].mean() < min_inlier_fraction or not inliers[~own].any():
+            continue
+        w = np.sqrt(weights[inliers])
+        best, *_ = np.linalg.lstsq(xs[inliers] * w[:, None], ys[inliers] * w, rcond=None)  # weighted refit
+        if _hull_share(xs[inliers] / np.linalg.norm(xs[inliers], axis=1, keepdims=True), rays[idx]) < min_hull_share:
+            continue
+        p = rays[idx] @ best
+        front = _within_extent(p, ys[inliers], extent)
+        out[idx[front]] = 1.0 / p[front]
+        acc[idx] = True
+    return out.reshape(grid.shape), acc.reshape(grid.shape)
 
 
 def occluded_rims(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP,
