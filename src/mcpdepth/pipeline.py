@@ -597,7 +597,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     ``config.rim_front``, on a plain segment's rim at the range of the occluder beside it
     (:func:`~mcpdepth.fusion.planes.occluded_rims`). The rest take
     the completion's range (a segment's plane where ``config.segment_planes`` and its measured pixels fit
-    one, else the local fits) and its support, capped at ``config.inferred_confidence``, within
+    one, with ``config.plane_neighbours`` for a plain segment also its neighbours' planes along its edges, else
+    the local fits) and its support, capped at ``config.inferred_confidence``, within
     ``config.max_gap_deg`` of a measured pixel, and, with ``geometry``, where some pair could have measured
     that range and some other camera sees it (:func:`pairs_covering`, :func:`seen_by_another_camera`);
     elsewhere they stay unknown (the rig cannot observe them: a fill there would be a guess). ``far``

@@ -8,7 +8,9 @@ what the wall is. A plane ``n . X = d`` seen along the unit ray ``r`` has invers
 pixels' inverse ranges, accepted only when most of them agree with it (curved objects, segments that
 straddle two surfaces, and segments with a few biased matches are left to the local fits). A plain
 segment's rim pixels carry the range of its edge (a window matcher matches the edge's contrast), so the
-refit places them on the nearest edge pixel's ray (docs/results.md section w).
+refit places them on the nearest edge pixel's ray (docs/results.md section w). A plain segment measured on
+one side only (a ceiling lit from one wall) gets its plane from its own data and its neighbours' planes
+along their shared edges (:func:`neighbour_planes`, section x).
 
 Segments are Felzenszwalb and Huttenlocher's graph segmentation (opencv-contrib's ``ximgproc``). The ERP
 seam cuts a wall into two segments, each fitted alone.
@@ -235,7 +237,7 @@ def segment_edges(labels: np.ndarray) -> np.ndarray:
 def _plane_coefficients(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, rays: np.ndarray,
                         samples: int = 64) -> dict[int, np.ndarray]:
     """Each accepted segment's plane ``a`` back from its range map (exact: at most ``samples`` pixels each)."""
-    flat, pr, acc = labels.ravel(), plane.ravel(), accepted.ravel()
+    pr, acc = plane.ravel(), accepted.ravel()
     out = {}
     for s, idx in enumerate(_segment_pixels(labels)):
         if not acc[idx[0]]:
