@@ -284,10 +284,11 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
                      max_samples: int = 6000, seed: int = 1, extent: float = 0.0, edge_rim: int = 0
                      ) -> tuple[np.ndarray, np.ndarray]:
     """A second plane pass over the plain segments :func:`segment_planes` left without one: their own data
-    plus, along each edge they share with a segment that has a plane, that plane's range at their edge pixels.
+    plus, along each edge they share with a segment that has a plane, that plane's range on the ray between
+    each pair of edge pixels (where the edge is).
 
-    A ceiling measured on one side only (a plain surface's matches cluster where the light makes a gradient)
-    tilts; but it meets its walls along lines that lie on the walls' planes as well as on its own.
+    A plane through a ceiling measured on one side only tilts; but the ceiling meets its walls along lines
+    that lie on the walls' planes as well as on its own (docs/results.md section x).
 
     Args:
         depth, measured, labels, grid, margin, extent, edge_rim: as for :func:`segment_planes` (the data are
