@@ -287,6 +287,13 @@ def test_a_ceiling_measured_on_one_side_takes_its_plane_from_the_walls_it_meets(
     assert not t_ok[ceiling].any() and (textured[ceiling] == 0).all()
     _, far_ok = neighbour_planes(depth * 1.3, patch, labels, GRID, plane, accepted, plain)
     assert not far_ok[ceiling].any()
+    # own data scattered by up to 12 % (a plain surface's matches): fewer than 60 % lie within 5 % of the plane,
+    # more within 10 % (own_tolerance), so they support it; the plane is the walls'
+    scatter = depth * np.random.default_rng(5).uniform(0.88, 1.12, GRID.shape).astype(np.float32)
+    noisy, noisy_ok = neighbour_planes(scatter, patch, labels, GRID, plane, accepted, plain)
+    assert noisy_ok[ceiling].all() and np.abs(noisy[ceiling] / room[ceiling] - 1).max() < 1e-2
+    _, strict_ok = neighbour_planes(scatter, patch, labels, GRID, plane, accepted, plain, own_tolerance=0.05)
+    assert not strict_ok[ceiling].any()
 
 
 def test_support_along_one_edge_does_not_fix_a_plane():

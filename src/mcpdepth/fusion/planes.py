@@ -281,8 +281,8 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
                      accepted: np.ndarray, plain: np.ndarray, tolerance: float = 0.05, min_data: int = 50,
                      min_inliers: int = 200, min_inlier_fraction: float = 0.6, own_weight: float = 2.0,
                      min_edge: int = 5, min_hull_share: float = 0.8, margin: int = 3, hypotheses: int = 2000,
-                     max_samples: int = 6000, seed: int = 1, extent: float = 0.0, edge_rim: int = 0
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     max_samples: int = 6000, seed: int = 1, extent: float = 0.0, edge_rim: int = 0,
+                     own_tolerance: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """A second plane pass over the plain segments :func:`segment_planes` left without one: their own data
     plus, along each edge they share with a segment that has a plane, that plane's range on the ray between
     each pair of edge pixels (where the edge is).
@@ -299,9 +299,10 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         own_weight, min_edge: RANSAC draws and counts each neighbour's edge (of at least ``min_edge`` px) as one
             unit and the segment's own data as ``own_weight`` units, whatever their pixel counts: a long edge
             with one wall does not outvote three short ones, and a neighbour cannot outvote the data.
-        min_inliers, min_inlier_fraction: the plane needs this many inliers in all, and this share of the
-            segment's own data (a plane its own measurements do not support is a neighbour's, e.g. an
-            occluder's).
+        min_inliers, min_inlier_fraction, own_tolerance: the plane needs this many inliers in all (within
+            ``tolerance``), and this share of the segment's own data within ``own_tolerance`` of it in log
+            range (a plane its own measurements do not support is a neighbour's, e.g. an occluder's; a plain
+            surface's matches scatter more widely than ``tolerance``).
         min_hull_share: at least this share of the segment's pixels must lie within its inliers' convex hull
             on the sphere (grown by a tenth): support along one edge leaves the plane free to turn about it.
         hypotheses, max_samples, seed: RANSAC samples, scoring pixels and seed (deterministic).
@@ -359,7 +360,8 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         p = xs @ best
         inliers = (p > 0) & (np.abs(_log_ratio(p, ys)) < tolerance)
         own = source < 0
-        if inliers.sum() < min_inliers or inliers[own].mean() < min_inlier_fraction or not inliers[~own].any():
+        fits_own = (p[own] > 0) & (np.abs(_log_ratio(p[own], ys[own])) < own_tolerance)
+        if inliers.sum() < min_inliers or fits_own.mean() < min_inlier_fraction or not inliers[~own].any():
             continue
         w = np.sqrt(weights[inliers])
         best, *_ = np.linalg.lstsq(xs[inliers] * w[:, None], ys[inliers] * w, rcond=None)  # weighted refit
