@@ -109,6 +109,21 @@ def _segment_pixels(labels: np.ndarray):
         yield order[starts[s]:starts[s + 1]]
 
 
+def _plane_data(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, margin: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The planes' data, flat: the measured pixels ``margin`` px or more inside their segment (bool) and their
+    inverse ranges (0 elsewhere)."""
+    data = (measured & (depth > 0) & np.isfinite(depth) & segment_interior(labels, margin)).ravel()
+    return data, np.where(data, 1.0 / np.where(data, depth.ravel(), 1.0), 0.0)
+
+
+def _edge_rays(labels: np.ndarray, rays: np.ndarray, edge_rim: int) -> np.ndarray:
+    """``(H * W, 3)``: each pixel's ray for a plain segment's refit, its nearest edge pixel's within ``edge_rim``
+    px of its segment's edge (the window matcher took the edge's disparity there), its own elsewhere."""
+    on_rim = (~segment_interior(labels, edge_rim)).ravel()
+    return np.where(on_rim[:, None], rays[nearest_edge_pixel(labels, edge_rim)], rays)
+
+
 def _log_ratio(plane_inv: np.ndarray, inv: np.ndarray) -> np.ndarray:
     """``log(measured range / plane range)`` from inverse ranges (> 0: the measurement lies behind the plane)."""
     return np.log(np.maximum(plane_inv, 1e-12)) - np.log(inv)
@@ -178,12 +193,10 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
     labels = np.asarray(labels)
     _check_shapes(depth, measured, labels, grid)
     rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
-    data = (measured & (depth > 0) & np.isfinite(depth) & segment_interior(labels, margin)).ravel()
-    inv = np.where(data, 1.0 / np.where(data, depth.ravel(), 1.0), 0.0)
+    data, inv = _plane_data(depth, measured, labels, margin)
     if edge_rim > 0:
         plain = np.ones(labels.size, bool) if plain is None else np.asarray(plain, bool).ravel()
-        on_rim = (~segment_interior(labels, edge_rim)).ravel()
-        edge_of = nearest_edge_pixel(labels, edge_rim)
+        edge_rays = _edge_rays(labels, rays, edge_rim)
     out = np.zeros(labels.size, np.float32)
     accepted = np.zeros(labels.size, bool)
     rng = np.random.default_rng(seed)
@@ -200,7 +213,7 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         if inliers.sum() < min_inliers or inliers.mean() < min_inlier_fraction:
             continue
         if edge_rim > 0 and plain[idx[0]]:  # a plain segment's rim was matched where its edge is
-            x = np.where(on_rim[di, None], rays[edge_of[di]], x)
+            x = edge_rays[di]
         best, *_ = np.linalg.lstsq(x[inliers], y[inliers], rcond=None)  # refit on all the inliers
         p = rays[idx] @ best
         front = _within_extent(p, y[inliers], extent)
@@ -326,11 +339,8 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
     edges = edges[has_plane[flat[edges[:, 1]]] & ~has_plane[flat[edges[:, 0]]]]
     edges = edges[np.argsort(flat[edges[:, 0]], kind="stable")]
     starts = np.searchsorted(flat[edges[:, 0]], np.arange(n_segments + 1))
-    data = (measured & (depth > 0) & np.isfinite(depth) & segment_interior(labels, margin)).ravel()
-    inv = np.where(data, 1.0 / np.where(data, depth.ravel(), 1.0), 0.0)
-    if edge_rim > 0:
-        on_rim = (~segment_interior(labels, edge_rim)).ravel()
-        edge_of = nearest_edge_pixel(labels, edge_rim)
+    data, inv = _plane_data(depth, measured, labels, margin)
+    own_rays = _edge_rays(labels, rays, edge_rim) if edge_rim > 0 else rays  # as in segment_planes
     rng = np.random.default_rng(seed)
     for s, idx in enumerate(_segment_pixels(labels)):
         if has_plane[s] or not plain[idx[0]] or starts[s + 1] == starts[s]:
@@ -338,9 +348,7 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         di = idx[data[idx]]
         if len(di) < min_data:
             continue
-        x, y = rays[di], inv[di]
-        if edge_rim > 0:  # as in segment_planes: a plain segment's rim was matched where its edge is
-            x = np.where(on_rim[di, None], rays[edge_of[di]], x)
+        x, y = own_rays[di], inv[di]
         mine, across = edges[starts[s]:starts[s + 1]].T
         theirs = flat[across]
         a = np.stack([coefficients[t] for t in theirs])
