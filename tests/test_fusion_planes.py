@@ -108,6 +108,34 @@ def test_segments_follow_colour_and_results_are_deterministic():
     np.testing.assert_array_equal(a[0], b[0])
 
 
+def test_data_along_one_line_do_not_pick_a_plane():
+    # a floor measured only in a thin strip along a straight line on it (x = 0.5 m), the matches 2 % noisy:
+    # planes turned about the line fit the strip within the tolerance as well as the floor does
+    floor = _plane_range([0, 1, 0], 1.5)
+    rays = GRID.rays()[0]
+    x_on_floor = np.where(floor > 0, rays[..., 0] * floor, np.inf)
+    z_on_floor = np.where(floor > 0, rays[..., 2] * floor, 0.0)
+    strip = (np.abs(x_on_floor - 0.5) < 0.12) & (z_on_floor > 0.3) & (z_on_floor < 6.0)
+    labels = np.where((floor > 0) & (rays[..., 2] > 0), 1, 0).astype(np.int32)  # the floor ahead: one segment
+    strip &= labels == 1
+    assert strip.sum() >= 60
+    noisy = floor * np.random.default_rng(7).uniform(0.98, 1.02, GRID.shape)
+    depth = np.where(strip, noisy, 0.0).astype(np.float32)
+    loose_kw = dict(min_inliers=20, min_data_fraction=0.0, margin=1)
+    _, ok = segment_planes(depth, strip, labels, GRID, **loose_kw)
+    assert not ok[labels == 1].any()
+    # control: without the rival test a plane through the strip is kept, off by more than 5 % away from it
+    fill, taken = segment_planes(depth, strip, labels, GRID, max_rival=0.0, **loose_kw)
+    assert taken[labels == 1].all()
+    away = (labels == 1) & (fill > 0) & (np.abs(x_on_floor - 0.5) > 1.0)
+    assert np.abs(fill[away] / floor[away] - 1).max() > 0.05
+    # the same floor measured all over (a grid of lines) picks its plane
+    spread = (labels == 1) & (floor > 0) & ((np.arange(GRID.width)[None, :] % 6 == 0) | strip)
+    fill, ok = segment_planes(np.where(spread, noisy, 0.0).astype(np.float32), spread, labels, GRID, **loose_kw)
+    assert ok[labels == 1].all()
+    assert np.median(np.abs(fill[labels == 1] / floor[labels == 1] - 1)) < 0.01
+
+
 def test_bad_inputs():
     with pytest.raises(ValueError, match="uint8"):
         segment_image(np.zeros((8, 16, 3), np.float32))
@@ -308,9 +336,13 @@ def test_support_along_one_edge_does_not_fix_a_plane():
     depth = np.where(strip, room, 0.0).astype(np.float32)
     _, ok = neighbour_planes(depth, strip, labels, GRID, plane, accepted, np.ones(GRID.shape, bool))
     assert not ok[ceiling].any()
-    # control: without the hull rule it is taken, and turned about the edge by more than 1 % across the room
+    # without the hull rule, RANSAC's rival test alone refuses it: planes turned about the edge score as well
+    _, rival_ok = neighbour_planes(depth, strip, labels, GRID, plane, accepted, np.ones(GRID.shape, bool),
+                                   min_hull_share=0.0)
+    assert not rival_ok[ceiling].any()
+    # control: without either rule it is taken, and turned about the edge by more than 1 % across the room
     loose, loose_ok = neighbour_planes(depth, strip, labels, GRID, plane, accepted, np.ones(GRID.shape, bool),
-                                       min_hull_share=0.0)
+                                       min_hull_share=0.0, max_rival=0.0)
     assert loose_ok[ceiling].all() and np.abs(loose[ceiling] / room[ceiling] - 1).max() > 0.01
     # with every wall's edge the same strip is enough
     plane, accepted = _wall_planes(room, labels)

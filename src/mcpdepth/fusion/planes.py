@@ -10,7 +10,8 @@ straddle two surfaces, and segments with a few biased matches are left to the lo
 segment's rim pixels carry the range of its edge (a window matcher matches the edge's contrast), so the
 refit places them on the nearest edge pixel's ray (docs/results.md section w). A plain segment measured on
 one side only (a ceiling lit from one wall) gets its plane from its own data and its neighbours' planes
-along their shared edges (:func:`neighbour_planes`, section x).
+along their shared edges (:func:`neighbour_planes`, section x). A segment whose data several different planes
+fit about as well gets none: the winner would be RANSAC's luck (section z).
 
 Segments are Felzenszwalb and Huttenlocher's graph segmentation (opencv-contrib's ``ximgproc``). The ERP
 seam cuts a wall into two segments, each fitted alone.
@@ -130,12 +131,18 @@ def _log_ratio(plane_inv: np.ndarray, inv: np.ndarray) -> np.ndarray:
 
 
 def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypotheses: int, max_samples: int,
-                  tolerance: float, behind_weight: float = 0.0, weights: np.ndarray | None = None
+                  tolerance: float, behind_weight: float = 0.0, weights: np.ndarray | None = None,
+                  probe: np.ndarray | None = None, max_rival: float = 0.0, distinct: float = 0.1
                   ) -> np.ndarray | None:
     """The plane ``a`` (inverse range ``a . ray``) of 3-pixel samples that scores best on rays ``x`` ``(n, 3)``
     with inverse ranges ``y`` ``(n,)``: its inliers (log range within ``tolerance``), less ``behind_weight``
     times the data it puts farther than the plane (None when no sample's rays fix a plane). With ``weights``
-    ``(n,)``, samples are drawn and inliers counted in proportion to them."""
+    ``(n,)``, samples are drawn and inliers counted in proportion to them.
+
+    With ``probe`` rays ``(m, 3)`` (the segment's pixels) and ``max_rival`` > 0, None also when the data do not
+    pick one plane: a sample whose plane differs from the best one over ``probe`` (median log range more than
+    ``distinct`` apart) scores at least ``max_rival`` times as well (data along one line fit every plane through
+    it, and which of them wins is the draw's luck)."""
     score = rng.choice(len(x), max_samples, replace=False) if len(x) > max_samples else np.arange(len(x))
     if weights is None:
         pick = rng.integers(0, len(x), (hypotheses, 3))
@@ -152,14 +159,21 @@ def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypoth
     votes = (inliers.sum(0) if weights is None else weights[score] @ inliers).astype(np.float64)
     if behind_weight:
         votes -= behind_weight * ((pred > 0) & (off > tolerance)).sum(0)
-    return a[int(votes.argmax())]
+    best = int(votes.argmax())
+    if probe is not None and max_rival > 0 and votes[best] > 0:
+        on = np.maximum(probe @ a.T, 1e-12)  # (m, n) each sample's inverse range over the segment
+        apart = np.median(np.abs(np.log(on) - np.log(on[:, best:best + 1])), axis=0) > distinct
+        if apart.any() and votes[apart].max() >= max_rival * votes[best]:
+            return None
+    return a[best]
 
 
 def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, tolerance: float = 0.05,
                    min_inliers: int = 200, min_inlier_fraction: float = 0.6, min_data_fraction: float = 0.02,
                    margin: int = 3, hypotheses: int = 200,
                    max_samples: int = 4000, seed: int = 0, extent: float = 0.0, edge_rim: int = 0,
-                   plain: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   plain: np.ndarray | None = None, max_rival: float = 0.9, probes: int = 256
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Each segment's plane range at its pixels, where the segment's measured pixels fit one plane.
 
     Args:
@@ -183,6 +197,10 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             the edge is farther than the pixel, so on the pixel's own ray the plane comes out behind the wall
             (0 = off). RANSAC's choice of inliers is made on the pixels' own rays either way; a textured
             segment's matches are its own and keep their rays.
+        max_rival, probes: a segment is left alone when a RANSAC sample whose plane differs from the best one
+            (median log range over ``probes`` of its pixels more than 0.1 apart) scores at least ``max_rival``
+            times as well: its data do not pick a plane (data along one line fit every plane turned about
+            it), and which one won would be the draw's luck (0 = off; docs/results.md section z).
 
     Returns:
         ``(plane_range, accepted)``: ``(H, W)`` float32 range of the accepted planes (0 elsewhere, and where
@@ -205,7 +223,8 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         if len(di) < max(min_inliers, min_data_fraction * len(idx)):
             continue
         x, y = rays[di], inv[di]
-        best = _ransac_plane(x, y, rng, hypotheses, max_samples, tolerance)
+        probe = rays[idx[:: max(1, len(idx) // probes)]]
+        best = _ransac_plane(x, y, rng, hypotheses, max_samples, tolerance, probe=probe, max_rival=max_rival)
         if best is None:
             continue
         pred = x @ best
@@ -295,7 +314,8 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
                      min_inliers: int = 200, min_inlier_fraction: float = 0.6, own_weight: float = 2.0,
                      min_edge: int = 5, min_hull_share: float = 0.8, margin: int = 3, hypotheses: int = 2000,
                      max_samples: int = 6000, seed: int = 1, extent: float = 0.0, edge_rim: int = 0,
-                     own_tolerance: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+                     own_tolerance: float = 0.1, max_rival: float = 0.9, probes: int = 256
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """A second plane pass over the plain segments :func:`segment_planes` left without one: their own data
     plus, along each edge they share with a segment that has a plane, that plane's range on the ray between
     each pair of edge pixels (where the edge is).
@@ -319,6 +339,7 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         min_hull_share: at least this share of the segment's pixels must lie within its inliers' convex hull
             on the sphere (grown by a tenth): support along one edge leaves the plane free to turn about it.
         hypotheses, max_samples, seed: RANSAC samples, scoring pixels and seed (deterministic).
+        max_rival, probes: as for :func:`segment_planes` (a rival plane scoring this well: no plane).
 
     Returns:
         ``(plane_range, accepted)`` as :func:`segment_planes`, with the new planes added.
@@ -362,7 +383,8 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         weights = (units / counts)[which]
         usable = (ys > 0) & (weights > 0)
         xs, ys, weights, source = xs[usable], ys[usable], weights[usable], source[usable]
-        best = _ransac_plane(xs, ys, rng, hypotheses, max_samples, tolerance, weights=weights)
+        best = _ransac_plane(xs, ys, rng, hypotheses, max_samples, tolerance, weights=weights,
+                             probe=rays[idx[:: max(1, len(idx) // probes)]], max_rival=max_rival)
         if best is None:
             continue
         p = xs @ best
