@@ -125,6 +125,12 @@ def _edge_rays(labels: np.ndarray, rays: np.ndarray, edge_rim: int) -> np.ndarra
     return np.where(on_rim[:, None], rays[nearest_edge_pixel(labels, edge_rim)], rays)
 
 
+def _probe_rays(rays: np.ndarray, idx: np.ndarray, probes: int) -> np.ndarray:
+    """About ``probes`` of a segment's rays (every k-th of its pixels ``idx``), on which rival planes are
+    compared."""
+    return rays[idx[:: max(1, len(idx) // probes)]]
+
+
 def _log_ratio(plane_inv: np.ndarray, inv: np.ndarray) -> np.ndarray:
     """``log(measured range / plane range)`` from inverse ranges (> 0: the measurement lies behind the plane)."""
     return np.log(np.maximum(plane_inv, 1e-12)) - np.log(inv)
@@ -223,8 +229,8 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         if len(di) < max(min_inliers, min_data_fraction * len(idx)):
             continue
         x, y = rays[di], inv[di]
-        probe = rays[idx[:: max(1, len(idx) // probes)]]
-        best = _ransac_plane(x, y, rng, hypotheses, max_samples, tolerance, probe=probe, max_rival=max_rival)
+        best = _ransac_plane(x, y, rng, hypotheses, max_samples, tolerance, probe=_probe_rays(rays, idx, probes),
+                             max_rival=max_rival)
         if best is None:
             continue
         pred = x @ best
@@ -384,7 +390,7 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         usable = (ys > 0) & (weights > 0)
         xs, ys, weights, source = xs[usable], ys[usable], weights[usable], source[usable]
         best = _ransac_plane(xs, ys, rng, hypotheses, max_samples, tolerance, weights=weights,
-                             probe=rays[idx[:: max(1, len(idx) // probes)]], max_rival=max_rival)
+                             probe=_probe_rays(rays, idx, probes), max_rival=max_rival)
         if best is None:
             continue
         p = xs @ best
