@@ -44,6 +44,7 @@ from .errors import InputError
 from .fusion.classical import fuse_classical
 from .fusion.completion import _points, complete_range, cross_checked, pairs_covering, seen_by_another_camera
 from .fusion.planes import neighbour_planes, occluded_rims, plain_segments, segment_image, segment_planes
+from .fusion.upright import scene_up, upright_planes
 from .fusion.far import far_segments, splat_directions
 from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
@@ -128,6 +129,9 @@ class PipelineConfig:
     plane_neighbours: a plain segment left without a plane gets one from its own data and the planes of its
         neighbours along their shared edges (:func:`~mcpdepth.fusion.planes.neighbour_planes`): a ceiling
         measured on one side meets its walls on lines of their planes.
+    plane_upright: a plain segment still without a plane gets a level or vertical one from its own data, about
+        the up direction of the planes already found (:mod:`~mcpdepth.fusion.upright`; none when they share
+        none): among planes with one or two degrees of freedom, few scattered matches pick one.
     edge_band, edge_ratio: measured pixels within ``edge_band`` px of a range jump (the largest and smallest
         range of their window differ by more than ``edge_ratio``) count as weak, not measured: SGBM's windows
         straddle the jump and put the near range on the far side (pairs with similar baselines agree on it).
@@ -215,6 +219,7 @@ class PipelineConfig:
     plane_edge_rim: int = 12
     plane_plain_gradient: float = 0.6
     plane_neighbours: bool = True
+    plane_upright: bool = True
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -597,8 +602,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     ``config.rim_front``, on a plain segment's rim at the range of the occluder beside it
     (:func:`~mcpdepth.fusion.planes.occluded_rims`). The rest take
     the completion's range (a segment's plane where ``config.segment_planes`` and its measured pixels fit
-    one, with ``config.plane_neighbours`` for a plain segment also its neighbours' planes along its edges, else
-    the local fits) and its support, capped at ``config.inferred_confidence``, within
+    one, with ``config.plane_neighbours`` for a plain segment also its neighbours' planes along its edges and
+    with ``config.plane_upright`` a level or vertical plane about the scene's up, else the local fits) and its support, capped at ``config.inferred_confidence``, within
     ``config.max_gap_deg`` of a measured pixel, and, with ``geometry``, where some pair could have measured
     that range and some other camera sees it (:func:`pairs_covering`, :func:`seen_by_another_camera`);
     elsewhere they stay unknown (the rig cannot observe them: a fill there would be a guess). ``far``
@@ -644,9 +649,14 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
                                          min_inlier_fraction=config.plane_inlier_fraction,
                                          edge_rim=config.plane_edge_rim, plain=plain)
         if config.plane_neighbours:  # a plain segment measured on one side: its edges with planes fix it
-            plane, _ = neighbour_planes(data, measured, labels, grid, plane, accepted, plain,
-                                        extent=config.plane_extent, edge_rim=config.plane_edge_rim,
-                                        min_inlier_fraction=config.plane_inlier_fraction)
+            plane, accepted = neighbour_planes(data, measured, labels, grid, plane, accepted, plain,
+                                               extent=config.plane_extent, edge_rim=config.plane_edge_rim,
+                                               min_inlier_fraction=config.plane_inlier_fraction)
+        up = scene_up(plane, accepted, labels, grid) if config.plane_upright else None
+        if up is not None:  # the rest: level or vertical, where their own scattered data pick one
+            plane, accepted = upright_planes(data, measured, labels, grid, plane, accepted, plain, up,
+                                             extent=config.plane_extent, edge_rim=config.plane_edge_rim,
+                                             min_inlier_fraction=config.plane_inlier_fraction)
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)
         fit = np.where(plane > 0, plane, fit)

@@ -141,15 +141,9 @@ def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypoth
                   probe: np.ndarray | None = None, max_rival: float = 0.0, distinct: float = 0.1
                   ) -> np.ndarray | None:
     """The plane ``a`` (inverse range ``a . ray``) of 3-pixel samples that scores best on rays ``x`` ``(n, 3)``
-    with inverse ranges ``y`` ``(n,)``: its inliers (log range within ``tolerance``), less ``behind_weight``
-    times the data it puts farther than the plane (None when no sample's rays fix a plane). With ``weights``
-    ``(n,)``, samples are drawn and inliers counted in proportion to them.
-
-    With ``probe`` rays ``(m, 3)`` (the segment's pixels) and ``max_rival`` > 0, None also when the data do not
-    pick one plane: a sample whose plane differs from the best one over ``probe`` (median log range more than
-    ``distinct`` apart) scores at least ``max_rival`` times as well (data along one line fit every plane through
-    it, and which of them wins is the draw's luck)."""
-    score = rng.choice(len(x), max_samples, replace=False) if len(x) > max_samples else np.arange(len(x))
+    with inverse ranges ``y`` ``(n,)`` (:func:`_best_plane`; None also when no sample's rays fix a plane). With
+    ``weights`` ``(n,)``, samples are drawn and inliers counted in proportion to them."""
+    score = _scoring_pixels(len(x), max_samples, rng)
     if weights is None:
         pick = rng.integers(0, len(x), (hypotheses, 3))
     else:
@@ -159,6 +153,26 @@ def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypoth
     if not ok.any():
         return None
     a = np.linalg.solve(a_mat[ok], b[ok][..., None])[..., 0]  # (n, 3)
+    return _best_plane(x, y, a, score, tolerance, behind_weight, weights, probe, max_rival, distinct)
+
+
+def _scoring_pixels(n: int, max_samples: int, rng: np.random.Generator) -> np.ndarray:
+    """At most ``max_samples`` of ``n`` data pixels, drawn with ``rng``, on which candidate planes are scored."""
+    return rng.choice(n, max_samples, replace=False) if n > max_samples else np.arange(n)
+
+
+def _best_plane(x: np.ndarray, y: np.ndarray, a: np.ndarray, score: np.ndarray, tolerance: float,
+                behind_weight: float = 0.0, weights: np.ndarray | None = None, probe: np.ndarray | None = None,
+                max_rival: float = 0.0, distinct: float = 0.1) -> np.ndarray | None:
+    """Of the candidate planes ``a`` ``(k, 3)``, the one that scores best on the data pixels ``score`` (indices)
+    of rays ``x`` ``(n, 3)`` with inverse ranges ``y`` ``(n,)``: its inliers (log range within ``tolerance``),
+    less ``behind_weight`` times the data it puts farther than the plane; inliers count by ``weights`` ``(n,)``
+    when given.
+
+    With ``probe`` rays ``(m, 3)`` (the segment's pixels) and ``max_rival`` > 0, None when the data do not pick
+    one plane: a candidate that differs from the best one over ``probe`` (median log range more than
+    ``distinct`` apart) scores at least ``max_rival`` times as well (data along one line fit every plane through
+    it, and which of them wins is the draw's luck)."""
     pred = x[score] @ a.T
     off = _log_ratio(pred, y[score][:, None])
     inliers = (pred > 0) & (np.abs(off) < tolerance)
@@ -167,7 +181,7 @@ def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypoth
         votes -= behind_weight * ((pred > 0) & (off > tolerance)).sum(0)
     best = int(votes.argmax())
     if probe is not None and max_rival > 0 and votes[best] > 0:
-        on = np.maximum(probe @ a.T, 1e-12)  # (m, n) each sample's inverse range over the segment
+        on = np.maximum(probe @ a.T, 1e-12)  # (m, k) each candidate's inverse range over the segment
         apart = np.median(np.abs(np.log(on) - np.log(on[:, best:best + 1])), axis=0) > distinct
         if apart.any() and votes[apart].max() >= max_rival * votes[best]:
             return None
@@ -288,9 +302,16 @@ def _plane_coefficients(plane: np.ndarray, accepted: np.ndarray, labels: np.ndar
 
 
 def _hull_share(support: np.ndarray, rays: np.ndarray, margin: float = 0.1, size: int = 512) -> float:
-    """The share of unit ``rays`` ``(m, 3)`` inside the convex hull of the unit ``support`` rays ``(n, 3)``,
-    grown by ``margin`` of its size, in the gnomonic view centred on the rays' mean (rays more than about 78
-    degrees from it count as outside): a plane through support on one side of a segment is extrapolated."""
+    """The share of unit ``rays`` ``(m, 3)`` inside the convex hull of the unit ``support`` rays ``(n, 3)``
+    (:func:`_within_hull`): a plane through support on one side of a segment is extrapolated."""
+    return float(_within_hull(support, rays, margin, size).mean()) if len(rays) else 0.0
+
+
+def _within_hull(support: np.ndarray, rays: np.ndarray, margin: float = 0.1, size: int = 512) -> np.ndarray:
+    """``(m,)`` bool: which unit ``rays`` ``(m, 3)`` lie inside the convex hull of the unit ``support`` rays
+    ``(n, 3)``, grown by ``margin`` of its size, in the gnomonic view centred on the rays' mean (rays more than
+    about 78 degrees from it count as outside; all are outside with fewer than 3 support rays in view)."""
+    inside = np.zeros(len(rays), bool)
     centre = rays.mean(0)
     centre /= max(float(np.linalg.norm(centre)), 1e-12)
     e1 = np.cross(centre, [1.0, 0.0, 0.0] if abs(centre[0]) < 0.9 else [0.0, 1.0, 0.0])
@@ -298,12 +319,12 @@ def _hull_share(support: np.ndarray, rays: np.ndarray, margin: float = 0.1, size
     e2 = np.cross(centre, e1)
 
     def view(r):
-        r = r[r @ centre > 0.2]
         return np.stack([r @ e1, r @ e2], axis=1) / (r @ centre)[:, None]
 
-    s2, p2 = view(support), view(rays)
+    seen = rays @ centre > 0.2
+    s2, p2 = view(support[support @ centre > 0.2]), view(rays[seen])
     if len(s2) < 3 or len(p2) == 0:
-        return 0.0
+        return inside
     lo = np.minimum(s2.min(0), p2.min(0))
     scale = (size - 1) / max(float((np.maximum(s2.max(0), p2.max(0)) - lo).max()), 1e-12)
     hull = cv2.convexHull(np.round((s2 - lo) * scale).astype(np.int32).reshape(-1, 1, 2))
@@ -312,7 +333,8 @@ def _hull_share(support: np.ndarray, rays: np.ndarray, margin: float = 0.1, size
     grow = max(1, int(round(margin * np.sqrt(max(cv2.contourArea(hull), 1.0)))))
     raster = cv2.dilate(raster, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1,) * 2))
     q = np.clip(np.round((p2 - lo) * scale).astype(np.int64), 0, size - 1)
-    return float(raster[q[:, 1], q[:, 0]].sum()) / len(rays)
+    inside[seen] = raster[q[:, 1], q[:, 0]] > 0
+    return inside
 
 
 def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,

@@ -1,0 +1,171 @@
+"""Upright planes: a plain segment's plane held level or vertical, about the scene's up direction.
+
+Built surfaces stand on gravity: floors, ceilings and table tops are level, walls and facades vertical. A
+plain segment with few, scattered matches does not pick one of the planes with three degrees of freedom
+(:func:`~mcpdepth.fusion.planes.segment_planes` refuses it, or accepts a tilted one), but among level planes
+(one degree of freedom) or vertical ones (two) its data often pick one clearly (docs/results.md section aa).
+The up direction is not assumed (a rig may be mounted at any angle): :func:`scene_up` reads it from the
+planes the scene's measurements did fix. A scene whose planes share no such direction gets no upright
+planes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..geometry.erp import ERP
+from .planes import (_best_plane, _check_shapes, _edge_rays, _log_ratio, _plane_coefficients, _plane_data,
+                     _probe_rays, _scoring_pixels, _segment_pixels, _within_extent, _within_hull)
+
+__all__ = ["scene_up", "upright_planes"]
+
+
+def _solid_angle(labels: np.ndarray) -> np.ndarray:
+    """Each segment's solid angle (sr) in the ERP grid of ``labels`` ``(H, W)``: ERP pixels crowd at the poles."""
+    h, w = labels.shape
+    lat = (0.5 - (np.arange(h) + 0.5) / h) * np.pi
+    pixel = np.cos(lat) * (np.pi / h) * (2 * np.pi / w)
+    return np.bincount(labels.ravel(), weights=np.repeat(pixel, w), minlength=int(labels.max()) + 1)
+
+
+def scene_up(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: ERP, angle_deg: float = 5.0,
+             min_share: float = 0.5, candidates: int = 16) -> np.ndarray | None:
+    """The scene's up direction ``(3,)`` (unit, in ``grid``'s camera frame; its sign is arbitrary) from the
+    segments' accepted planes, or None when they do not share one.
+
+    Args:
+        plane, accepted: :func:`~mcpdepth.fusion.planes.segment_planes`' (or a later pass's) ``(H, W)`` plane
+            range (m) and accepted segments.
+        labels: ``(H, W)`` segment labels; grid: their ERP grid.
+        angle_deg: a plane is level when its normal lies within this of up, vertical when within this of
+            perpendicular to it.
+        min_share: at least this share of the planes' solid angle must be level or vertical.
+        candidates: the largest this many planes propose directions: their normals and the cross products of
+            pairs of them (the line two walls share).
+
+    The direction chosen is the one with the most solid angle of level planes, refined on all the level and
+    vertical ones (least squares). Floors, ground and ceilings fill most of a panorama's sphere, so among a
+    room's three box axes the vertical one wins; counting ERP pixels instead would let the poles decide. It
+    needs at least one level plane.
+    """
+    _check_shapes(np.asarray(plane, np.float32), np.asarray(accepted, bool), np.asarray(labels), grid)
+    rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
+    coefficients = _plane_coefficients(np.asarray(plane, np.float32), np.asarray(accepted, bool),
+                                       np.asarray(labels), rays)
+    if not coefficients:
+        return None
+    segments = np.array(sorted(coefficients))
+    normals = np.stack([coefficients[s] / np.linalg.norm(coefficients[s]) for s in segments])
+    weight = _solid_angle(np.asarray(labels))[segments]
+    big = normals[np.argsort(-weight)[:candidates]]
+    cross = np.cross(big[:, None], big[None]).reshape(-1, 3)
+    length = np.linalg.norm(cross, axis=1)
+    apart = length > np.sin(np.radians(20.0))  # two walls at least 20 degrees apart fix the line they share
+    proposals = np.concatenate([big, cross[apart] / length[apart, None]])
+    sin_t, cos_t = np.sin(np.radians(angle_deg)), np.cos(np.radians(angle_deg))
+    cosine = np.abs(proposals @ normals.T)
+    level_area = (cosine > cos_t) @ weight
+    if level_area.max() <= 0:
+        return None
+    up = proposals[int(level_area.argmax())]
+    for _ in range(3):  # least squares on the planes level or vertical about the current estimate
+        c = np.abs(normals @ up)
+        level, vertical = c > cos_t, c < sin_t
+        m = np.einsum("i,ij,ik->jk", weight * vertical, normals, normals)
+        m += np.einsum("i,jk->jk", weight * level, np.eye(3)) - np.einsum("i,ij,ik->jk", weight * level, normals,
+                                                                             normals)
+        up = np.linalg.eigh(m)[1][:, 0]
+    c = np.abs(normals @ up)
+    if not (c > cos_t).any() or weight[(c > cos_t) | (c < sin_t)].sum() < min_share * weight.sum():
+        return None
+    return up
+
+
+def _upright_candidates(x: np.ndarray, y: np.ndarray, up: np.ndarray, across: np.ndarray, rng: np.random.Generator,
+                        hypotheses: int) -> np.ndarray:
+    """``(k, 3)`` plane candidates ``a`` (inverse range ``a . ray``) through data rays ``x`` ``(n, 3)`` with inverse
+    ranges ``y`` ``(n,)``: ``hypotheses`` level ones (``a`` along ``up``, from one pixel each) and up to
+    ``hypotheses`` vertical ones (``a`` in the plane of ``across`` ``(3, 2)``, from two pixels each)."""
+    one = rng.integers(0, len(x), hypotheses)
+    along = x[one] @ up
+    level = (y[one] / np.where(np.abs(along) > 1e-6, along, np.inf))[:, None] * up[None]
+    two = rng.integers(0, len(x), (hypotheses, 2))
+    m = x[two] @ across  # (k, 2, 2)
+    ok = np.abs(np.linalg.det(m)) > 1e-4  # two rays far enough apart in azimuth to fix a vertical plane
+    vertical = np.linalg.solve(m[ok], y[two][ok][..., None])[..., 0] @ across.T
+    return np.concatenate([level[np.abs(along) > 1e-6], vertical])
+
+
+def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
+                   accepted: np.ndarray, plain: np.ndarray, up: np.ndarray, tolerance: float = 0.05,
+                   own_tolerance: float = 0.1, min_data: int = 50, min_inliers: int = 100,
+                   min_inlier_fraction: float = 0.6, margin: int = 3, hypotheses: int = 400, max_samples: int = 4000,
+                   seed: int = 2, extent: float = 0.0, edge_rim: int = 0, max_rival: float = 0.9, probes: int = 256,
+                   hull_margin: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """A last plane pass over the plain segments the others left without one: a level or vertical plane
+    about ``up``, from the segment's own data.
+
+    Args:
+        depth, measured, labels, grid, margin, extent, edge_rim, plain: as for
+            :func:`~mcpdepth.fusion.planes.neighbour_planes`.
+        plane, accepted: the earlier passes' output (returned with the new planes added).
+        up: ``(3,)`` the scene's up direction in ``grid``'s camera frame (:func:`scene_up`; any length, any sign).
+        tolerance, min_inliers: RANSAC's inlier tolerance (log range) and the inliers a plane needs.
+        own_tolerance, min_inlier_fraction: this share of the segment's data must lie within ``own_tolerance``
+            of the plane (a plain surface's matches scatter more widely than ``tolerance``).
+        min_data: a segment needs this many data pixels.
+        hypotheses, max_samples, seed: level and vertical candidates (each), scoring pixels, RANSAC seed.
+        max_rival, probes: as for :func:`~mcpdepth.fusion.planes.segment_planes` (a rival plane that scores this
+            well: no plane).
+        hull_margin: a plane fills only the segment's pixels within its inliers' convex hull on the sphere,
+            grown by this share of its size, and within about 78 degrees of the segment's mean ray (the
+            gnomonic view of ``_within_hull``). A segment that joins two faces of a building fits one face,
+            and the plane must not reach across the corner onto the other.
+
+    Returns:
+        ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
+    """
+    depth = np.asarray(depth, np.float32)
+    measured = np.asarray(measured, bool)
+    labels = np.asarray(labels)
+    _check_shapes(depth, measured, labels, grid)
+    up = np.asarray(up, np.float64)
+    if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-9:
+        raise ValueError(f"up must be a finite non-zero 3-vector, got {up!r}")
+    up = up / np.linalg.norm(up)
+    e1 = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    across = np.stack([e1, np.cross(up, e1)], axis=1)  # (3, 2): the normals of vertical planes
+    plain = np.asarray(plain, bool).ravel()
+    rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
+    out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
+    data, inv = _plane_data(depth, measured, labels, margin)
+    own_rays = _edge_rays(labels, rays, edge_rim) if edge_rim > 0 else rays  # as in segment_planes
+    rng = np.random.default_rng(seed)
+    for idx in _segment_pixels(labels):
+        if len(idx) == 0 or acc[idx[0]] or not plain[idx[0]]:
+            continue
+        di = idx[data[idx]]
+        if len(di) < max(min_data, min_inliers):
+            continue
+        x, y = own_rays[di], inv[di]
+        candidates = _upright_candidates(x, y, up, across, rng, hypotheses)
+        best = _best_plane(x, y, candidates, _scoring_pixels(len(x), max_samples, rng), tolerance,
+                           probe=_probe_rays(rays, idx, probes), max_rival=max_rival)
+        if best is None:
+            continue
+        p = x @ best
+        off = np.abs(_log_ratio(p, y))
+        inliers = (p > 0) & (off < tolerance)
+        if inliers.sum() < min_inliers or ((p > 0) & (off < own_tolerance)).mean() < min_inlier_fraction:
+            continue
+        if abs(best @ up) > 0.5 * np.linalg.norm(best):  # level: refit its one parameter on the inliers
+            best = np.linalg.lstsq((x[inliers] @ up)[:, None], y[inliers], rcond=None)[0][0] * up
+        else:  # vertical: its two
+            best = across @ np.linalg.lstsq(x[inliers] @ across, y[inliers], rcond=None)[0]
+        p = rays[idx] @ best
+        support = x[inliers] / np.linalg.norm(x[inliers], axis=1, keepdims=True)
+        fill = _within_extent(p, y[inliers], extent) & _within_hull(support, rays[idx], hull_margin)
+        out[idx[fill]] = 1.0 / p[fill]
+        acc[idx] = True
+    return out.reshape(grid.shape), acc.reshape(grid.shape)

@@ -1,0 +1,150 @@
+"""Upright planes: the scene's up direction from its planes in any camera orientation, level and vertical planes
+for plain segments whose scattered data pick no free plane, fills kept to the data's hull, bad inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mcpdepth.fusion.planes import segment_planes
+from mcpdepth.fusion.upright import scene_up, upright_planes
+from mcpdepth.geometry.erp import ERP
+from mcpdepth.synth.rigs import random_rotation
+
+GRID = ERP(128, 256)
+ROTATION = random_rotation(np.random.default_rng(11))  # camera-to-room: the camera is mounted at a random angle
+
+
+def _plane_range(normal, distance: float, rotation=ROTATION) -> np.ndarray:
+    """Range of the plane ``n . X = d`` (room frame, y down) seen by the rotated camera, 0 where behind it."""
+    n = rotation.T @ (np.asarray(normal, np.float64) / np.linalg.norm(normal))
+    cos = GRID.rays()[0] @ n
+    return np.where(cos > 1e-3, distance / np.where(cos > 1e-3, cos, 1.0), 0.0).astype(np.float32)
+
+
+def _room(planes):
+    ranges = np.stack([_plane_range(n, d) for n, d in planes])
+    ranges = np.where(ranges > 0, ranges, np.inf)
+    return ranges.min(0).astype(np.float32), ranges.argmin(0).astype(np.int32)
+
+
+#: ceiling 1.2 m up, floor 1.5 m down, walls 2-3 m away, and a box face turned 30 degrees (0 .. 6)
+ROOM = [([0, -1, 0], 1.2), ([0, 1, 0], 1.5), ([-1, 0, 0], 2.0), ([1, 0, 0], 2.5), ([0, 0, -1], 3.0),
+        ([0, 0, 1], 2.0), ([np.sin(np.pi / 6), 0, np.cos(np.pi / 6)], 1.6)]
+UP = ROTATION.T @ np.array([0.0, -1.0, 0.0])  # the room's up in the camera frame
+
+
+def _angle_deg(a, b) -> float:
+    return float(np.degrees(np.arccos(min(1.0, abs(a @ b) / np.linalg.norm(a) / np.linalg.norm(b)))))
+
+
+def test_scene_up_is_the_rooms_vertical_in_any_camera_orientation():
+    room, labels = _room(ROOM)
+    up = scene_up(room, np.ones(GRID.shape, bool), labels, GRID)
+    assert up.shape == (3,) and abs(np.linalg.norm(up) - 1) < 1e-9
+    assert _angle_deg(up, UP) < 0.1
+    # the walls alone (no level plane): the largest is taken as level, a box axis, not a tilted direction
+    walls = labels >= 2
+    wall_up = scene_up(np.where(walls, room, 0.0), walls, labels, GRID)
+    assert min(_angle_deg(wall_up, ROTATION.T @ axis) for axis in np.eye(3)) < 0.1
+    # planes 1-2 degrees off level or vertical (estimated ones) still give up within a degree
+    rng = np.random.default_rng(4)
+    tilted = [(np.asarray(n, float) + rng.normal(0, 0.02, 3), d) for n, d in ROOM]
+    t_room, t_labels = _room(tilted)
+    assert _angle_deg(scene_up(t_room, np.ones(GRID.shape, bool), t_labels, GRID), UP) < 1.0
+
+
+def test_scene_up_is_none_when_the_planes_share_no_direction():
+    room, labels = _room(ROOM)
+    assert scene_up(room, np.zeros(GRID.shape, bool), labels, GRID) is None  # no planes at all
+    # three planes 45-70 degrees apart, none level or vertical about another's normal
+    skew = [([1, 0.9, 0.2], 1.5), ([-0.3, 1, 1], 1.5), ([-1, -0.2, -0.6], 1.5)]
+    s_room, s_labels = _room(skew)
+    assert scene_up(s_room, np.ones(GRID.shape, bool), s_labels, GRID) is None
+
+
+def _wall_segment():
+    """The room's wall at z = -3 (label 4 of :data:`ROOM` without the box) as the one plain segment of interest."""
+    room, labels = _room(ROOM[:6])
+    return room, labels, labels == 4
+
+
+def test_a_plain_wall_with_scattered_matches_takes_its_vertical_plane():
+    room, labels, wall = _wall_segment()
+    rng = np.random.default_rng(2)
+    # 250 matches spread over the wall, log-uniform within 6 % of the truth, and a quarter of them 20-50 % off
+    ys, xs = np.nonzero(wall)
+    pick = rng.choice(len(ys), 250, replace=False)
+    data = np.zeros(GRID.shape, bool)
+    data[ys[pick], xs[pick]] = True
+    noise = np.exp(rng.uniform(-0.06, 0.06, GRID.shape)) * np.where(rng.random(GRID.shape) < 0.25,
+                                                                      rng.uniform(1.2, 1.5, GRID.shape), 1.0)
+    depth = np.where(data, room * noise, 0.0).astype(np.float32)
+    plain = np.ones(GRID.shape, bool)
+    none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    kw = dict(min_inliers=60, margin=1)
+    # a free plane: rivals tilted about the data score as well, or too few fit; nothing is filled
+    _, free_ok = segment_planes(depth, data, labels, GRID, min_data_fraction=0.0, **kw)
+    assert not free_ok[wall].any()
+    fill, ok = upright_planes(depth, data, labels, GRID, *none, plain, UP, **kw)
+    assert ok[wall].all() and not ok[~wall].any()
+    filled = wall & (fill > 0)
+    assert filled.sum() > 0.8 * wall.sum()
+    rel = np.abs(fill[filled] / room[filled] - 1)
+    assert np.median(rel) < 0.012 and rel.max() < 0.025, (np.median(rel), rel.max())
+    # control: about a wrong up (30 degrees off) no level or vertical plane fits it
+    tilt = ROTATION.T @ np.array([0.0, -np.cos(np.pi / 6), np.sin(np.pi / 6)])
+    _, tilt_ok = upright_planes(depth, data, labels, GRID, *none, plain, tilt, **kw)
+    assert not tilt_ok[wall].any()
+
+
+def test_a_plane_fills_only_the_hull_of_its_inliers_not_the_face_across_a_corner():
+    room, labels = _room(ROOM[:6])
+    # two walls meeting in a corner as one segment (same paint, within 60 degrees of the corner), measured on one
+    corner_ray = ROTATION.T @ np.array([2.5, 0.0, 2.0]) / np.hypot(2.5, 2.0)  # walls x = 2.5 (3) and z = 2 (5)
+    corner = ((labels == 5) | (labels == 3)) & (GRID.rays()[0] @ corner_ray > 0.5)
+    segment = np.where(corner, 9, labels).astype(np.int32)
+    rng = np.random.default_rng(5)
+    data = corner & (labels == 5) & (rng.random(GRID.shape) < 0.3)
+    depth = np.where(data, room, 0.0).astype(np.float32)
+    none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    fill, ok = upright_planes(depth, data, segment, GRID, *none, np.ones(GRID.shape, bool), UP, margin=1)
+    assert ok[corner].all()
+    data_wall, other_wall = corner & (labels == 5), corner & (labels == 3)
+    on_data_wall = data_wall & (fill > 0)
+    assert on_data_wall.sum() > 0.9 * data_wall.sum()
+    assert np.abs(fill[on_data_wall] / room[on_data_wall] - 1).max() < 1e-3
+    # the other wall, beyond the grown hull of the data, is left to the local fits
+    assert (fill[other_wall] > 0).mean() < 0.2
+    # control: with a hull grown past the whole segment the plane runs on across the corner, and is wrong there
+    wide, _ = upright_planes(depth, data, segment, GRID, *none, np.ones(GRID.shape, bool), UP, margin=1,
+                             hull_margin=3.0)
+    across = other_wall & (wide > 0)
+    assert across.sum() > 0.25 * other_wall.sum() and np.median(np.abs(wide[across] / room[across] - 1)) > 0.1
+
+
+def test_segments_with_a_plane_or_texture_or_too_little_data_are_left_alone():
+    room, labels, wall = _wall_segment()
+    data = wall & (np.random.default_rng(1).random(GRID.shape) < 0.3)
+    depth = np.where(data, room, 0.0).astype(np.float32)
+    earlier = np.where(wall, 7.0, 0.0).astype(np.float32)
+    fill, ok = upright_planes(depth, data, labels, GRID, earlier, wall, np.ones(GRID.shape, bool), UP)
+    np.testing.assert_array_equal(fill, earlier)
+    np.testing.assert_array_equal(ok, wall)
+    none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    fill, ok = upright_planes(depth, data, labels, GRID, *none, ~wall, UP)  # the wall is textured
+    assert not ok[wall].any() and not fill[wall].any()
+    few = data & (np.cumsum(data.ravel()).reshape(GRID.shape) <= 40)
+    fill, ok = upright_planes(np.where(few, depth, 0.0), few, labels, GRID, *none, np.ones(GRID.shape, bool), UP)
+    assert not ok.any() and not fill.any()
+
+
+def test_upright_rejects_bad_inputs():
+    room, labels, wall = _wall_segment()
+    none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    with pytest.raises(ValueError, match="grid"):
+        upright_planes(room[:-1], wall[:-1], labels[:-1], GRID, *none, wall, UP)
+    with pytest.raises(ValueError, match="up"):
+        upright_planes(room, wall, labels, GRID, *none, wall, np.zeros(3))
+    with pytest.raises(ValueError, match="grid"):
+        scene_up(room[:-1], wall[:-1], labels[:-1], GRID)
