@@ -13,7 +13,9 @@ can measure them, so coverage above it is interpolation), and the errors are spl
 (range below the rig's longest baseline, where two views of a point differ by more than ~53°) and the rest.
 ``pair-measurable`` narrows ``observable`` to the points some pair's cylinders could measure at all
 (:func:`pair_measurable`): for a 2-camera rig, not the cones around its baseline.
-Prints one table row per case, then ONE JSON line with everything.
+Prints one table row per case, then ONE JSON line with everything. A case is ``OK`` when it meets the clean
+table's targets (:data:`TARGETS`), or in capture mode the capture targets (:data:`CAPTURE_TARGETS`: coverage of
+the observable pixels for 3 or more cameras, of the pair-measurable ones for 2).
 
     .venv/bin/python benchmarks/pipeline.py                 # the full matrix, 1 scene per case
     .venv/bin/python benchmarks/pipeline.py --scenes 2 --height 256 --cases indoor-triangle
@@ -77,9 +79,15 @@ SUITES = {
 }
 
 
-#: the issue's acceptance thresholds, per kind: (max AbsRel, min delta1 %)
+#: the clean table's acceptance thresholds, per kind: (max AbsRel, min delta1 %), and the coverage of the view a
+#: rig of 3 or more cameras needs
 TARGETS = {"indoor": (0.03, 97.0), "outdoor": (0.10, 90.0)}
 MIN_COVERAGE_3PLUS = 0.98
+#: capture mode's (issue 17): per kind as above; coverage of the observable pixels (3 or more cameras) or of the
+#: pair-measurable ones (2 cameras)
+CAPTURE_TARGETS = {"indoor": (0.035, 96.0), "outdoor": (0.06, 93.0)}
+CAPTURE_MIN_OBSERVABLE = 0.97
+CAPTURE_MIN_PAIR_MEASURABLE = 0.90
 
 
 def max_baseline(rig) -> float:
@@ -290,8 +298,14 @@ def main(argv=None) -> int:
                 gated[t].append(depth_metrics(kept, r.gt, max_depth=max_depth))
         m = mean_metrics(per_scene)
         by_threshold = {f"{t:g}": {k: mean_metrics(v)[k] for k in ("absrel", "delta1", "coverage")} for t, v in gated.items()}
-        max_absrel, min_d1 = TARGETS[kind]
-        ok = m["absrel"] <= max_absrel and m["delta1"] >= min_d1 and (cams < 3 or m["coverage"] >= MIN_COVERAGE_3PLUS)
+        if capture:
+            max_absrel, min_d1 = CAPTURE_TARGETS[kind]
+            covered = (mean_metrics(on_observable)["coverage"] >= CAPTURE_MIN_OBSERVABLE if cams >= 3 else
+                       mean_metrics(on_measurable)["coverage"] >= CAPTURE_MIN_PAIR_MEASURABLE)
+        else:
+            max_absrel, min_d1 = TARGETS[kind]
+            covered = cams < 3 or m["coverage"] >= MIN_COVERAGE_3PLUS
+        ok = m["absrel"] <= max_absrel and m["delta1"] >= min_d1 and covered
         rows[f"{name} ({cams} cams)"] = m
         results[name] = {"kind": kind, "cameras": cams, "absrel": m["absrel"], "delta1": m["delta1"],
                          "coverage": m["coverage"], "sqrel_paper": m["sqrel_paper"], "rmse": m["rmse"],
