@@ -116,9 +116,9 @@ def test_a_plane_fills_only_the_hull_of_its_inliers_not_the_face_across_a_corner
     assert np.abs(fill[on_data_wall] / room[on_data_wall] - 1).max() < 1e-3
     # the other wall, beyond the grown hull of the data, is left to the local fits
     assert (fill[other_wall] > 0).mean() < 0.2
-    # control: with a hull grown past the whole segment the plane runs on across the corner, and is wrong there
+    # control: without the hull mask the plane runs on across the corner, and is wrong there
     wide, _ = upright_planes(depth, data, segment, GRID, *none, np.ones(GRID.shape, bool), UP, margin=1,
-                             hull_margin=3.0)
+                             hull_margin=None)
     across = other_wall & (wide > 0)
     assert across.sum() > 0.25 * other_wall.sum() and np.median(np.abs(wide[across] / room[across] - 1)) > 0.1
 

@@ -11,7 +11,8 @@ segment's rim pixels carry the range of its edge (a window matcher matches the e
 refit places them on the nearest edge pixel's ray (docs/results.md section w). A plain segment measured on
 one side only (a ceiling lit from one wall) gets its plane from its own data and its neighbours' planes
 along their shared edges (:func:`neighbour_planes`, section x). A segment whose data several different planes
-fit about as well gets none: the winner would be RANSAC's luck (section z).
+fit about as well gets none: the winner would be RANSAC's luck (section z). A plain segment still without a
+plane may get a level or vertical one (:mod:`~mcpdepth.fusion.upright`, section aa).
 
 Segments are Felzenszwalb and Huttenlocher's graph segmentation (opencv-contrib's ``ximgproc``). The ERP
 seam cuts a wall into two segments, each fitted alone.

@@ -101,7 +101,7 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
                    own_tolerance: float = 0.1, min_data: int = 50, min_inliers: int = 100,
                    min_inlier_fraction: float = 0.6, margin: int = 3, hypotheses: int = 400, max_samples: int = 4000,
                    seed: int = 2, extent: float = 0.0, edge_rim: int = 0, max_rival: float = 0.9, probes: int = 256,
-                   hull_margin: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+                   hull_margin: float | None = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """A last plane pass over the plain segments the others left without one: a level or vertical plane
     about ``up``, from the segment's own data.
 
@@ -119,8 +119,8 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             well: no plane).
         hull_margin: a plane fills only the segment's pixels within its inliers' convex hull on the sphere,
             grown by this share of its size, and within about 78 degrees of the segment's mean ray (the
-            gnomonic view of ``_within_hull``). A segment that joins two faces of a building fits one face,
-            and the plane must not reach across the corner onto the other.
+            gnomonic view of ``_within_hull``; None: the whole segment). A segment that joins two faces of a
+            building fits one face, and the plane must not reach across the corner onto the other.
 
     Returns:
         ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
@@ -164,8 +164,10 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         else:  # vertical: its two
             best = across @ np.linalg.lstsq(x[inliers] @ across, y[inliers], rcond=None)[0]
         p = rays[idx] @ best
-        support = x[inliers] / np.linalg.norm(x[inliers], axis=1, keepdims=True)
-        fill = _within_extent(p, y[inliers], extent) & _within_hull(support, rays[idx], hull_margin)
+        fill = _within_extent(p, y[inliers], extent)
+        if hull_margin is not None:
+            support = x[inliers] / np.linalg.norm(x[inliers], axis=1, keepdims=True)
+            fill &= _within_hull(support, rays[idx], hull_margin)
         out[idx[fill]] = 1.0 / p[fill]
         acc[idx] = True
     return out.reshape(grid.shape), acc.reshape(grid.shape)
