@@ -603,10 +603,10 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     (:func:`~mcpdepth.fusion.planes.occluded_rims`). The rest take
     the completion's range (a segment's plane where ``config.segment_planes`` and its measured pixels fit
     one, with ``config.plane_neighbours`` for a plain segment also its neighbours' planes along its edges and
-    with ``config.plane_upright`` a level or vertical plane about the scene's up, else the local fits) and its support, capped at ``config.inferred_confidence``, within
-    ``config.max_gap_deg`` of a measured pixel, and, with ``geometry``, where some pair could have measured
-    that range and some other camera sees it (:func:`pairs_covering`, :func:`seen_by_another_camera`);
-    elsewhere they stay unknown (the rig cannot observe them: a fill there would be a guess). ``far``
+    with ``config.plane_upright`` a level or vertical plane about the scene's up, else the local fits) and its
+    support, capped at ``config.inferred_confidence``, within ``config.max_gap_deg`` of a measured pixel, and,
+    with ``geometry``, where some pair could have measured that range and some other camera sees it
+    (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they stay unknown (the rig cannot observe them: a fill there would be a guess). ``far``
     ``(H, W)`` float: where some pairs matched beyond their range, the range (m) the point lies beyond (0 = no
     evidence); there, and over the colour segments such pixels dominate
     (:func:`~mcpdepth.fusion.far.far_segments`), no fill nearer than that is kept. With one pair every match
