@@ -600,18 +600,17 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     ``config.measured_confidence``, when given), or, with ``geometry``, only one pair could have measured the point
     (:func:`pairs_covering`) and its match has at least ``config.single_cover_confidence``; not, with
     ``config.rim_front``, on a plain segment's rim at the range of the occluder beside it
-    (:func:`~mcpdepth.fusion.planes.occluded_rims`). The rest take
-    the completion's range (a segment's plane where ``config.segment_planes`` and its measured pixels fit
-    one, with ``config.plane_neighbours`` for a plain segment also its neighbours' planes along its edges and
-    with ``config.plane_upright`` a level or vertical plane about the scene's up, else the local fits) and its
-    support, capped at ``config.inferred_confidence``, within ``config.max_gap_deg`` of a measured pixel, and,
-    with ``geometry``, where some pair could have measured that range and some other camera sees it
-    (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they stay unknown (the rig cannot observe them: a fill there would be a guess). ``far``
-    ``(H, W)`` float: where some pairs matched beyond their range, the range (m) the point lies beyond (0 = no
-    evidence); there, and over the colour segments such pixels dominate
-    (:func:`~mcpdepth.fusion.far.far_segments`), no fill nearer than that is kept. With one pair every match
-    is measured, the local fits reach ``config.single_pair_gap_deg`` and only plain segments take planes
-    (see :class:`PipelineConfig`).
+    (:func:`~mcpdepth.fusion.planes.occluded_rims`). The rest take the completion's range (a segment's plane where
+    ``config.segment_planes`` and its measured pixels fit one, with ``config.plane_neighbours`` for a plain segment
+    also its neighbours' planes along its edges and with ``config.plane_upright`` a level or vertical plane about
+    the scene's up, else the local fits) and its support, capped at ``config.inferred_confidence``, within
+    ``config.max_gap_deg`` of a measured pixel, and, with ``geometry``, where some pair could have measured that
+    range and some other camera sees it (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they
+    stay unknown (the rig cannot observe them: a fill there would be a guess). ``far`` ``(H, W)`` float: where some
+    pairs matched beyond their range, the range (m) the point lies beyond (0 = no evidence); there, and over the
+    colour segments such pixels dominate (:func:`~mcpdepth.fusion.far.far_segments`), no fill nearer than that is
+    kept. With one pair every match is measured, the local fits reach ``config.single_pair_gap_deg`` and only plain
+    segments take planes (see :class:`PipelineConfig`).
     """
     single = len(pair_ranges) < 2  # one pair: nothing to cross-check, its matches are the measurements
     if single and config.single_pair_gap_deg <= 0:
