@@ -113,7 +113,7 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         tolerance, min_inliers: RANSAC's inlier tolerance (log range) and the inliers a plane needs.
         own_tolerance, min_inlier_fraction: this share of the segment's data must lie within ``own_tolerance``
             of the plane (a plain surface's matches scatter more widely than ``tolerance``).
-        min_data: a segment needs this many data pixels.
+        min_data: a segment needs this many data pixels (and at least ``min_inliers``).
         hypotheses, max_samples, seed: level and vertical candidates (each), scoring pixels, RANSAC seed.
         max_rival, probes: as for :func:`~mcpdepth.fusion.planes.segment_planes` (a rival plane that scores this
             well: no plane).
@@ -150,6 +150,8 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             continue
         x, y = own_rays[di], inv[di]
         candidates = _upright_candidates(x, y, up, across, rng, hypotheses)
+        if not len(candidates):
+            continue
         best = _best_plane(x, y, candidates, _scoring_pixels(len(x), max_samples, rng), tolerance,
                            probe=_probe_rays(rays, idx, probes), max_rival=max_rival)
         if best is None:
