@@ -298,10 +298,11 @@ def main(argv=None) -> int:
                 gated[t].append(depth_metrics(kept, r.gt, max_depth=max_depth))
         m = mean_metrics(per_scene)
         by_threshold = {f"{t:g}": {k: mean_metrics(v)[k] for k in ("absrel", "delta1", "coverage")} for t, v in gated.items()}
+        of_observable, of_measurable = mean_metrics(on_observable)["coverage"], mean_metrics(on_measurable)["coverage"]
         if capture:
             max_absrel, min_d1 = CAPTURE_TARGETS[kind]
-            covered = (mean_metrics(on_observable)["coverage"] >= CAPTURE_MIN_OBSERVABLE if cams >= 3 else
-                       mean_metrics(on_measurable)["coverage"] >= CAPTURE_MIN_PAIR_MEASURABLE)
+            covered = (of_observable >= CAPTURE_MIN_OBSERVABLE if cams >= 3 else
+                       of_measurable >= CAPTURE_MIN_PAIR_MEASURABLE)
         else:
             max_absrel, min_d1 = TARGETS[kind]
             covered = cams < 3 or m["coverage"] >= MIN_COVERAGE_3PLUS
@@ -311,9 +312,9 @@ def main(argv=None) -> int:
                          "coverage": m["coverage"], "sqrel_paper": m["sqrel_paper"], "rmse": m["rmse"],
                          "predict_seconds": float(np.mean(seconds)), "meets_target": bool(ok),
                          "observable": float(np.mean(observable)),
-                         "coverage_of_observable": mean_metrics(on_observable)["coverage"],
+                         "coverage_of_observable": of_observable,
                          "pair_measurable": float(np.mean(measurable)),
-                         "coverage_of_pair_measurable": mean_metrics(on_measurable)["coverage"],
+                         "coverage_of_pair_measurable": of_measurable,
                          "near_field": {k: mean_metrics(near_field)[k] for k in ("absrel", "delta1", "coverage", "n")},
                          "far_field": {k: mean_metrics(far_field)[k] for k in ("absrel", "delta1", "coverage", "n")},
                          "confidence_thresholds": by_threshold,

@@ -20,6 +20,8 @@ seam cuts a wall into two segments, each fitted alone.
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -94,6 +96,22 @@ def nearest_edge_pixel(labels: np.ndarray, reach: int) -> np.ndarray:
     ys, xs = np.nonzero(wide)  # DIST_LABEL_PIXEL numbers the zero pixels 1.. in raster order
     nearest = nearest[:, pad:pad + w] - 1
     return (ys[nearest] * w + np.mod(xs[nearest] - pad, w)).ravel()
+
+
+@functools.lru_cache(maxsize=2)
+def _flat_rays(grid: ERP) -> np.ndarray:
+    """``(H * W, 3)`` float64 unit rays of ``grid``'s pixels (from float32, as the planes were fitted), built once
+    per grid for every plane pass and read-only."""
+    rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
+    rays.setflags(write=False)
+    return rays
+
+
+def _perpendicular_basis(direction: np.ndarray) -> np.ndarray:
+    """``(3, 2)``: two orthonormal vectors perpendicular to the unit ``direction`` ``(3,)`` (and to each other)."""
+    e1 = np.cross(direction, [1.0, 0.0, 0.0] if abs(direction[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return np.stack([e1, np.cross(direction, e1)], axis=1)
 
 
 def _check_shapes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP) -> None:
@@ -231,7 +249,7 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
     measured = np.asarray(measured, bool)
     labels = np.asarray(labels)
     _check_shapes(depth, measured, labels, grid)
-    rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
+    rays = _flat_rays(grid)
     data, inv = _plane_data(depth, measured, labels, margin)
     if edge_rim > 0:
         plain = np.ones(labels.size, bool) if plain is None else np.asarray(plain, bool).ravel()
@@ -315,9 +333,7 @@ def _within_hull(support: np.ndarray, rays: np.ndarray, margin: float = 0.1, siz
     inside = np.zeros(len(rays), bool)
     centre = rays.mean(0)
     centre /= max(float(np.linalg.norm(centre)), 1e-12)
-    e1 = np.cross(centre, [1.0, 0.0, 0.0] if abs(centre[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(centre, e1)
+    e1, e2 = _perpendicular_basis(centre).T
 
     def view(r):
         return np.stack([r @ e1, r @ e2], axis=1) / (r @ centre)[:, None]
@@ -378,7 +394,7 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
     labels = np.asarray(labels)
     _check_shapes(depth, measured, labels, grid)
     plain = np.asarray(plain, bool).ravel()
-    rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
+    rays = _flat_rays(grid)
     out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
     coefficients = _plane_coefficients(out.reshape(labels.shape), acc.reshape(labels.shape), labels, rays)
     flat = labels.ravel()
@@ -460,7 +476,7 @@ def occluded_rims(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, g
     measured = np.asarray(measured, bool) & (depth > 0)
     labels = np.asarray(labels)
     _check_shapes(depth, measured, labels, grid)
-    rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
+    rays = _flat_rays(grid)
     data = measured.ravel()
     on_rim = (~segment_interior(labels, rim)).ravel()
     inv = np.where(data, 1.0 / np.where(data, depth.ravel(), 1.0), 0.0)

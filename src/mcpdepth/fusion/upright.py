@@ -14,8 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.erp import ERP
-from .planes import (_best_plane, _check_shapes, _edge_rays, _log_ratio, _plane_coefficients, _plane_data,
-                     _probe_rays, _scoring_pixels, _segment_pixels, _within_extent, _within_hull)
+from .planes import (_best_plane, _check_shapes, _edge_rays, _flat_rays, _log_ratio, _perpendicular_basis,
+                     _plane_coefficients, _plane_data, _probe_rays, _scoring_pixels, _segment_pixels, _within_extent,
+                     _within_hull)
 
 __all__ = ["scene_up", "upright_planes"]
 
@@ -48,15 +49,14 @@ def scene_up(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: 
     room's three box axes the vertical one wins; counting ERP pixels instead would let the poles decide. It
     needs at least one level plane.
     """
-    _check_shapes(np.asarray(plane, np.float32), np.asarray(accepted, bool), np.asarray(labels), grid)
-    rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
-    coefficients = _plane_coefficients(np.asarray(plane, np.float32), np.asarray(accepted, bool),
-                                       np.asarray(labels), rays)
+    plane, accepted, labels = np.asarray(plane, np.float32), np.asarray(accepted, bool), np.asarray(labels)
+    _check_shapes(plane, accepted, labels, grid)
+    coefficients = _plane_coefficients(plane, accepted, labels, _flat_rays(grid))
     if not coefficients:
         return None
     segments = np.array(sorted(coefficients))
     normals = np.stack([coefficients[s] / np.linalg.norm(coefficients[s]) for s in segments])
-    weight = _solid_angle(np.asarray(labels))[segments]
+    weight = _solid_angle(labels)[segments]
     big = normals[np.argsort(-weight)[:candidates]]
     cross = np.cross(big[:, None], big[None]).reshape(-1, 3)
     length = np.linalg.norm(cross, axis=1)
@@ -84,21 +84,21 @@ def scene_up(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: 
 def _upright_candidates(x: np.ndarray, y: np.ndarray, up: np.ndarray, across: np.ndarray, rng: np.random.Generator,
                         hypotheses: int) -> np.ndarray:
     """``(k, 3)`` plane candidates ``a`` (inverse range ``a . ray``) through data rays ``x`` ``(n, 3)`` with inverse
-    ranges ``y`` ``(n,)``: ``hypotheses`` level ones (``a`` along ``up``, from one pixel each) and up to
+    ranges ``y`` ``(n,)``: up to ``hypotheses`` level ones (``a`` along ``up``, from one pixel each) and up to
     ``hypotheses`` vertical ones (``a`` in the plane of ``across`` ``(3, 2)``, from two pixels each)."""
     one = rng.integers(0, len(x), hypotheses)
-    along = x[one] @ up
-    level = (y[one] / np.where(np.abs(along) > 1e-6, along, np.inf))[:, None] * up[None]
+    one = one[np.abs(x[one] @ up) > 1e-6]  # a ray along the horizon meets no level plane
+    level = (y[one] / (x[one] @ up))[:, None] * up[None]
     two = rng.integers(0, len(x), (hypotheses, 2))
     m = x[two] @ across  # (k, 2, 2)
     ok = np.abs(np.linalg.det(m)) > 1e-4  # two rays far enough apart in azimuth to fix a vertical plane
     vertical = np.linalg.solve(m[ok], y[two][ok][..., None])[..., 0] @ across.T
-    return np.concatenate([level[np.abs(along) > 1e-6], vertical])
+    return np.concatenate([level, vertical])
 
 
 def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
                    accepted: np.ndarray, plain: np.ndarray, up: np.ndarray, tolerance: float = 0.05,
-                   own_tolerance: float = 0.1, min_data: int = 50, min_inliers: int = 100,
+                   own_tolerance: float = 0.1, min_inliers: int = 100,
                    min_inlier_fraction: float = 0.6, margin: int = 3, hypotheses: int = 400, max_samples: int = 4000,
                    seed: int = 2, extent: float = 0.0, edge_rim: int = 0, max_rival: float = 0.9, probes: int = 256,
                    hull_margin: float | None = 0.1) -> tuple[np.ndarray, np.ndarray]:
@@ -110,10 +110,10 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             :func:`~mcpdepth.fusion.planes.neighbour_planes`.
         plane, accepted: the earlier passes' output (returned with the new planes added).
         up: ``(3,)`` the scene's up direction in ``grid``'s camera frame (:func:`scene_up`; any length, any sign).
-        tolerance, min_inliers: RANSAC's inlier tolerance (log range) and the inliers a plane needs.
+        tolerance, min_inliers: RANSAC's inlier tolerance (log range) and the inliers a plane needs (a segment
+            with fewer data pixels is left alone).
         own_tolerance, min_inlier_fraction: this share of the segment's data must lie within ``own_tolerance``
             of the plane (a plain surface's matches scatter more widely than ``tolerance``).
-        min_data: a segment needs this many data pixels (and at least ``min_inliers``).
         hypotheses, max_samples, seed: level and vertical candidates (each), scoring pixels, RANSAC seed.
         max_rival, probes: as for :func:`~mcpdepth.fusion.planes.segment_planes` (a rival plane that scores this
             well: no plane).
@@ -133,11 +133,9 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
     if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-9:
         raise ValueError(f"up must be a finite non-zero 3-vector, got {up!r}")
     up = up / np.linalg.norm(up)
-    e1 = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    across = np.stack([e1, np.cross(up, e1)], axis=1)  # (3, 2): the normals of vertical planes
+    across = _perpendicular_basis(up)  # (3, 2): the normals of vertical planes
     plain = np.asarray(plain, bool).ravel()
-    rays = grid.rays(np.float32)[0].reshape(-1, 3).astype(np.float64)
+    rays = _flat_rays(grid)
     out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
     data, inv = _plane_data(depth, measured, labels, margin)
     own_rays = _edge_rays(labels, rays, edge_rim) if edge_rim > 0 else rays  # as in segment_planes
@@ -146,7 +144,7 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         if len(idx) == 0 or acc[idx[0]] or not plain[idx[0]]:
             continue
         di = idx[data[idx]]
-        if len(di) < max(min_data, min_inliers):
+        if len(di) < min_inliers:
             continue
         x, y = own_rays[di], inv[di]
         candidates = _upright_candidates(x, y, up, across, rng, hypotheses)
