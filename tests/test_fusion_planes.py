@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+import rooms
 from mcpdepth.fusion.planes import (nearest_edge_pixel, neighbour_planes, occluded_rims, plain_segments,
                                     segment_edges, segment_image, segment_interior, segment_planes)
 from mcpdepth.geometry.erp import ERP
@@ -16,10 +17,7 @@ GRID = ERP(128, 256)
 
 
 def _plane_range(normal, distance: float) -> np.ndarray:
-    rays = GRID.rays()[0]
-    n = np.asarray(normal, np.float64) / np.linalg.norm(normal)
-    cos = rays @ n
-    return np.where(cos > 1e-3, distance / np.where(cos > 1e-3, cos, 1.0), 0.0).astype(np.float32)
+    return rooms.plane_range(GRID, normal, distance)
 
 
 def _one_segment() -> np.ndarray:
@@ -279,11 +277,7 @@ def test_occluded_rims_rejects_mismatched_shapes():
 def _box_room():
     """A box room around the camera (rig frame, y down): ceiling 1.2 m up, floor 1.5 m down, walls at x = -2 / +2.5
     and z = -3 / +2. Returns its range and labels (0 ceiling, 1 floor, 2-5 walls: every segment is one plane)."""
-    planes = [([0, -1, 0], 1.2), ([0, 1, 0], 1.5), ([-1, 0, 0], 2.0), ([1, 0, 0], 2.5), ([0, 0, -1], 3.0),
-              ([0, 0, 1], 2.0)]
-    ranges = np.stack([_plane_range(n, d) for n, d in planes])
-    ranges = np.where(ranges > 0, ranges, np.inf)
-    return ranges.min(0).astype(np.float32), ranges.argmin(0).astype(np.int32)
+    return rooms.room(GRID, rooms.BOX_ROOM)
 
 
 def _wall_planes(room, labels, walls=(2, 3, 4, 5)):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import rooms
 from mcpdepth.fusion.planes import segment_planes
 from mcpdepth.fusion.upright import scene_up, upright_planes
 from mcpdepth.geometry.erp import ERP
@@ -15,22 +16,12 @@ GRID = ERP(128, 256)
 ROTATION = random_rotation(np.random.default_rng(11))  # camera-to-room: the camera is mounted at a random angle
 
 
-def _plane_range(normal, distance: float, rotation=ROTATION) -> np.ndarray:
-    """Range of the plane ``n . X = d`` (room frame, y down) seen by the rotated camera, 0 where behind it."""
-    n = rotation.T @ (np.asarray(normal, np.float64) / np.linalg.norm(normal))
-    cos = GRID.rays()[0] @ n
-    return np.where(cos > 1e-3, distance / np.where(cos > 1e-3, cos, 1.0), 0.0).astype(np.float32)
-
-
 def _room(planes):
-    ranges = np.stack([_plane_range(n, d) for n, d in planes])
-    ranges = np.where(ranges > 0, ranges, np.inf)
-    return ranges.min(0).astype(np.float32), ranges.argmin(0).astype(np.int32)
+    return rooms.room(GRID, planes, ROTATION)
 
 
-#: ceiling 1.2 m up, floor 1.5 m down, walls 2-3 m away, and a box face turned 30 degrees (0 .. 6)
-ROOM = [([0, -1, 0], 1.2), ([0, 1, 0], 1.5), ([-1, 0, 0], 2.0), ([1, 0, 0], 2.5), ([0, 0, -1], 3.0),
-        ([0, 0, 1], 2.0), ([np.sin(np.pi / 6), 0, np.cos(np.pi / 6)], 1.6)]
+#: the box room and a box face turned 30 degrees (6)
+ROOM = rooms.BOX_ROOM + [([np.sin(np.pi / 6), 0, np.cos(np.pi / 6)], 1.6)]
 UP = ROTATION.T @ np.array([0.0, -1.0, 0.0])  # the room's up in the camera frame
 
 

@@ -44,6 +44,7 @@ from .errors import InputError
 from .fusion.classical import fuse_classical
 from .fusion.completion import _points, complete_range, cross_checked, pairs_covering, seen_by_another_camera
 from .fusion.planes import neighbour_planes, occluded_rims, plain_segments, segment_image, segment_planes
+from .fusion.rim_planes import rim_planes
 from .fusion.upright import scene_up, upright_planes
 from .fusion.far import far_segments, splat_directions
 from .fusion.visibility import PairView
@@ -132,6 +133,9 @@ class PipelineConfig:
     plane_upright: a plain segment still without a plane gets a level or vertical one from its own data, about
         the up direction of the planes already found (:mod:`~mcpdepth.fusion.upright`; none when they share
         none): among planes with one or two degrees of freedom, few scattered matches pick one.
+    plane_rims: a plain segment still without a plane gets the plane of the matches along its edges, where
+        they surround it (:mod:`~mcpdepth.fusion.rim_planes`): at its creases with other surfaces a window
+        matcher has texture, in its interior one pair's matches are noise.
     edge_band, edge_ratio: measured pixels within ``edge_band`` px of a range jump (the largest and smallest
         range of their window differ by more than ``edge_ratio``) count as weak, not measured: SGBM's windows
         straddle the jump and put the near range on the far side (pairs with similar baselines agree on it).
@@ -167,10 +171,9 @@ class PipelineConfig:
         cross-check its matches, so each match's confidence is also multiplied by the correlation of its
         windows (:func:`~mcpdepth.matching.consistency.correlation_term` above this floor; 0 = off), and its
         holes are completed by the local fits only within ``single_pair_gap_deg`` of a match (0 = not
-        completed). On the capture suite's top-bottom pair both together took the pair-measurable coverage
-        from 61–65 % to 80–82 % at a lower AbsRel on both scene sets (docs/results.md section u). Segment
-        planes fill only plain segments there, as far as ``max_gap_deg``: one pair's wrong plane is
-        contradicted by nothing, but on a painted wall its matches are no better (section w).
+        completed; docs/results.md section u). Segment planes fill only plain segments there, as far as
+        ``max_gap_deg``: one pair's wrong plane is contradicted by nothing, but on a painted wall its matches
+        are no better (sections w and ab).
     rim_front: with two or more pairs, measured pixels on the rim of a plain colour segment that lie more
         than this (relative) in front of the segment's far plane, at the range of another segment's pixels
         beside them, are not measurements (:func:`~mcpdepth.fusion.planes.occluded_rims`): every pair gave
@@ -220,6 +223,7 @@ class PipelineConfig:
     plane_plain_gradient: float = 0.6
     plane_neighbours: bool = True
     plane_upright: bool = True
+    plane_rims: bool = True
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -602,14 +606,14 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     ``config.rim_front``, on a plain segment's rim at the range of the occluder beside it
     (:func:`~mcpdepth.fusion.planes.occluded_rims`). The rest take the completion's range (a segment's plane where
     ``config.segment_planes`` and its measured pixels fit one, with ``config.plane_neighbours`` for a plain segment
-    also its neighbours' planes along its edges and with ``config.plane_upright`` a level or vertical plane about
-    the scene's up, else the local fits) and its support, capped at ``config.inferred_confidence``, within
-    ``config.max_gap_deg`` of a measured pixel, and, with ``geometry``, where some pair could have measured that
-    range and some other camera sees it (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they
-    stay unknown (the rig cannot observe them: a fill there would be a guess). ``far`` ``(H, W)`` float: where some
-    pairs matched beyond their range, the range (m) the point lies beyond (0 = no evidence); there, and over the
-    colour segments such pixels dominate (:func:`~mcpdepth.fusion.far.far_segments`), no fill nearer than that is
-    kept. With one pair every match is measured, the local fits reach ``config.single_pair_gap_deg`` and only plain
+    also its neighbours' planes along its edges, with ``config.plane_upright`` a level or vertical plane about
+    the scene's up and with ``config.plane_rims`` the plane of its rim's matches, else the local fits) and its
+    support, capped at ``config.inferred_confidence``, within ``config.max_gap_deg`` of a measured pixel, and, with
+    ``geometry``, where some pair could have measured that range and some other camera sees it
+    (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they stay unknown (the rig cannot observe
+    them: a fill there would be a guess). ``far`` ``(H, W)`` float: where some pairs matched beyond their range,
+    the range (m) the point lies beyond (0 = no evidence); there, and over the colour segments such pixels
+    dominate (:func:`~mcpdepth.fusion.far.far_segments`), no fill nearer than that is kept. With one pair every match is measured, the local fits reach ``config.single_pair_gap_deg`` and only plain
     segments take planes (see :class:`PipelineConfig`).
     """
     single = len(pair_ranges) < 2  # one pair: nothing to cross-check, its matches are the measurements
@@ -656,6 +660,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             plane, accepted = upright_planes(data, measured, labels, grid, plane, accepted, plain, up,
                                              extent=config.plane_extent, edge_rim=config.plane_edge_rim,
                                              min_inlier_fraction=config.plane_inlier_fraction)
+        if config.plane_rims:  # the rest: the plane of their creases, where those surround them
+            plane, accepted = rim_planes(data, measured, labels, grid, plane, accepted, plain,
+                                         check_interior=not single)
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)
         fit = np.where(plane > 0, plane, fit)
