@@ -135,7 +135,8 @@ class PipelineConfig:
         none): among planes with one or two degrees of freedom, few scattered matches pick one.
     plane_rims: a plain segment still without a plane gets the plane of the matches along its edges, where
         they surround it (:mod:`~mcpdepth.fusion.rim_planes`): at its creases with other surfaces a window
-        matcher has texture, in its interior one pair's matches are noise.
+        matcher has texture, in its interior one pair's matches are noise. With two or more pairs a plane that
+        would hide more of the segment's cross-checked measurements than ``max_behind`` allows is refused.
     edge_band, edge_ratio: measured pixels within ``edge_band`` px of a range jump (the largest and smallest
         range of their window differ by more than ``edge_ratio``) count as weak, not measured: SGBM's windows
         straddle the jump and put the near range on the far side (pairs with similar baselines agree on it).

@@ -129,6 +129,19 @@ def _segment_pixels(labels: np.ndarray):
         yield order[starts[s]:starts[s + 1]]
 
 
+def _open_plain_segments(labels: np.ndarray, accepted: np.ndarray, plain: np.ndarray, data: np.ndarray,
+                         min_data: int):
+    """For the later plane passes: each plain segment (``plain``, flat bool) not yet ``accepted`` (flat bool,
+    read as the pass goes on) with at least ``min_data`` pixels of ``data`` (flat bool): ``(its pixels, its data
+    pixels)``, flat indices."""
+    for idx in _segment_pixels(labels):
+        if len(idx) == 0 or accepted[idx[0]] or not plain[idx[0]]:
+            continue
+        di = idx[data[idx]]
+        if len(di) >= min_data:
+            yield idx, di
+
+
 def _plane_data(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, margin: int
                 ) -> tuple[np.ndarray, np.ndarray]:
     """The planes' data, flat: the measured pixels ``margin`` px or more inside their segment (bool) and their
@@ -173,6 +186,20 @@ def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypoth
         return None
     a = np.linalg.solve(a_mat[ok], b[ok][..., None])[..., 0]  # (n, 3)
     return _best_plane(x, y, a, score, tolerance, behind_weight, weights, probe, max_rival, distinct)
+
+
+def _segment_ransac(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, rays: np.ndarray, idx: np.ndarray,
+                    hypotheses: int, max_samples: int, tolerance: float, probes: int, max_rival: float
+                    ) -> tuple[np.ndarray, np.ndarray] | None:
+    """One segment's RANSAC plane from its data (rays ``x`` ``(n, 3)``, inverse ranges ``y``), with the rival
+    test over about ``probes`` of its pixels ``idx`` (flat indices into ``rays``), and its inliers ``(n,)`` bool
+    (log range within ``tolerance``); None when the data pick no plane."""
+    best = _ransac_plane(x, y, rng, hypotheses, max_samples, tolerance, probe=_probe_rays(rays, idx, probes),
+                         max_rival=max_rival)
+    if best is None:
+        return None
+    pred = x @ best
+    return best, (pred > 0) & (np.abs(_log_ratio(pred, y)) < tolerance)
 
 
 def _scoring_pixels(n: int, max_samples: int, rng: np.random.Generator) -> np.ndarray:
@@ -262,12 +289,10 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         if len(di) < max(min_inliers, min_data_fraction * len(idx)):
             continue
         x, y = rays[di], inv[di]
-        best = _ransac_plane(x, y, rng, hypotheses, max_samples, tolerance, probe=_probe_rays(rays, idx, probes),
-                             max_rival=max_rival)
-        if best is None:
+        fit = _segment_ransac(x, y, rng, rays, idx, hypotheses, max_samples, tolerance, probes, max_rival)
+        if fit is None:
             continue
-        pred = x @ best
-        inliers = (pred > 0) & (np.abs(_log_ratio(pred, y)) < tolerance)
+        best, inliers = fit
         if inliers.sum() < min_inliers or inliers.mean() < min_inlier_fraction:
             continue
         if edge_rim > 0 and plain[idx[0]]:  # a plain segment's rim was matched where its edge is

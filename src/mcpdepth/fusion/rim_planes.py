@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.erp import ERP
-from .planes import (_check_shapes, _edge_rays, _flat_rays, _log_ratio, _probe_rays, _ransac_plane,
-                     _segment_pixels, _within_hull, segment_interior)
+from .planes import (_check_shapes, _edge_rays, _flat_rays, _log_ratio, _open_plain_segments, _segment_ransac,
+                     _within_hull, segment_interior)
 
 __all__ = ["rim_planes"]
 
@@ -73,19 +73,12 @@ def rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid
     inv = np.where(known, 1.0 / np.where(known, flat_depth, 1.0), 0.0)
     edge_rays = _edge_rays(labels, rays, rim)
     rng = np.random.default_rng(seed)
-    for idx in _segment_pixels(labels):
-        if len(idx) == 0 or acc[idx[0]] or not plain[idx[0]]:
-            continue
-        di = idx[data[idx]]
-        if len(di) < min_inliers:
-            continue
+    for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
         x, y = edge_rays[di], inv[di]
-        best = _ransac_plane(x, y, rng, hypotheses, max_samples, tolerance, probe=_probe_rays(rays, idx, probes),
-                             max_rival=max_rival)
-        if best is None:
+        fit = _segment_ransac(x, y, rng, rays, idx, hypotheses, max_samples, tolerance, probes, max_rival)
+        if fit is None:
             continue
-        p = x @ best
-        inliers = (p > 0) & (np.abs(_log_ratio(p, y)) < tolerance)
+        best, inliers = fit
         if inliers.sum() < min_inliers:
             continue
         support = x[inliers] / np.linalg.norm(x[inliers], axis=1, keepdims=True)

@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.erp import ERP
-from .planes import (_best_plane, _check_shapes, _edge_rays, _flat_rays, _log_ratio, _perpendicular_basis,
-                     _plane_coefficients, _plane_data, _probe_rays, _scoring_pixels, _segment_pixels, _within_extent,
-                     _within_hull)
+from .planes import (_best_plane, _check_shapes, _edge_rays, _flat_rays, _log_ratio, _open_plain_segments,
+                     _perpendicular_basis, _plane_coefficients, _plane_data, _probe_rays, _scoring_pixels,
+                     _within_extent, _within_hull)
 
 __all__ = ["scene_up", "upright_planes"]
 
@@ -140,12 +140,7 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
     data, inv = _plane_data(depth, measured, labels, margin)
     own_rays = _edge_rays(labels, rays, edge_rim) if edge_rim > 0 else rays  # as in segment_planes
     rng = np.random.default_rng(seed)
-    for idx in _segment_pixels(labels):
-        if len(idx) == 0 or acc[idx[0]] or not plain[idx[0]]:
-            continue
-        di = idx[data[idx]]
-        if len(di) < min_inliers:
-            continue
+    for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
         x, y = own_rays[di], inv[di]
         candidates = _upright_candidates(x, y, up, across, rng, hypotheses)
         if not len(candidates):
