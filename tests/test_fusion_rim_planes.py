@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import rooms
-from mcpdepth.fusion.planes import nearest_edge_pixel, segment_interior, segment_planes
+from mcpdepth.fusion.planes import nearest_edge_pixel, segment_edges, segment_interior, segment_planes
 from mcpdepth.fusion.rim_planes import rim_planes
 from mcpdepth.geometry.erp import ERP
 from mcpdepth.synth.rigs import random_rotation
@@ -91,8 +91,13 @@ def test_support_along_one_edge_only_gives_no_plane():
     room, labels = rooms.room(GRID, rooms.BOX_ROOM, ROTATION)
     depth, measured = _matched(room, labels, interior_share=0.0)
     floor = labels == 1
-    # the floor's rim matched only where it meets the wall at x = +2.5 (label 3)
-    by_wall = floor & (labels.ravel()[_other_side(labels)].reshape(GRID.shape) == 3)
+    # the floor's rim matched only where it meets the wall at x = +2.5 (label 3): pixels whose nearest edge
+    # pixel lies on that edge, on either side of it
+    flat = labels.ravel()
+    p, q = segment_edges(labels).T
+    on_edge = np.zeros(flat.size, bool)
+    on_edge[p[(flat[p] == 1) & (flat[q] == 3) | (flat[p] == 3) & (flat[q] == 1)]] = True
+    by_wall = floor & on_edge[nearest_edge_pixel(labels, 3)].reshape(GRID.shape)
     one_edge = np.where(floor & ~by_wall, 0.0, depth).astype(np.float32)
     assert (by_wall & (one_edge > 0)).sum() > 150  # enough matches: the hull refuses the plane, not their count
     fill, ok = rim_planes(one_edge, one_edge > 0, labels, GRID, *NONE, floor)
@@ -100,26 +105,6 @@ def test_support_along_one_edge_only_gives_no_plane():
     # control: the whole rim fixes it
     fill, ok = rim_planes(depth, measured, labels, GRID, *NONE, floor)
     assert ok[floor].all() and (fill[floor] > 0).mean() > 0.95
-
-
-def _other_side(labels):
-    """For each pixel, the flat index of the nearest pixel of another segment (its 4-neighbour across the nearest
-    edge, within 4 px), itself where there is none."""
-    h, w = labels.shape
-    idx = np.arange(h * w).reshape(h, w)
-    out = idx.copy()
-    best = np.full((h, w), np.inf)
-    for dy in range(-4, 5):
-        for dx in range(-4, 5):
-            if dy == dx == 0:
-                continue
-            ys = np.clip(np.arange(h) + dy, 0, h - 1)
-            shifted = labels[ys][:, (np.arange(w) + dx) % w]
-            d = np.hypot(dy, dx)
-            take = (shifted != labels) & (d < best)
-            best[take] = d
-            out[take] = idx[ys][:, (np.arange(w) + dx) % w][take]
-    return out.ravel()
 
 
 def test_segments_with_a_plane_or_texture_or_too_few_matches_are_left_alone():

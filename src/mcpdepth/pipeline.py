@@ -614,8 +614,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they stay unknown (the rig cannot observe
     them: a fill there would be a guess). ``far`` ``(H, W)`` float: where some pairs matched beyond their range,
     the range (m) the point lies beyond (0 = no evidence); there, and over the colour segments such pixels
-    dominate (:func:`~mcpdepth.fusion.far.far_segments`), no fill nearer than that is kept. With one pair every match is measured, the local fits reach ``config.single_pair_gap_deg`` and only plain
-    segments take planes (see :class:`PipelineConfig`).
+    dominate (:func:`~mcpdepth.fusion.far.far_segments`), no fill nearer than that is kept. With one pair every
+    match is measured, the local fits reach ``config.single_pair_gap_deg`` and only plain segments take planes
+    (see :class:`PipelineConfig`).
     """
     single = len(pair_ranges) < 2  # one pair: nothing to cross-check, its matches are the measurements
     if single and config.single_pair_gap_deg <= 0:
