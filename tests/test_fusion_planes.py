@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import rooms
+from mcpdepth.fusion.planes import _ransac_plane
 from mcpdepth.fusion.planes import (nearest_edge_pixel, neighbour_planes, occluded_rims, plain_segments,
                                     segment_edges, segment_image, segment_interior, segment_planes)
 from mcpdepth.geometry.erp import ERP
@@ -132,6 +133,22 @@ def test_data_along_one_line_do_not_pick_a_plane():
     fill, ok = segment_planes(np.where(spread, noisy, 0.0).astype(np.float32), spread, labels, GRID, **loose_kw)
     assert ok[labels == 1].all()
     assert np.median(np.abs(fill[labels == 1] / floor[labels == 1] - 1)) < 0.01
+
+
+def test_ransac_recovers_an_exact_plane_and_refuses_rays_that_fix_none():
+    # inverse range a . r of the plane n . X = d is exact for rays r on it: any 3 spread rays give a = n / d
+    rng = np.random.default_rng(3)
+    n, d = np.array([0.3, -0.8, 0.52]), 2.0
+    n /= np.linalg.norm(n)
+    rays = rng.normal(size=(500, 3))
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    rays = rays[rays @ n > 0.2]  # the part of the sphere that sees the plane in front
+    a = _ransac_plane(rays, rays @ (n / d), np.random.default_rng(0), hypotheses=20, max_samples=4000,
+                      tolerance=0.01)
+    np.testing.assert_allclose(a, n / d, rtol=1e-9, atol=1e-12)
+    # rays all in one direction fix no plane: no sample is solvable
+    same = np.repeat(rays[:1], 50, axis=0)
+    assert _ransac_plane(same, same @ (n / d), np.random.default_rng(0), 20, 4000, 0.01) is None
 
 
 def test_bad_inputs():

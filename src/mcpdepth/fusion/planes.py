@@ -180,11 +180,14 @@ def _ransac_plane(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, hypoth
         pick = rng.integers(0, len(x), (hypotheses, 3))
     else:
         pick = rng.choice(len(x), (hypotheses, 3), p=weights / weights.sum())
-    a_mat, b = x[pick], y[pick]
-    ok = np.abs(np.linalg.det(a_mat)) > 1e-6  # three rays far enough apart to fix a plane
+    r, b = x[pick], y[pick]  # (k, 3, 3) rays and (k, 3) inverse ranges
+    # Cramer's rule for a . r_i = b_i: a = sum_i b_i (r_j x r_k) / det, a few vector products for all samples
+    c = np.stack([np.cross(r[:, 1], r[:, 2]), np.cross(r[:, 2], r[:, 0]), np.cross(r[:, 0], r[:, 1])], axis=1)
+    det = np.einsum("ki,ki->k", r[:, 0], c[:, 0])
+    ok = np.abs(det) > 1e-6  # three rays far enough apart to fix a plane
     if not ok.any():
         return None
-    a = np.linalg.solve(a_mat[ok], b[ok][..., None])[..., 0]  # (n, 3)
+    a = np.einsum("kj,kji->ki", b[ok], c[ok]) / det[ok, None]  # (n, 3)
     return _best_plane(x, y, a, score, tolerance, behind_weight, weights, probe, max_rival, distinct)
 
 
@@ -220,11 +223,13 @@ def _best_plane(x: np.ndarray, y: np.ndarray, a: np.ndarray, score: np.ndarray, 
     ``distinct`` apart) scores at least ``max_rival`` times as well (data along one line fit every plane through
     it, and which of them wins is the draw's luck)."""
     pred = x[score] @ a.T
-    off = _log_ratio(pred, y[score][:, None])
-    inliers = (pred > 0) & (np.abs(off) < tolerance)
+    # |log(y / pred)| < tolerance as bounds on pred: no logarithm of the (samples, candidates) matrix
+    ys = y[score][:, None]
+    low, high = ys * np.exp(-tolerance), ys * np.exp(tolerance)
+    inliers = (pred > low) & (pred < high)
     votes = (inliers.sum(0) if weights is None else weights[score] @ inliers).astype(np.float64)
-    if behind_weight:
-        votes -= behind_weight * ((pred > 0) & (off > tolerance)).sum(0)
+    if behind_weight:  # the measurement lies more than the tolerance behind the plane
+        votes -= behind_weight * (pred > high).sum(0)
     best = int(votes.argmax())
     if probe is not None and max_rival > 0 and votes[best] > 0:
         on = np.maximum(probe @ a.T, 1e-12)  # (m, k) each candidate's inverse range over the segment
