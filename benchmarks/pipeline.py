@@ -15,7 +15,8 @@ can measure them, so coverage above it is interpolation), and the errors are spl
 (:func:`pair_measurable`): for a 2-camera rig, not the cones around its baseline.
 Prints one table row per case, then ONE JSON line with everything. A case is ``OK`` when it meets the clean
 table's targets (:data:`TARGETS`), or in capture mode the capture targets (:data:`CAPTURE_TARGETS`: coverage of
-the observable pixels for 3 or more cameras, of the pair-measurable ones for 2).
+the observable pixels for 3 or more cameras; a 2-camera rig is held to coverage of its pair-measurable pixels
+only, as issue 17 asks, and its ``meets_accuracy_target`` says whether it also met the 3+ camera AbsRel and δ1).
 
     .venv/bin/python benchmarks/pipeline.py                 # the full matrix, 1 scene per case
     .venv/bin/python benchmarks/pipeline.py --scenes 2 --height 256 --cases indoor-triangle
@@ -88,6 +89,25 @@ MIN_COVERAGE_3PLUS = 0.98
 CAPTURE_TARGETS = {"indoor": (0.035, 96.0), "outdoor": (0.06, 93.0)}
 CAPTURE_MIN_OBSERVABLE = 0.97
 CAPTURE_MIN_PAIR_MEASURABLE = 0.90
+
+
+def judge(kind: str, cameras: int, capture: bool, metrics: dict, of_observable: float, of_measurable: float
+          ) -> tuple[bool, bool]:
+    """``(meets its targets, meets the AbsRel and δ1 targets)`` of a case's mean ``metrics`` (``absrel``,
+    ``delta1`` %, ``coverage`` of the view) and coverages of its observable and pair-measurable pixels.
+
+    Issue 17 asks a 2-camera rig's captures for coverage of what its pairs can measure only: its accuracy is
+    reported, not judged. The clean table does not judge a 2-camera rig's coverage.
+    """
+    if capture:
+        max_absrel, min_d1 = CAPTURE_TARGETS[kind]
+        covered = (of_observable >= CAPTURE_MIN_OBSERVABLE if cameras >= 3 else
+                   of_measurable >= CAPTURE_MIN_PAIR_MEASURABLE)
+    else:
+        max_absrel, min_d1 = TARGETS[kind]
+        covered = cameras < 3 or metrics["coverage"] >= MIN_COVERAGE_3PLUS
+    accurate = metrics["absrel"] <= max_absrel and metrics["delta1"] >= min_d1
+    return (covered if capture and cameras < 3 else accurate and covered), accurate
 
 
 def max_baseline(rig) -> float:
@@ -299,18 +319,13 @@ def main(argv=None) -> int:
         m = mean_metrics(per_scene)
         by_threshold = {f"{t:g}": {k: mean_metrics(v)[k] for k in ("absrel", "delta1", "coverage")} for t, v in gated.items()}
         of_observable, of_measurable = mean_metrics(on_observable)["coverage"], mean_metrics(on_measurable)["coverage"]
-        if capture:
-            max_absrel, min_d1 = CAPTURE_TARGETS[kind]
-            covered = (of_observable >= CAPTURE_MIN_OBSERVABLE if cams >= 3 else
-                       of_measurable >= CAPTURE_MIN_PAIR_MEASURABLE)
-        else:
-            max_absrel, min_d1 = TARGETS[kind]
-            covered = cams < 3 or m["coverage"] >= MIN_COVERAGE_3PLUS
-        ok = m["absrel"] <= max_absrel and m["delta1"] >= min_d1 and covered
+        ok, accurate = judge(kind, cams, capture, m, of_observable, of_measurable)
+        max_absrel, min_d1 = (CAPTURE_TARGETS if capture else TARGETS)[kind]
         rows[f"{name} ({cams} cams)"] = m
         results[name] = {"kind": kind, "cameras": cams, "absrel": m["absrel"], "delta1": m["delta1"],
                          "coverage": m["coverage"], "sqrel_paper": m["sqrel_paper"], "rmse": m["rmse"],
                          "predict_seconds": float(np.mean(seconds)), "meets_target": bool(ok),
+                         "meets_accuracy_target": bool(accurate),
                          "observable": float(np.mean(observable)),
                          "coverage_of_observable": of_observable,
                          "pair_measurable": float(np.mean(measurable)),
@@ -332,6 +347,7 @@ def main(argv=None) -> int:
             results[name]["sky_given_a_range"] = float(np.mean(sky_filled))
         print(f"{name}: AbsRel {m['absrel']:.4f}  d1 {m['delta1']:.2f}%  coverage {m['coverage']:.2%}  "
               f"predict {np.mean(seconds):.1f} s  {'OK' if ok else 'below target'}"
+              + ("" if accurate or not ok else f" (coverage; not the {kind} AbsRel {max_absrel} / d1 {min_d1}% of 3+ cameras)")
               + "".join(f" | conf>={t}: AbsRel {v['absrel']:.4f} d1 {v['delta1']:.2f}% cov {v['coverage']:.2%}"
                         for t, v in by_threshold.items()), flush=True)
         nf, ff = results[name]["near_field"], results[name]["far_field"]

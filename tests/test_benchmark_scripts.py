@@ -9,13 +9,16 @@ import pytest
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
-def _main(name: str):
+def _module(name: str):
     sys.path.insert(0, str(BENCH))
     try:
-        module = __import__(name)
+        return __import__(name)
     finally:
         sys.path.remove(str(BENCH))
-    return module.main
+
+
+def _main(name: str):
+    return _module(name).main
 
 
 def _last_json(out: str) -> dict:
@@ -44,6 +47,23 @@ def test_refine_benchmark_scores_the_refinement_alone(capsys):
     row = _last_json(capsys.readouterr().out)["rows"][0]
     assert row["case"] == "indoor-triangle-0.3m" and row["before_max"] > 0.05
     assert row["after_max"] < row["before_max"]
+
+
+def test_pipeline_judges_a_two_camera_capture_by_coverage_and_the_rest_by_accuracy_too():
+    judge = _module("pipeline").judge
+    accurate = {"absrel": 0.03, "delta1": 97.0, "coverage": 0.99}
+    rough = {"absrel": 0.05, "delta1": 97.0, "coverage": 0.99}
+    # capture mode: 3+ cameras need AbsRel, delta1 and 97 % of the observable pixels
+    assert judge("indoor", 4, True, accurate, 0.975, 0.99) == (True, True)
+    assert judge("indoor", 4, True, accurate, 0.965, 0.99) == (False, True)
+    assert judge("indoor", 4, True, rough, 0.99, 0.99) == (False, False)
+    # a 2-camera rig: 90 % of its pair-measurable pixels, its accuracy reported only
+    assert judge("indoor", 2, True, rough, 0.63, 0.95) == (True, False)
+    assert judge("indoor", 2, True, accurate, 0.63, 0.85) == (False, True)
+    # the clean table judges a 2-camera rig's accuracy, not its coverage
+    assert judge("indoor", 2, False, {**accurate, "coverage": 0.6}, 0.6, 0.9) == (True, True)
+    assert judge("indoor", 2, False, rough, 0.6, 0.9) == (False, False)
+    assert judge("outdoor", 3, False, {"absrel": 0.09, "delta1": 91.0, "coverage": 0.97}, 0.97, 0.97) == (False, True)
 
 
 @pytest.mark.slow
