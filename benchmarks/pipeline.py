@@ -91,6 +91,11 @@ CAPTURE_MIN_OBSERVABLE = 0.97
 CAPTURE_MIN_PAIR_MEASURABLE = 0.90
 
 
+def accuracy_targets(kind: str, capture: bool) -> tuple[float, float]:
+    """``(max AbsRel, min δ1 %)`` of a case of ``kind`` in the clean table or (``capture``) the capture suite."""
+    return (CAPTURE_TARGETS if capture else TARGETS)[kind]
+
+
 def judge(kind: str, cameras: int, capture: bool, metrics: dict, of_observable: float, of_measurable: float
           ) -> tuple[bool, bool]:
     """``(meets its targets, meets the AbsRel and δ1 targets)`` of a case's mean ``metrics`` (``absrel``,
@@ -99,12 +104,11 @@ def judge(kind: str, cameras: int, capture: bool, metrics: dict, of_observable: 
     Issue 17 asks a 2-camera rig's captures for coverage of what its pairs can measure only: its accuracy is
     reported, not judged. The clean table does not judge a 2-camera rig's coverage.
     """
+    max_absrel, min_d1 = accuracy_targets(kind, capture)
     if capture:
-        max_absrel, min_d1 = CAPTURE_TARGETS[kind]
         covered = (of_observable >= CAPTURE_MIN_OBSERVABLE if cameras >= 3 else
                    of_measurable >= CAPTURE_MIN_PAIR_MEASURABLE)
     else:
-        max_absrel, min_d1 = TARGETS[kind]
         covered = cameras < 3 or metrics["coverage"] >= MIN_COVERAGE_3PLUS
     accurate = metrics["absrel"] <= max_absrel and metrics["delta1"] >= min_d1
     return (covered if capture and cameras < 3 else accurate and covered), accurate
@@ -320,7 +324,7 @@ def main(argv=None) -> int:
         by_threshold = {f"{t:g}": {k: mean_metrics(v)[k] for k in ("absrel", "delta1", "coverage")} for t, v in gated.items()}
         of_observable, of_measurable = mean_metrics(on_observable)["coverage"], mean_metrics(on_measurable)["coverage"]
         ok, accurate = judge(kind, cams, capture, m, of_observable, of_measurable)
-        max_absrel, min_d1 = (CAPTURE_TARGETS if capture else TARGETS)[kind]
+        max_absrel, min_d1 = accuracy_targets(kind, capture)
         rows[f"{name} ({cams} cams)"] = m
         results[name] = {"kind": kind, "cameras": cams, "absrel": m["absrel"], "delta1": m["delta1"],
                          "coverage": m["coverage"], "sqrel_paper": m["sqrel_paper"], "rmse": m["rmse"],
