@@ -8,7 +8,7 @@ import pytest
 
 import rooms
 from mcpdepth.fusion.planes import segment_planes
-from mcpdepth.fusion.upright import scene_up, upright_planes
+from mcpdepth.fusion.upright import plane_band, scene_up, upright_planes
 from mcpdepth.geometry.erp import ERP
 from mcpdepth.synth.rigs import random_rotation
 
@@ -128,6 +128,44 @@ def test_segments_with_a_plane_or_texture_or_too_little_data_are_left_alone():
     few = data & (np.cumsum(data.ravel()).reshape(GRID.shape) <= 40)
     fill, ok = upright_planes(np.where(few, depth, 0.0), few, labels, GRID, *none, np.ones(GRID.shape, bool), UP)
     assert not ok.any() and not fill.any()
+
+
+def test_a_wall_measured_on_one_small_patch_gets_a_band_of_planes_not_a_plane():
+    room, labels, wall = _wall_segment()
+    ys, xs = np.nonzero(wall)
+    # a 7 x 9 px patch (about 10 x 13 degrees) at one end of a wall 65 degrees wide, its matches within 4 %
+    rows, cols = np.arange(GRID.height)[:, None], np.arange(GRID.width)[None, :]
+    strip = wall & (np.abs(cols - (xs.min() + 5)) <= 3) & (np.abs(rows - int(np.median(ys))) <= 4)
+    noise = np.exp(np.random.default_rng(3).uniform(-0.04, 0.04, GRID.shape))
+    depth = np.where(strip, room * noise, 0.0).astype(np.float32)
+    plain = np.ones(GRID.shape, bool)
+    none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    kw = dict(min_inliers=30, margin=1)
+    band = np.zeros((2,) + GRID.shape, np.float32)
+    fill, ok = upright_planes(depth, strip, labels, GRID, *none, plain, UP, band=band, **kw)
+    # vertical planes turned about the patch fit it alike: no plane, a band over the wall that holds the truth
+    assert not ok[wall].any() and not fill.any()
+    banded = band[0] > 0
+    assert banded[wall].mean() > 0.5 and not banded[~wall].any()
+    assert (band[1][banded] >= band[0][banded]).all()
+    inside = (room[banded] >= band[0][banded] * 0.999) & (room[banded] <= band[1][banded] * 1.001)
+    assert inside.mean() > 0.9, inside.mean()
+    assert np.median(band[1][banded] / band[0][banded]) > 1.1  # the data leave the plane open
+    # without a band array the planes are the same and nothing else changes; a fit no rival reaches writes none
+    fill2, ok2 = upright_planes(depth, strip, labels, GRID, *none, plain, UP, **kw)
+    np.testing.assert_array_equal(fill2, fill)
+    np.testing.assert_array_equal(ok2, ok)
+    strict = np.zeros_like(band)
+    upright_planes(depth, strip, labels, GRID, *none, plain, UP, band=strict, band_fit=1.01, **kw)
+    assert not strict.any()
+
+
+def test_plane_band_clamps_the_fit_into_the_band_and_leaves_the_rest():
+    fit = np.array([[1.0, 2.0, 5.0, 0.0, 3.0]], np.float32)
+    band = np.array([[[1.5, 1.5, 1.5, 1.5, 0.0]], [[4.0, 4.0, 4.0, 4.0, 0.0]]], np.float32)
+    np.testing.assert_array_equal(plane_band(fit, band), [[1.5, 2.0, 4.0, 0.0, 3.0]])
+    with pytest.raises(ValueError, match="band"):
+        plane_band(fit, band[:1])
 
 
 def test_upright_rejects_bad_inputs():

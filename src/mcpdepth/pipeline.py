@@ -45,7 +45,7 @@ from .fusion.classical import fuse_classical
 from .fusion.completion import _points, complete_range, cross_checked, pairs_covering, seen_by_another_camera
 from .fusion.planes import neighbour_planes, occluded_rims, plain_segments, segment_image, segment_planes
 from .fusion.rim_planes import rim_planes
-from .fusion.upright import scene_up, upright_planes
+from .fusion.upright import plane_band, scene_up, upright_planes
 from .fusion.far import far_segments, splat_directions
 from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
@@ -133,6 +133,10 @@ class PipelineConfig:
     plane_upright: a plain segment still without a plane gets a level or vertical one from its own data, about
         the up direction of the planes already found (:mod:`~mcpdepth.fusion.upright`; none when they share
         none): among planes with one or two degrees of freedom, few scattered matches pick one.
+    plane_band_fit: a plain segment whose data fit several upright planes about as well (the rival test gives it
+        none), one of them this share of its data within 10 %, keeps its local fit inside their envelope: the
+        fit, extrapolated inward from the matches on its rim, otherwise drifts off every plane they allow
+        (docs/results.md section ad; 0 = off).
     plane_rims: a plain segment still without a plane gets the plane of the matches along its edges, where
         they surround it (:mod:`~mcpdepth.fusion.rim_planes`): at its creases with other surfaces a window
         matcher has texture, in its interior one pair's matches are noise. With two or more pairs a plane that
@@ -224,6 +228,7 @@ class PipelineConfig:
     plane_plain_gradient: float = 0.6
     plane_neighbours: bool = True
     plane_upright: bool = True
+    plane_band_fit: float = 0.8
     plane_rims: bool = True
 
 
@@ -608,7 +613,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     (:func:`~mcpdepth.fusion.planes.occluded_rims`). The rest take the completion's range (a segment's plane where
     ``config.segment_planes`` and its measured pixels fit one, with ``config.plane_neighbours`` for a plain segment
     also its neighbours' planes along its edges, with ``config.plane_upright`` a level or vertical plane about
-    the scene's up and with ``config.plane_rims`` the plane of its rim's matches, else the local fits) and its
+    the scene's up and with ``config.plane_rims`` the plane of its rim's matches, else the local fits, held with
+    ``config.plane_band_fit`` inside the planes a segment's data allow) and its
     support, capped at ``config.inferred_confidence``, within ``config.max_gap_deg`` of a measured pixel, and, with
     ``geometry``, where some pair could have measured that range and some other camera sees it
     (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they stay unknown (the rig cannot observe
@@ -658,15 +664,20 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
                                                extent=config.plane_extent, edge_rim=config.plane_edge_rim,
                                                min_inlier_fraction=config.plane_inlier_fraction)
         up = scene_up(plane, accepted, labels, grid) if config.plane_upright else None
+        band = None
         if up is not None:  # the rest: level or vertical, where their own scattered data pick one
+            band = np.zeros((2,) + grid.shape, np.float32) if config.plane_band_fit > 0 else None
             plane, accepted = upright_planes(data, measured, labels, grid, plane, accepted, plain, up,
                                              extent=config.plane_extent, edge_rim=config.plane_edge_rim,
-                                             min_inlier_fraction=config.plane_inlier_fraction)
+                                             min_inlier_fraction=config.plane_inlier_fraction, band=band,
+                                             band_fit=config.plane_band_fit)
         if config.plane_rims:  # the rest: the plane of their creases, where those surround them
             plane, accepted = rim_planes(data, measured, labels, grid, plane, accepted, plain,
                                          check_interior=not single)
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)
+        if band is not None:  # where the data allow a family of planes, the fit stays in it
+            fit = plane_band(fit, band)
         fit = np.where(plane > 0, plane, fit)
     if geometry is not None:
         kept = (fit > 0) & ~measured  # measured pixels keep their own range below

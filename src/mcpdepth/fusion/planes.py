@@ -212,7 +212,7 @@ def _scoring_pixels(n: int, max_samples: int, rng: np.random.Generator) -> np.nd
 
 def _best_plane(x: np.ndarray, y: np.ndarray, a: np.ndarray, score: np.ndarray, tolerance: float,
                 behind_weight: float = 0.0, weights: np.ndarray | None = None, probe: np.ndarray | None = None,
-                max_rival: float = 0.0, distinct: float = 0.1) -> np.ndarray | None:
+                max_rival: float = 0.0, distinct: float = 0.1, rivals: bool = False):
     """Of the candidate planes ``a`` ``(k, 3)``, the one that scores best on the data pixels ``score`` (indices)
     of rays ``x`` ``(n, 3)`` with inverse ranges ``y`` ``(n,)``: its inliers (log range within ``tolerance``),
     less ``behind_weight`` times the data it puts farther than the plane; inliers count by ``weights`` ``(n,)``
@@ -221,7 +221,11 @@ def _best_plane(x: np.ndarray, y: np.ndarray, a: np.ndarray, score: np.ndarray, 
     With ``probe`` rays ``(m, 3)`` (the segment's pixels) and ``max_rival`` > 0, None when the data do not pick
     one plane: a candidate that differs from the best one over ``probe`` (median log range more than
     ``distinct`` apart) scores at least ``max_rival`` times as well (data along one line fit every plane through
-    it, and which of them wins is the draw's luck)."""
+    it, and which of them wins is the draw's luck).
+
+    ``rivals``: return ``(plane, rivals)`` instead: ``(best, None)`` when the data pick it, ``(None, r)`` when they
+    do not, ``r`` ``(k, 3)`` the candidates scoring at least ``max_rival`` times as well as the best (itself
+    included)."""
     pred = x[score] @ a.T
     # |log(y / pred)| < tolerance as bounds on pred: no logarithm of the (samples, candidates) matrix
     ys = y[score][:, None]
@@ -235,8 +239,8 @@ def _best_plane(x: np.ndarray, y: np.ndarray, a: np.ndarray, score: np.ndarray, 
         on = np.maximum(probe @ a.T, 1e-12)  # (m, k) each candidate's inverse range over the segment
         apart = np.median(np.abs(np.log(on) - np.log(on[:, best:best + 1])), axis=0) > distinct
         if apart.any() and votes[apart].max() >= max_rival * votes[best]:
-            return None
-    return a[best]
+            return (None, a[votes >= max_rival * votes[best]]) if rivals else None
+    return (a[best], None) if rivals else a[best]
 
 
 def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, tolerance: float = 0.05,

@@ -18,7 +18,7 @@ from .planes import (_best_plane, _check_shapes, _edge_rays, _flat_rays, _log_ra
                      _perpendicular_basis, _plane_coefficients, _plane_data, _probe_rays, _scoring_pixels,
                      _within_extent, _within_hull)
 
-__all__ = ["scene_up", "upright_planes"]
+__all__ = ["scene_up", "upright_planes", "plane_band"]
 
 
 def _solid_angle(labels: np.ndarray) -> np.ndarray:
@@ -96,12 +96,42 @@ def _upright_candidates(x: np.ndarray, y: np.ndarray, up: np.ndarray, across: np
     return np.concatenate([level, vertical])
 
 
+def _write_band(band: np.ndarray, idx: np.ndarray, rays: np.ndarray, x: np.ndarray, y: np.ndarray,
+                rivals: np.ndarray, tolerance: float, min_fit: float) -> None:
+    """Write into ``band`` ``(2, H, W)`` the nearest and farthest range of the planes ``rivals`` ``(k, 3)`` at the
+    segment's pixels ``idx`` (flat; their ``rays``), where one of them fits ``min_fit`` of the data (rays ``x``,
+    inverse ranges ``y``) within ``tolerance`` (log range), and only where all of them are in front."""
+    q = x @ rivals.T
+    fit = ((q > 0) & (np.abs(np.log(np.maximum(q, 1e-12)) - np.log(y)[:, None]) < tolerance)).mean(0)
+    if fit.max() < min_fit:
+        return
+    on = rays @ rivals.T
+    front = (on > 0).all(1)
+    flat = band.reshape(2, -1)
+    flat[0, idx[front]] = 1.0 / on[front].max(1)
+    flat[1, idx[front]] = 1.0 / on[front].min(1)
+
+
+def plane_band(fit: np.ndarray, band: np.ndarray) -> np.ndarray:
+    """``fit`` ``(H, W)`` range (m, 0 = none) held inside ``band`` ``(2, H, W)`` (nearest, farthest; 0 = no band).
+
+    A plain segment's local fit extrapolates its rim's matches inward, and far from them it drifts off every plane
+    the data allow (docs/results.md section ad); clamped to their envelope it stays on the family its data pick.
+    """
+    fit, band = np.asarray(fit, np.float32), np.asarray(band, np.float32)
+    if band.shape != (2,) + fit.shape:
+        raise ValueError(f"band must be (2, H, W) over fit {fit.shape}, got {band.shape}")
+    inside = (fit > 0) & (band[0] > 0)
+    return np.where(inside, np.clip(fit, band[0], band[1]), fit).astype(np.float32)
+
+
 def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
                    accepted: np.ndarray, plain: np.ndarray, up: np.ndarray, tolerance: float = 0.05,
                    own_tolerance: float = 0.1, min_inliers: int = 100,
                    min_inlier_fraction: float = 0.6, margin: int = 3, hypotheses: int = 400, max_samples: int = 4000,
                    seed: int = 2, extent: float = 0.0, edge_rim: int = 0, max_rival: float = 0.9, probes: int = 256,
-                   hull_margin: float | None = 0.1) -> tuple[np.ndarray, np.ndarray]:
+                   hull_margin: float | None = 0.1, band: np.ndarray | None = None, band_fit: float = 0.8
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """A last plane pass over the plain segments the others left without one: a level or vertical plane
     about ``up``, from the segment's own data.
 
@@ -121,6 +151,11 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             grown by this share of its size, and within about 78 degrees of the segment's mean ray (the
             gnomonic view of ``_within_hull``; None: the whole segment). A segment that joins two faces of a
             building fits one face, and the plane must not reach across the corner onto the other.
+        band, band_fit: with ``band``, a ``(2, H, W)`` float32 array (0 = no band), a segment whose data pick no
+            one plane (the rival test refuses it) but fit each of its rivals well (one of them has ``band_fit`` of
+            the data within ``own_tolerance``) writes there, at its pixels in front of every rival, the nearest
+            and the farthest of their ranges (m): the surface lies in that family of planes, though which one is
+            open (:func:`plane_band`). Its pixels get no plane.
 
     Returns:
         ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
@@ -145,9 +180,11 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         candidates = _upright_candidates(x, y, up, across, rng, hypotheses)
         if not len(candidates):
             continue
-        best = _best_plane(x, y, candidates, _scoring_pixels(len(x), max_samples, rng), tolerance,
-                           probe=_probe_rays(rays, idx, probes), max_rival=max_rival)
+        best, rivals = _best_plane(x, y, candidates, _scoring_pixels(len(x), max_samples, rng), tolerance,
+                                   probe=_probe_rays(rays, idx, probes), max_rival=max_rival, rivals=True)
         if best is None:
+            if band is not None and rivals is not None:
+                _write_band(band, idx, rays[idx], x, y, rivals, own_tolerance, band_fit)
             continue
         p = x @ best
         off = np.abs(_log_ratio(p, y))
