@@ -102,7 +102,7 @@ def _write_band(band: np.ndarray, idx: np.ndarray, rays: np.ndarray, x: np.ndarr
     segment's pixels ``idx`` (flat; their ``rays``), where one of them fits ``min_fit`` of the data (rays ``x``,
     inverse ranges ``y``) within ``tolerance`` (log range), and only where all of them are in front."""
     q = x @ rivals.T
-    fit = ((q > 0) & (np.abs(np.log(np.maximum(q, 1e-12)) - np.log(y)[:, None]) < tolerance)).mean(0)
+    fit = ((q > 0) & (np.abs(_log_ratio(q, y[:, None])) < tolerance)).mean(0)
     if fit.max() < min_fit:
         return
     on = rays @ rivals.T
@@ -152,10 +152,10 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             gnomonic view of ``_within_hull``; None: the whole segment). A segment that joins two faces of a
             building fits one face, and the plane must not reach across the corner onto the other.
         band, band_fit: with ``band``, a ``(2, H, W)`` float32 array (0 = no band), a segment whose data pick no
-            one plane (the rival test refuses it) but fit each of its rivals well (one of them has ``band_fit`` of
-            the data within ``own_tolerance``) writes there, at its pixels in front of every rival, the nearest
-            and the farthest of their ranges (m): the surface lies in that family of planes, though which one is
-            open (:func:`plane_band`). Its pixels get no plane.
+            one plane (the rival test refuses it), while one of its rivals has ``band_fit`` of the data within
+            ``own_tolerance``, writes there, at its pixels in front of every rival, the nearest and the farthest of
+            their ranges (m): the surface lies in that family of planes, though which one is open
+            (:func:`plane_band`). Its pixels get no plane.
 
     Returns:
         ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
