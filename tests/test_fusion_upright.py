@@ -1,5 +1,6 @@
 """Upright planes: the scene's up direction from its planes in any camera orientation, level and vertical planes
-for plain segments whose scattered data pick no free plane, fills kept to the data's hull, bad inputs."""
+for plain segments whose scattered data pick no free plane, a prior where the planes leave the up open, level
+planes filled to their pole, other fills kept to the data's hull, bad inputs."""
 
 from __future__ import annotations
 
@@ -43,6 +44,41 @@ def test_scene_up_is_the_rooms_vertical_in_any_camera_orientation():
     tilted = [(np.asarray(n, float) + rng.normal(0, 0.02, 3), d) for n, d in ROOM]
     t_room, t_labels = _room(tilted)
     assert _angle_deg(scene_up(t_room, np.ones(GRID.shape, bool), t_labels, GRID), UP) < 1.0
+
+
+def test_a_prior_picks_the_floors_axis_where_two_walls_have_more_level_area():
+    # an upright camera in a room whose ceiling took no plane: the near walls at z = 1.6 and -2 span more solid
+    # angle (4.6 sr) than the floor (3.2 sr), so by area alone they pass for level
+    planes = [([0, -1, 0], 1.2), ([0, 1, 0], 1.5), ([-1, 0, 0], 4.0), ([1, 0, 0], 4.0), ([0, 0, -1], 1.6),
+              ([0, 0, 1], 2.0)]
+    room, labels = rooms.room(GRID, planes)
+    accepted = labels >= 1
+    z, y = np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])
+    assert _angle_deg(scene_up(room, accepted, labels, GRID), z) < 0.1
+    # the camera's image up as a prior: the floor's axis has 0.69 of the walls' level area and is taken
+    assert _angle_deg(scene_up(room, accepted, labels, GRID, prior=np.array([0.0, -1.0, 0.0])), y) < 0.1
+    # a prior no proposal lies within prior_deg of (30 degrees off), or one whose direction has too little
+    # level area (prior_share 0.9), changes nothing
+    tilted = np.array([0.0, -np.cos(np.pi / 6), np.sin(np.pi / 6)])
+    assert _angle_deg(scene_up(room, accepted, labels, GRID, prior=tilted), z) < 0.1
+    assert _angle_deg(scene_up(room, accepted, labels, GRID, prior=-y, prior_share=0.9), z) < 0.1
+
+
+def test_a_level_plane_fills_its_segment_up_to_the_pole_beyond_its_inliers():
+    room, labels = _room(ROOM[:6])
+    ceiling = labels == 0  # 1.2 m above the camera; matched only where it is 2 m away or more (its creases)
+    data = ceiling & (room > 2.0) & (np.random.default_rng(6).random(GRID.shape) < 0.3)
+    depth = np.where(data, room, 0.0).astype(np.float32)
+    none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    kw = dict(margin=1, extent=1.25)
+    fill, ok = upright_planes(depth, data, labels, GRID, *none, np.ones(GRID.shape, bool), UP, **kw)
+    assert ok[ceiling].all() and (fill[ceiling] > 0).all()
+    assert np.abs(fill[ceiling] / room[ceiling] - 1).max() < 1e-4
+    # control: held to its inliers' extent like a vertical plane, the pole (nearer than 2 / 1.25 m) stays open
+    held, _ = upright_planes(depth, data, labels, GRID, *none, np.ones(GRID.shape, bool), UP, level_whole=False,
+                             **kw)
+    pole = ceiling & (room < 1.6)
+    assert pole.sum() > 100 and not (held[pole] > 0).any()
 
 
 def test_scene_up_is_none_when_the_planes_share_no_direction():
@@ -177,3 +213,5 @@ def test_upright_rejects_bad_inputs():
         upright_planes(room, wall, labels, GRID, *none, wall, np.zeros(3))
     with pytest.raises(ValueError, match="grid"):
         scene_up(room[:-1], wall[:-1], labels[:-1], GRID)
+    with pytest.raises(ValueError, match="prior"):
+        scene_up(room, np.ones(GRID.shape, bool), labels, GRID, prior=np.zeros(3))

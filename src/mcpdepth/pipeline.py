@@ -137,6 +137,10 @@ class PipelineConfig:
         none), one of them this share of its data within 10 %, keeps its local fit inside their envelope: the
         fit, extrapolated inward from the matches on its rim, otherwise drifts off every plane they allow
         (docs/results.md section ad; 0 = off).
+    upright_prior_deg: the scene's up is taken within this of the reference camera's image up (its -y axis) where
+        the planes found allow it (:func:`~mcpdepth.fusion.upright.scene_up`'s prior: 0.4 of the best direction's
+        level solid angle), else from the planes alone (0 = always): 360° cameras are mostly held upright, and a
+        room with a plain ceiling may have more level area about its longer walls' axis than about its floor's.
     plane_rims: a plain segment still without a plane gets the plane of the matches along its edges, where
         they surround it (:mod:`~mcpdepth.fusion.rim_planes`): at its creases with other surfaces a window
         matcher has texture, in its interior one pair's matches are noise. With two or more pairs a plane that
@@ -229,6 +233,7 @@ class PipelineConfig:
     plane_neighbours: bool = True
     plane_upright: bool = True
     plane_band_fit: float = 0.8
+    upright_prior_deg: float = 10.0
     plane_rims: bool = True
 
 
@@ -613,7 +618,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     (:func:`~mcpdepth.fusion.planes.occluded_rims`). The rest take the completion's range (a segment's plane where
     ``config.segment_planes`` and its measured pixels fit one, with ``config.plane_neighbours`` for a plain segment
     also its neighbours' planes along its edges, with ``config.plane_upright`` a level or vertical plane about
-    the scene's up and with ``config.plane_rims`` the plane of its rim's matches, else the local fits, held with
+    the scene's up (near the image's up with ``config.upright_prior_deg``) and with ``config.plane_rims`` the plane of its rim's matches, else the local fits, held with
     ``config.plane_band_fit`` inside the planes a segment's data allow) and its
     support, capped at ``config.inferred_confidence``, within ``config.max_gap_deg`` of a measured pixel, and, with
     ``geometry``, where some pair could have measured that range and some other camera sees it
@@ -663,7 +668,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             plane, accepted = neighbour_planes(data, measured, labels, grid, plane, accepted, plain,
                                                extent=config.plane_extent, edge_rim=config.plane_edge_rim,
                                                min_inlier_fraction=config.plane_inlier_fraction)
-        up = scene_up(plane, accepted, labels, grid) if config.plane_upright else None
+        prior = np.array([0.0, -1.0, 0.0]) if config.upright_prior_deg > 0 else None  # the image's up
+        up = scene_up(plane, accepted, labels, grid, prior=prior, prior_deg=config.upright_prior_deg
+                      ) if config.plane_upright else None
         band = None
         if up is not None:  # the rest: level or vertical, where their own scattered data pick one
             band = np.zeros((2,) + grid.shape, np.float32) if config.plane_band_fit > 0 else None

@@ -4,9 +4,10 @@ Built surfaces stand on gravity: floors, ceilings and table tops are level, wall
 plain segment with few, scattered matches does not pick one of the planes with three degrees of freedom
 (:func:`~mcpdepth.fusion.planes.segment_planes` refuses it, or accepts a tilted one), but among level planes
 (one degree of freedom) or vertical ones (two) its data often pick one clearly (docs/results.md section aa).
-The up direction is not assumed (a rig may be mounted at any angle): :func:`scene_up` reads it from the
-planes the scene's measurements did fix. A scene whose planes share no such direction gets no upright
-planes.
+The up direction is read from the planes the scene's measurements did fix (:func:`scene_up`); a rig may be
+mounted at any angle, but where the planes leave a choice, a prior direction (the pipeline's: the reference
+camera's image up, as 360° cameras are mostly held upright) decides. A scene whose planes share no such
+direction gets no upright planes.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ def _solid_angle(labels: np.ndarray) -> np.ndarray:
 
 
 def scene_up(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: ERP, angle_deg: float = 5.0,
-             min_share: float = 0.5, candidates: int = 16) -> np.ndarray | None:
+             min_share: float = 0.5, candidates: int = 16, prior: np.ndarray | None = None,
+             prior_deg: float = 10.0, prior_share: float = 0.4) -> np.ndarray | None:
     """The scene's up direction ``(3,)`` (unit, in ``grid``'s camera frame; its sign is arbitrary) from the
     segments' accepted planes, or None when they do not share one.
 
@@ -43,6 +45,10 @@ def scene_up(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: 
         min_share: at least this share of the planes' solid angle must be level or vertical.
         candidates: the largest this many planes propose directions: their normals and the cross products of
             pairs of them (the line two walls share).
+        prior, prior_deg, prior_share: with ``prior`` ``(3,)`` (any length, any sign), a proposal within
+            ``prior_deg`` of it wins when its planes have at least ``prior_share`` of the best one's level solid
+            angle: a room with a plain, planeless ceiling and two large walls facing each other has more level
+            area about the walls' axis than about its floor's (docs/results.md section ae).
 
     The direction chosen is the one with the most solid angle of level planes, refined on all the level and
     vertical ones (least squares). Floors, ground and ceilings fill most of a panorama's sphere, so among a
@@ -67,7 +73,17 @@ def scene_up(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: 
     level_area = (cosine > cos_t) @ weight
     if level_area.max() <= 0:
         return None
-    up = proposals[int(level_area.argmax())]
+    best = int(level_area.argmax())
+    if prior is not None:
+        prior = np.asarray(prior, np.float64)
+        if prior.shape != (3,) or not np.isfinite(prior).all() or np.linalg.norm(prior) < 1e-9:
+            raise ValueError(f"prior must be a finite non-zero 3-vector, got {prior!r}")
+        prior = prior / np.linalg.norm(prior)
+        near = np.abs(proposals @ prior) > np.cos(np.radians(prior_deg))
+        near &= level_area >= prior_share * level_area[best]
+        if near.any():
+            best = int(np.flatnonzero(near)[level_area[near].argmax()])
+    up = proposals[best]
     for _ in range(3):  # least squares on the planes level or vertical about the current estimate
         c = np.abs(normals @ up)
         level, vertical = c > cos_t, c < sin_t
@@ -130,8 +146,8 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
                    own_tolerance: float = 0.1, min_inliers: int = 100,
                    min_inlier_fraction: float = 0.6, margin: int = 3, hypotheses: int = 400, max_samples: int = 4000,
                    seed: int = 2, extent: float = 0.0, edge_rim: int = 0, max_rival: float = 0.9, probes: int = 256,
-                   hull_margin: float | None = 0.1, band: np.ndarray | None = None, band_fit: float = 0.8
-                   ) -> tuple[np.ndarray, np.ndarray]:
+                   hull_margin: float | None = 0.1, band: np.ndarray | None = None, band_fit: float = 0.8,
+                   level_whole: bool = True                   ) -> tuple[np.ndarray, np.ndarray]:
     """A last plane pass over the plain segments the others left without one: a level or vertical plane
     about ``up``, from the segment's own data.
 
@@ -156,6 +172,11 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             ``own_tolerance``, writes there, at its pixels in front of every rival, the nearest and the farthest of
             their ranges (m): the surface lies in that family of planes, though which one is open
             (:func:`plane_band`). Its pixels get no plane.
+        level_whole: a level plane (a ceiling, a floor) fills its segment wherever it is in front of the camera
+            and no farther than ``extent`` times its farthest inlier, beyond its inliers' hull and nearer than
+            them too: toward the foot of the camera's perpendicular on it no other face of the surface can
+            hide, and a plain ceiling's matches lie along its creases, far from its pole (docs/results.md
+            section ae). False: as a vertical plane, within the hull and ``extent``.
 
     Returns:
         ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
@@ -191,15 +212,19 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         inliers = (p > 0) & (off < tolerance)
         if inliers.sum() < min_inliers or ((p > 0) & (off < own_tolerance)).mean() < min_inlier_fraction:
             continue
-        if abs(best @ up) > 0.5 * np.linalg.norm(best):  # level: refit its one parameter on the inliers
+        level = abs(best @ up) > 0.5 * np.linalg.norm(best)
+        if level:  # level: refit its one parameter on the inliers
             best = np.linalg.lstsq((x[inliers] @ up)[:, None], y[inliers], rcond=None)[0][0] * up
         else:  # vertical: its two
             best = across @ np.linalg.lstsq(x[inliers] @ across, y[inliers], rcond=None)[0]
         p = rays[idx] @ best
-        fill = _within_extent(p, y[inliers], extent)
-        if hull_margin is not None:
-            support = x[inliers] / np.linalg.norm(x[inliers], axis=1, keepdims=True)
-            fill &= _within_hull(support, rays[idx], hull_margin)
+        if level and level_whole:  # nearer than its inliers is nearer its foot: no other face there
+            fill = (p > 0) & ((extent <= 0) | (p * extent > y[inliers].min()))
+        else:
+            fill = _within_extent(p, y[inliers], extent)
+            if hull_margin is not None:
+                support = x[inliers] / np.linalg.norm(x[inliers], axis=1, keepdims=True)
+                fill &= _within_hull(support, rays[idx], hull_margin)
         out[idx[fill]] = 1.0 / p[fill]
         acc[idx] = True
     return out.reshape(grid.shape), acc.reshape(grid.shape)
