@@ -618,8 +618,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     (:func:`~mcpdepth.fusion.planes.occluded_rims`). The rest take the completion's range (a segment's plane where
     ``config.segment_planes`` and its measured pixels fit one, with ``config.plane_neighbours`` for a plain segment
     also its neighbours' planes along its edges, with ``config.plane_upright`` a level or vertical plane about
-    the scene's up (near the image's up with ``config.upright_prior_deg``) and with ``config.plane_rims`` the plane of its rim's matches, else the local fits, held with
-    ``config.plane_band_fit`` inside the planes a segment's data allow) and its
+    the scene's up (near the image's up with ``config.upright_prior_deg``) and with ``config.plane_rims`` the
+    plane of its rim's matches, else the local fits, held with ``config.plane_band_fit`` inside the planes a
+    segment's data allow) and its
     support, capped at ``config.inferred_confidence``, within ``config.max_gap_deg`` of a measured pixel, and, with
     ``geometry``, where some pair could have measured that range and some other camera sees it
     (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they stay unknown (the rig cannot observe
