@@ -122,9 +122,10 @@ def test_two_gloo_processes_match_one(baseline, tmp_path):
     # shard or average would change the step itself, i.e. move the loss by the order of |L2 - L1|; float
     # noise moves it by the weights' relative difference (below) times that
     assert abs(second - second_1) < 0.01 * abs(second_1 - first_1)
-    # weights: the training update agrees to 1 % of its norm. Float noise in the gradients moves a weight by
-    # lr * noise / eps (eps = 0.1 is far above the noise); a gradient averaged wrongly (x2, x1/2) or taken
-    # from the wrong shard changes every real update by O(lr), tens of percent of the update's norm
+    # weights: the training update agrees to 3 % of its norm. Float noise in the gradients moves a weight by
+    # lr * noise / eps (eps = 0.1 is far above the noise): below 1 % with AVX2, 1.004 % on an AVX-512 Zen 5
+    # (its kernels sum in another order); a gradient averaged wrongly (x2, x1/2) or taken from the wrong shard
+    # changes every real update by O(lr), tens of percent of the update's norm
     from mcpdepth.stereo import MCPStereo, load_model
 
     model_a, model_b = load_model(baseline_out / "stereo.safetensors"), load_model(tmp_path / "stereo.safetensors")
@@ -133,15 +134,18 @@ def test_two_gloo_processes_match_one(baseline, tmp_path):
     keys = [k for k, v in init.items() if v.is_floating_point() and "running" not in k]
     flat = lambda d: torch.cat([d[k].flatten().float() for k in keys])  # noqa: E731
     wa, wb, w0 = flat(expected), flat(final_weights(tmp_path)), flat(init)
-    assert (wa - w0).norm() > 0.01 and (wa - wb).norm() < 0.01 * (wa - w0).norm()
-    # and the two trained models compute the same disparities
+    assert (wa - w0).norm() > 0.01 and (wa - wb).norm() < 0.03 * (wa - w0).norm()
+    # and the two trained models compute the same disparities: relative to the training's own change, as the
+    # weights above
     from mcpdepth.datasets.deep360 import Deep360Pairs
 
     s = Deep360Pairs(tree, "training")[0]
+    model_0 = MCPStereo(model_a.config)
+    model_0.load_state_dict(init)
     with torch.no_grad():
-        da = model_a.eval()(s["left"][None], s["right"][None])[0]
-        db = model_b.eval()(s["left"][None], s["right"][None])[0]
-    assert da.std() > 0 and (da - db).abs().mean() < 0.01 * da.abs().mean()
+        da, db, d0 = (m.eval()(s["left"][None], s["right"][None])[0] for m in (model_a, model_b, model_0))
+    # within 3 % of what the two steps changed them by (0.8 % on the AVX-512 Zen 5; 1.7 % of the disparities)
+    assert da.std() > 0 and (da - db).abs().mean() < 0.03 * (da - d0).abs().mean()
 
 
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys):

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from conftest import calibrated_stereo
+from mcpdepth.cpu import resolve_precision
 from mcpdepth.errors import InputError
 from mcpdepth.stereo import (IGEVConfig, IGEVStereo, create_model, list_models, load_model,
                              load_official_igev_checkpoint, model_config, save_model)
@@ -463,7 +464,7 @@ def test_predict_with_igev_weights(tmp_path, capsys):
                  str(tmp_path / "igev.safetensors"), "--fusion", "classical", "--no-complete"])
     out, err = capsys.readouterr()
     assert code == 0, err
-    assert "net (fp32)" in out
+    assert f"net ({resolve_precision('auto')})" in out  # bf16 where this CPU convolves in bf16 natively
     depth = np.load(tmp_path / "o" / "depth.npy")
     assert depth.shape == (64, 128) and np.isfinite(depth).all()
 
