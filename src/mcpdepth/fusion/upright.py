@@ -172,11 +172,10 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             ``own_tolerance``, writes there, at its pixels in front of every rival, the nearest and the farthest of
             their ranges (m): the surface lies in that family of planes, though which one is open
             (:func:`plane_band`). Its pixels get no plane.
-        level_whole: a level plane (a ceiling, a floor) fills its segment wherever it is in front of the camera
-            and no farther than ``extent`` times its farthest inlier, beyond its inliers' hull and nearer than
-            them too: toward the foot of the camera's perpendicular on it no other face of the surface can
-            hide, and a plain ceiling's matches lie along its creases, far from its pole (docs/results.md
-            section ae). False: as a vertical plane, within the hull and ``extent``.
+        level_whole: a level plane (a ceiling, a floor) also fills its segment's pixels nearer than all its
+            inliers, in front of the camera, hull or not: they lie toward the foot of the camera's
+            perpendicular on it, where no other face of the surface can hide, and a plain ceiling's matches lie
+            along its creases, far from its pole (docs/results.md section ae). False: as a vertical plane.
 
     Returns:
         ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
@@ -218,13 +217,12 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         else:  # vertical: its two
             best = across @ np.linalg.lstsq(x[inliers] @ across, y[inliers], rcond=None)[0]
         p = rays[idx] @ best
-        if level and level_whole:  # nearer than its inliers is nearer its foot: no other face there
-            fill = (p > 0) & ((extent <= 0) | (p * extent > y[inliers].min()))
-        else:
-            fill = _within_extent(p, y[inliers], extent)
-            if hull_margin is not None:
-                support = x[inliers] / np.linalg.norm(x[inliers], axis=1, keepdims=True)
-                fill &= _within_hull(support, rays[idx], hull_margin)
+        fill = _within_extent(p, y[inliers], extent)
+        if hull_margin is not None:
+            support = x[inliers] / np.linalg.norm(x[inliers], axis=1, keepdims=True)
+            fill &= _within_hull(support, rays[idx], hull_margin)
+        if level and level_whole:  # nearer than all its inliers is nearer its foot: no other face there
+            fill |= p >= y[inliers].max()
         out[idx[fill]] = 1.0 / p[fill]
         acc[idx] = True
     return out.reshape(grid.shape), acc.reshape(grid.shape)
