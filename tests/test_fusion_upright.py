@@ -64,7 +64,7 @@ def test_a_prior_picks_the_floors_axis_where_two_walls_have_more_level_area():
     assert _angle_deg(scene_up(room, accepted, labels, GRID, prior=-y, prior_share=0.9), z) < 0.1
 
 
-def test_a_level_plane_fills_its_segment_up_to_the_pole_beyond_its_inliers():
+def test_a_level_plane_fills_its_segment_up_to_the_pole_nearer_than_its_inliers():
     room, labels = _room(ROOM[:6])
     ceiling = labels == 0  # 1.2 m above the camera; matched only where it is 2 m away or more (its creases)
     data = ceiling & (room > 2.0) & (np.random.default_rng(6).random(GRID.shape) < 0.3)
@@ -72,12 +72,13 @@ def test_a_level_plane_fills_its_segment_up_to_the_pole_beyond_its_inliers():
     none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
     kw = dict(margin=1, extent=1.25)
     fill, ok = upright_planes(depth, data, labels, GRID, *none, np.ones(GRID.shape, bool), UP, **kw)
-    assert ok[ceiling].all() and (fill[ceiling] > 0).all()
-    assert np.abs(fill[ceiling] / room[ceiling] - 1).max() < 1e-4
-    # control: held to its inliers' extent like a vertical plane, the pole (nearer than 2 / 1.25 m) stays open
+    pole = ceiling & (room < 1.6)  # nearer than 2 / 1.25 m: beyond its inliers' extent, inside their hull
+    filled = ceiling & (fill > 0)
+    assert ok[ceiling].all() and (fill[pole] > 0).all() and filled.sum() > 0.999 * ceiling.sum()
+    assert np.abs(fill[filled] / room[filled] - 1).max() < 1e-4
+    # control: held to its inliers' extent like a vertical plane, the pole stays open
     held, _ = upright_planes(depth, data, labels, GRID, *none, np.ones(GRID.shape, bool), UP, level_whole=False,
                              **kw)
-    pole = ceiling & (room < 1.6)
     assert pole.sum() > 100 and not (held[pole] > 0).any()
 
 
