@@ -1,12 +1,14 @@
 """Completion of a range map: planes are filled exactly (the floor to the horizon, across the seam), edges of
-the guide stop a fill, lone outliers leave the data, cross-checking counts agreeing pairs, bad inputs."""
+the guide stop a fill, a fit within segments stops at their edges where the image has none, lone outliers leave
+the data, cross-checking counts agreeing pairs, bad inputs."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from mcpdepth.fusion.completion import complete_range, cross_checked, pairs_covering, seen_by_another_camera
+from mcpdepth.fusion.completion import (complete_range, complete_within_segments, cross_checked, pairs_covering,
+                                       seen_by_another_camera)
 from mcpdepth.geometry.erp import ERP
 
 GRID = ERP(64, 128)
@@ -70,6 +72,44 @@ def test_a_colour_edge_keeps_the_fill_on_its_own_surface():
         fit, _ = complete_range(depth, weight, g, GRID)
         err[name] = float(np.median(np.abs(fit[m] - both[m]) / both[m]))
     assert err["edges"] < 0.02 and err["edges"] < 0.5 * err["flat"], err
+
+
+def test_a_fit_within_segments_takes_no_range_across_an_edge_the_image_lacks():
+    both, floor, wall = _floor_and_wall()
+    on_wall = (both == wall) & (wall > 0)
+    labels = on_wall.astype(np.int32)  # the wall and the floor as two segments, in one colour in the image
+    # the wall's middle within 4.5 m (the floor line, not the grazing rays above), where the floor's data leak in
+    hole = on_wall & (np.abs(np.arange(GRID.width) - 64)[None, :] < 12) & (wall < 4.5)
+    depth = np.where(hole | (both <= 0), 0.0, both).astype(np.float32)
+    weight = (depth > 0).astype(np.float32)
+    own = complete_within_segments(depth, weight, labels, GRID)
+    flat, _ = complete_range(depth, weight, _gray(128), GRID)
+    err_own = float(np.median(np.abs(own[hole] - wall[hole]) / wall[hole]))
+    err_flat = float(np.median(np.abs(flat[hole] - wall[hole]) / wall[hole]))
+    assert (own[hole] > 0).all() and err_own < 0.02 and err_own < 0.5 * err_flat, (err_own, err_flat)
+    # a segment with no data of its own gets nothing, though its neighbour has data right beside it
+    bare = np.where(on_wall, 0.0, depth).astype(np.float32)
+    assert not complete_within_segments(bare, (bare > 0).astype(np.float32), labels, GRID)[on_wall].any()
+
+
+def test_a_fit_within_segments_is_a_plane_at_half_size():
+    floor = _plane_range([0, 1, 0], 1.5)
+    hole = np.zeros(GRID.shape, bool)
+    hole[40:52, 30:70] = True
+    depth = np.where(hole, 0.0, floor).astype(np.float32)
+    own = complete_within_segments(depth, (depth > 0).astype(np.float32), np.zeros(GRID.shape, np.int32), GRID)
+    m = hole & (floor > 0)
+    rel = np.abs(own[m] - floor[m]) / floor[m]
+    # each 2 x 2 block's plane is read on each of its pixels' own rays: a plane stays a plane (0.1 % here)
+    assert (own[m] > 0).all() and np.median(rel) < 0.005 and rel.max() < 0.01, (np.median(rel), rel.max())
+
+
+def test_a_fit_within_segments_rejects_bad_inputs():
+    ones = np.ones(GRID.shape, np.float32)
+    with pytest.raises(ValueError, match="grid"):
+        complete_within_segments(ones[:-2], ones[:-2], np.zeros((62, 128), np.int32), GRID)
+    with pytest.raises(ValueError, match="scale"):
+        complete_within_segments(ones, ones, np.zeros(GRID.shape, np.int32), GRID, scale=3)
 
 
 def test_lone_outliers_leave_the_data():

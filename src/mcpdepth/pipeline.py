@@ -42,7 +42,8 @@ from tqdm import tqdm
 from .cameras import MODELS, ImageSizes
 from .errors import InputError
 from .fusion.classical import fuse_classical
-from .fusion.completion import _points, complete_range, cross_checked, pairs_covering, seen_by_another_camera
+from .fusion.completion import (_points, complete_range, complete_within_segments, cross_checked, pairs_covering,
+                                seen_by_another_camera)
 from .fusion.planes import neighbour_planes, occluded_rims, plain_segments, segment_image, segment_planes
 from .fusion.rim_planes import rim_planes
 from .fusion.upright import plane_band, scene_up, upright_planes
@@ -141,6 +142,10 @@ class PipelineConfig:
         the planes found allow it (:func:`~mcpdepth.fusion.upright.scene_up`'s prior: 0.4 of the best direction's
         level solid angle), else from the planes alone (0 = always): 360° cameras are mostly held upright, and a
         room with a plain ceiling may have more level area about its longer walls' axis than about its floor's.
+    plain_own_fit: a plain segment's local fit is the farther of the image-guided one and one from the segment's
+        own matches alone (:func:`~mcpdepth.fusion.completion.complete_within_segments`, at half size): across a
+        weak colour edge the image-guided fit takes in the range of a nearer object, and local fits on plain
+        segments are mostly too near (docs/results.md sections ad and ae).
     plane_rims: a plain segment still without a plane gets the plane of the matches along its edges, where
         they surround it (:mod:`~mcpdepth.fusion.rim_planes`): at its creases with other surfaces a window
         matcher has texture, in its interior one pair's matches are noise. With two or more pairs a plane that
@@ -234,6 +239,7 @@ class PipelineConfig:
     plane_upright: bool = True
     plane_band_fit: float = 0.8
     upright_prior_deg: float = 10.0
+    plain_own_fit: bool = True
     plane_rims: bool = True
 
 
@@ -620,7 +626,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     also its neighbours' planes along its edges, with ``config.plane_upright`` a level or vertical plane about
     the scene's up (near the image's up with ``config.upright_prior_deg``) and with ``config.plane_rims`` the
     plane of its rim's matches, else the local fits, held with ``config.plane_band_fit`` inside the planes a
-    segment's data allow) and its
+    segment's data allow, on a plain segment the farther of it and the fit from the segment's own matches
+    alone with ``config.plain_own_fit``) and its
     support, capped at ``config.inferred_confidence``, within ``config.max_gap_deg`` of a measured pixel, and, with
     ``geometry``, where some pair could have measured that range and some other camera sees it
     (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they stay unknown (the rig cannot observe
@@ -684,6 +691,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
                                          check_interior=not single)
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)
+        if config.plain_own_fit and grid.height % 2 == 0:  # a leak from a nearer object: too near
+            own = complete_within_segments(data, weight, labels, grid, smoothness=config.completion_smoothness)
+            fit = np.where(plain & (own > 0), np.maximum(fit, own), fit)
         if band is not None:  # where the data allow a family of planes, the fit stays in it
             fit = plane_band(fit, band)
         fit = np.where(plane > 0, plane, fit)

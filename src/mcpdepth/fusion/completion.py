@@ -28,7 +28,7 @@ import numpy as np
 
 from ..geometry.erp import ERP
 
-__all__ = ["complete_range", "cross_checked", "pairs_covering", "seen_by_another_camera"]
+__all__ = ["complete_range", "complete_within_segments", "cross_checked", "pairs_covering", "seen_by_another_camera"]
 
 #: the normal equations' 6 distinct entries (i <= j) of the symmetric 3x3 ray outer product
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -205,6 +205,16 @@ def complete_range(depth: np.ndarray, weight: np.ndarray, image: np.ndarray, gri
         raise TypeError(f"the guide image must be uint8, got {np.asarray(image).dtype}")
     if not (smoothness > 0 and edge_sigma > 0 and ridge > 0 and iterations >= 0):
         raise ValueError("smoothness, edge_sigma and ridge must be > 0 and iterations >= 0")
+    a, mean, support = _local_planes(depth, weight, image, grid, smoothness, edge_sigma, ridge, outlier_log,
+                                     iterations, max_extrapolation)
+    return _evaluate(a, mean, support, grid.rays(np.float32)[0], max_extrapolation, min_support)
+
+
+def _local_planes(depth: np.ndarray, weight: np.ndarray, image: np.ndarray, grid: ERP, smoothness: float,
+                  edge_sigma: float, ridge: float, outlier_log: float, iterations: int, max_extrapolation: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`complete_range`'s fits: each pixel's plane ``a`` ``(H, W, 3)`` (inverse range ``a . ray``), the local
+    mean inverse range and the smoothed weight (support), both ``(H, W)``."""
     known = np.isfinite(depth) & (depth > 0)
     inv = np.where(known, 1.0 / np.where(known, depth, 1.0), 0.0).astype(np.float32)
     w = np.where(known, np.clip(np.nan_to_num(weight), 0, 1), 0.0).astype(np.float32)
@@ -221,14 +231,77 @@ def complete_range(depth: np.ndarray, weight: np.ndarray, image: np.ndarray, gri
         trace = np.maximum(np.trace(m, axis1=-2, axis2=-1), 1e-12)
         m += (ridge * trace)[..., None, None] * np.eye(3)
         a = np.linalg.solve(m, b[..., None])[..., 0]
-        fit = (a * rays).sum(-1)  # the local plane's inverse range on each pixel's ray
-        # a plane seen nearly edge-on, or fitted to rays that barely differ, can extrapolate to any range: the
-        # fit stays within a factor ``max_extrapolation`` of the local weighted mean of inverse range
         mean = smooth(w * inv) / np.maximum(support, 1e-12)
-        fit = np.clip(fit, mean / max_extrapolation, mean * max_extrapolation)
         if it < iterations:
+            fit = np.clip((a * rays).sum(-1), mean / max_extrapolation, mean * max_extrapolation)
             off = known & (np.abs(np.log(np.maximum(fit, 1e-9)) - np.log(np.maximum(inv, 1e-9))) > outlier_log)
             w = np.where(off, 0.0, w).astype(np.float32)
+    return a, mean, support
+
+
+def _evaluate(a: np.ndarray, mean: np.ndarray, support: np.ndarray, rays: np.ndarray, max_extrapolation: float,
+              min_support: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(range, support)`` of the local planes ``a`` on ``rays`` ``(H, W, 3)``, as :func:`complete_range` returns."""
+    fit = (a * rays).sum(-1)  # the local plane's inverse range on each pixel's ray
+    # a plane seen nearly edge-on, or fitted to rays that barely differ, can extrapolate to any range: the
+    # fit stays within a factor ``max_extrapolation`` of the local weighted mean of inverse range
+    fit = np.clip(fit, mean / max_extrapolation, mean * max_extrapolation)
     reached = (support >= min_support) & (fit > 0) & np.isfinite(fit)
     out = np.where(reached, 1.0 / np.where(reached, fit, 1.0), 0.0)
     return out.astype(np.float32), np.clip(np.where(reached, support, 0.0), 0, 1).astype(np.float32)
+
+
+def _segment_colours(labels: np.ndarray) -> np.ndarray:
+    """``(H, W, 3)`` uint8: a guide image in which every segment label has its own colour (a multiplicative
+    hash of the label, so that neighbouring labels differ in every channel)."""
+    code = (np.asarray(labels, np.int64) * 2654435761) % (1 << 24)
+    return np.stack([(code >> shift) & 255 for shift in (16, 8, 0)], axis=-1).astype(np.uint8)
+
+
+def complete_within_segments(depth: np.ndarray, weight: np.ndarray, labels: np.ndarray, grid: ERP,
+                             smoothness: float = 1000.0, scale: int = 2) -> np.ndarray:
+    """:func:`complete_range`'s local plane fits from each segment's own data only, at ``1 / scale`` size.
+
+    The guide is the segment labels, not the image: no fit crosses a segment's edge, weak in the image or not,
+    so a plain surface's fit cannot take the range of the object in front of it. The fit runs on ``scale`` x
+    ``scale`` blocks (each block's data: the weighted mean inverse range of its pixels in the label of its top-left
+    pixel), and each pixel takes its block's fit where it shares that label (0 elsewhere, and where no data
+    reached).
+
+    Args:
+        depth, weight: ``(H, W)`` range (m, 0 = unknown) and data weights in [0, 1], as for :func:`complete_range`.
+        labels: ``(H, W)`` int segment labels.
+        grid: their ERP grid; its height must be a multiple of ``scale``.
+        smoothness, scale: :func:`complete_range`'s reach (degrees stay the same at any size) and the block size.
+
+    Returns:
+        ``(H, W)`` float32 range (m), 0 where no data of the pixel's own segment reached.
+    """
+    depth, weight, labels = np.asarray(depth, np.float32), np.asarray(weight, np.float32), np.asarray(labels)
+    if not (depth.shape == weight.shape == labels.shape == grid.shape):
+        raise ValueError(f"depth {depth.shape}, weight {weight.shape} and labels {labels.shape} must all be the "
+                         f"grid's {grid.shape}")
+    if scale < 1 or grid.height % scale:
+        raise ValueError(f"scale must be a positive divisor of the grid's height {grid.height}, got {scale}")
+    block = labels[::scale, ::scale]
+    known = np.isfinite(depth) & (depth > 0)
+    inv = np.where(known, 1.0 / np.where(known, depth, 1.0), 0.0)
+    w = np.where(known, np.clip(np.nan_to_num(weight), 0, 1), 0.0)
+    num, den, count = (np.zeros(block.shape) for _ in range(3))
+    for dy in range(scale):
+        for dx in range(scale):
+            own = known[dy::scale, dx::scale] & (labels[dy::scale, dx::scale] == block)
+            wt = np.where(own, w[dy::scale, dx::scale], 0.0)
+            num += wt * inv[dy::scale, dx::scale]
+            den += wt
+            count += own
+    has = (den > 0) & (num > 0)
+    coarse_depth = np.where(has, den / np.where(has, num, 1.0), 0.0).astype(np.float32)
+    coarse_weight = np.where(has, den / np.maximum(count, 1), 0.0).astype(np.float32)
+    coarse = ERP(grid.height // scale, grid.width // scale)
+    a, mean, support = _local_planes(coarse_depth, coarse_weight, _segment_colours(block), coarse, smoothness,
+                                     edge_sigma=2.0, ridge=1e-3, outlier_log=0.15, iterations=1, max_extrapolation=2.0)
+    up = lambda x: np.repeat(np.repeat(x, scale, axis=0), scale, axis=1)  # noqa: E731
+    # each block's plane read on each of its pixels' own rays: exact on a plane, at any block size
+    fit, _ = _evaluate(up(a), up(mean), up(support), grid.rays(np.float32)[0], 2.0, 1e-4)
+    return np.where(labels == up(block), fit, 0.0).astype(np.float32)
