@@ -299,6 +299,7 @@ def complete_within_segments(depth: np.ndarray, weight: np.ndarray, labels: np.n
     coarse_depth = np.where(has, den / np.where(has, num, 1.0), 0.0).astype(np.float32)
     coarse_weight = np.where(has, den / np.maximum(count, 1), 0.0).astype(np.float32)
     coarse = ERP(grid.height // scale, grid.width // scale)
+    # complete_range's defaults for the rest
     a, mean, support = _local_planes(coarse_depth, coarse_weight, _segment_colours(block), coarse, smoothness,
                                      edge_sigma=2.0, ridge=1e-3, outlier_log=0.15, iterations=1, max_extrapolation=2.0)
     up = lambda x: np.repeat(np.repeat(x, scale, axis=0), scale, axis=1)  # noqa: E731

@@ -147,7 +147,7 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
                    min_inlier_fraction: float = 0.6, margin: int = 3, hypotheses: int = 400, max_samples: int = 4000,
                    seed: int = 2, extent: float = 0.0, edge_rim: int = 0, max_rival: float = 0.9, probes: int = 256,
                    hull_margin: float | None = 0.1, band: np.ndarray | None = None, band_fit: float = 0.8,
-                   level_whole: bool = True                   ) -> tuple[np.ndarray, np.ndarray]:
+                   level_whole: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """A last plane pass over the plain segments the others left without one: a level or vertical plane
     about ``up``, from the segment's own data.
 
