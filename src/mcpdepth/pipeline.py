@@ -691,9 +691,10 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
                                          check_interior=not single)
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)
-        if config.plain_own_fit and grid.height % 2 == 0:  # a leak from a nearer object: too near
+        open_plain = plain & (plane <= 0)  # where a plain segment keeps its local fit
+        if config.plain_own_fit and grid.height % 2 == 0 and open_plain.any():  # a leak from a nearer object
             own = complete_within_segments(data, weight, labels, grid, smoothness=config.completion_smoothness)
-            fit = np.where(plain & (own > 0), np.maximum(fit, own), fit)
+            fit = np.where(open_plain & (own > 0), np.maximum(fit, own), fit)
         if band is not None:  # where the data allow a family of planes, the fit stays in it
             fit = plane_band(fit, band)
         fit = np.where(plane > 0, plane, fit)

@@ -172,9 +172,14 @@ def _smoother(guide: np.ndarray, smoothness: float, edge_sigma: float, pad: int)
     return smooth
 
 
+#: :func:`complete_range`'s fit settings, shared with :func:`complete_within_segments`
+_EDGE_SIGMA, _RIDGE, _OUTLIER_LOG, _ITERATIONS, _MIN_SUPPORT, _MAX_EXTRAPOLATION = 2.0, 1e-3, 0.15, 1, 1e-4, 2.0
+
+
 def complete_range(depth: np.ndarray, weight: np.ndarray, image: np.ndarray, grid: ERP, smoothness: float = 1000.0,
-                   edge_sigma: float = 2.0, ridge: float = 1e-3, outlier_log: float = 0.15, iterations: int = 1,
-                   min_support: float = 1e-4, max_extrapolation: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+                   edge_sigma: float = _EDGE_SIGMA, ridge: float = _RIDGE, outlier_log: float = _OUTLIER_LOG,
+                   iterations: int = _ITERATIONS, min_support: float = _MIN_SUPPORT,
+                   max_extrapolation: float = _MAX_EXTRAPOLATION) -> tuple[np.ndarray, np.ndarray]:
     """Edge-aware local plane fits to a range map's known pixels, at every pixel (see the module docstring).
 
     Args:
@@ -299,10 +304,9 @@ def complete_within_segments(depth: np.ndarray, weight: np.ndarray, labels: np.n
     coarse_depth = np.where(has, den / np.where(has, num, 1.0), 0.0).astype(np.float32)
     coarse_weight = np.where(has, den / np.maximum(count, 1), 0.0).astype(np.float32)
     coarse = ERP(grid.height // scale, grid.width // scale)
-    # complete_range's defaults for the rest
     a, mean, support = _local_planes(coarse_depth, coarse_weight, _segment_colours(block), coarse, smoothness,
-                                     edge_sigma=2.0, ridge=1e-3, outlier_log=0.15, iterations=1, max_extrapolation=2.0)
+                                     _EDGE_SIGMA, _RIDGE, _OUTLIER_LOG, _ITERATIONS, _MAX_EXTRAPOLATION)
     up = lambda x: np.repeat(np.repeat(x, scale, axis=0), scale, axis=1)  # noqa: E731
     # each block's plane read on each of its pixels' own rays: exact on a plane, at any block size
-    fit, _ = _evaluate(up(a), up(mean), up(support), grid.rays(np.float32)[0], 2.0, 1e-4)
+    fit, _ = _evaluate(up(a), up(mean), up(support), grid.rays(np.float32)[0], _MAX_EXTRAPOLATION, _MIN_SUPPORT)
     return np.where(labels == up(block), fit, 0.0).astype(np.float32)
