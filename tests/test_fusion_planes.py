@@ -1,6 +1,7 @@
 """Segment planes: a plane measured only along its rim is filled as that plane; segments whose measurements do
 not fit one plane (outliers, two surfaces, too little data) are left alone; a plain segment measured on one
-side takes its plane from its neighbours' edges; labels and bad inputs."""
+side takes its plane from its neighbours' edges; a plain segment's plane kept to its inliers' hull, or nearer
+than all of them; labels and bad inputs."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 import rooms
-from mcpdepth.fusion.planes import _ransac_plane
+from mcpdepth.fusion.planes import _ransac_plane, _within_hull
 from mcpdepth.fusion.planes import (nearest_edge_pixel, neighbour_planes, occluded_rims, plain_segments,
                                     segment_edges, segment_image, segment_interior, segment_planes)
 from mcpdepth.geometry.erp import ERP
@@ -175,6 +176,58 @@ def test_a_plane_is_trusted_only_over_the_ranges_its_inliers_span():
     np.testing.assert_allclose(fill[inside], free[inside])                # within the span: the same plane
     near = (free > 0) & (free <= hi)
     assert (fill[near] == free[near]).all()
+
+
+def test_a_plain_segments_plane_fills_its_inliers_hull_not_the_face_across_a_corner():
+    """A building's two faces in one plain segment, matched on one: with ``hull_margin`` the plane stays on
+    that face (and its grown hull); a textured segment's plane is not confined."""
+    near_face, far_face = ([0, 0, 1], 4.0), ([1, 0, 0], 3.0)  # walls z = 4 and x = 3 meet at (3, 4)
+    room, labels = rooms.room(GRID, [near_face, far_face])
+    rays = GRID.rays()[0]
+    corner_ray = np.array([3.0, 0.0, 4.0]) / 5.0
+    segment = (rays @ corner_ray > 0.6) & (np.abs(rays[..., 1]) < 0.6)  # about 50 degrees around the corner
+    labels = np.where(segment, 0, 1).astype(np.int32)
+    on_data, across = segment & (room == rooms.plane_range(GRID, *near_face)), segment & (
+        room == rooms.plane_range(GRID, *far_face))
+    data = on_data & (np.random.default_rng(3).random(GRID.shape) < 0.3)
+    depth = np.where(data, room, 0.0).astype(np.float32)
+    kw = dict(margin=1, min_inliers=50, min_data_fraction=0.0)
+    plain = np.ones(GRID.shape, bool)
+    fill, ok = segment_planes(depth, data, labels, GRID, plain=plain, hull_margin=0.1, **kw)
+    assert ok[segment].all()
+    good = on_data & (fill > 0)
+    assert good.sum() > 0.9 * on_data.sum() and np.abs(fill[good] / room[good] - 1).max() < 1e-4
+    assert across.sum() > 200 and (fill[across] > 0).mean() < 0.2
+    # controls: no hull, or a textured segment: the plane runs across the corner, behind the other face
+    for wide in (segment_planes(depth, data, labels, GRID, plain=plain, **kw)[0],
+                 segment_planes(depth, data, labels, GRID, plain=~plain, hull_margin=0.1, **kw)[0]):
+        run = across & (wide > 0)
+        assert run.sum() > 0.5 * across.sum() and np.median(wide[run] / room[run]) > 1.5
+
+
+def test_a_confined_plane_also_fills_nearer_than_all_its_inliers_within_extent():
+    """A plain wall measured only high up (where it is far): its nearer middle lies outside the data's hull and
+    is filled, down to ``extent`` below the nearest inlier; its farther sides beyond the hull are not."""
+    wall = _plane_range([0, 0, 1], 2.0)
+    rays = GRID.rays()[0]
+    elevation = np.degrees(np.arcsin(-rays[..., 1]))
+    azimuth = np.degrees(np.arctan2(rays[..., 0], rays[..., 2]))
+    segment = (wall > 0) & (np.abs(azimuth) < 70) & (np.abs(elevation) < 70)
+    labels = np.where(segment, 0, 1).astype(np.int32)
+    data = segment & (elevation > 45) & (np.abs(azimuth) < 20)
+    depth = np.where(data, wall, 0.0).astype(np.float32)
+    r_min = float(wall[data].min())
+    kw = dict(margin=1, min_inliers=20, min_data_fraction=0.0, plain=np.ones(GRID.shape, bool), extent=1.25)
+    fill, ok = segment_planes(depth, data, labels, GRID, hull_margin=0.1, **kw)
+    assert ok[segment].all()
+    filled = segment & (fill > 0)
+    assert np.abs(fill[filled] / wall[filled] - 1).max() < 1e-4
+    nearer = segment & (wall < r_min) & (wall >= r_min / 1.25) & (elevation < 30)  # below the data, outside the hull
+    assert nearer.sum() > 50 and (fill[nearer] > 0).all()
+    assert not _within_hull(rays[data], rays[nearer], 0.1).any()  # the hull alone would leave them open
+    assert not (fill[segment & (wall < 0.99 * r_min / 1.25)] > 0).any()
+    sides = segment & (np.abs(azimuth) > 45) & (wall > r_min)
+    assert sides.sum() > 50 and not (fill[sides] > 0).any()
 
 
 def test_nearest_edge_pixel_is_the_segments_own_boundary_and_wraps_the_seam():

@@ -1,6 +1,7 @@
 """Upright planes: the scene's up direction from its planes in any camera orientation, level and vertical planes
 for plain segments whose scattered data pick no free plane, a prior where the planes leave the up open, level
-planes filled to their pole, other fills kept to the data's hull, bad inputs."""
+planes filled to their pole, vertical ones nearer than their data within extent, other fills kept to the data's
+hull, bad inputs."""
 
 from __future__ import annotations
 
@@ -80,6 +81,25 @@ def test_a_level_plane_fills_its_segment_up_to_the_pole_nearer_than_its_inliers(
     held, _ = upright_planes(depth, data, labels, GRID, *none, np.ones(GRID.shape, bool), UP, level_whole=False,
                              **kw)
     assert pole.sum() > 100 and not (held[pole] > 0).any()
+
+
+def test_a_vertical_plane_fills_nearer_than_its_inliers_within_extent():
+    room, labels, wall = _wall_segment()
+    rays = GRID.rays()[0]
+    height = ROTATION.T @ np.array([0.0, -1.0, 0.0])  # the room's up in the camera frame
+    elevation = np.degrees(np.arcsin(np.clip(rays @ height, -1, 1)))
+    data = wall & (elevation > 12) & (np.random.default_rng(8).random(GRID.shape) < 0.5)  # matched high up only
+    depth = np.where(data, room, 0.0).astype(np.float32)
+    none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    fill, ok = upright_planes(depth, data, labels, GRID, *none, np.ones(GRID.shape, bool), UP, margin=1,
+                              extent=1.25)
+    assert ok[wall].all()
+    filled = wall & (fill > 0)
+    assert np.abs(fill[filled] / room[filled] - 1).max() < 1e-3
+    r_min = float(room[data].min())
+    nearer = wall & (room < r_min) & (room >= r_min / 1.25) & (elevation < 5)  # below the data's hull
+    assert nearer.sum() > 50 and (fill[nearer] > 0).mean() > 0.99
+    assert not (fill[wall & (room < 0.99 * r_min / 1.25)] > 0).any()  # a vertical plane keeps to its extent
 
 
 def test_scene_up_is_none_when_the_planes_share_no_direction():

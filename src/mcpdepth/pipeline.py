@@ -123,6 +123,10 @@ class PipelineConfig:
         ranges its inliers span (0 = anywhere): a segment that runs on past its measured surface (the floor
         and the foot of an object in one colour) is not given the floor's plane out to the horizon.
     plane_inlier_fraction: the share of a segment's data that must fit its plane (:func:`segment_planes`).
+    plane_hull_margin: a plain segment's plane fills only the pixels within its inliers' convex hull on the
+        sphere, grown by this share of its size, or nearer than all its inliers (``segment_planes``'
+        ``hull_margin``; None: the whole segment): a plain segment that joins two faces of a building, or two
+        buildings, measured on one, keeps the other for the local fits (docs/results.md section af).
     plane_edge_rim, plane_plain_gradient: a plain segment's plane (median gradient at most
         ``plane_plain_gradient`` gray levels per px, :func:`~mcpdepth.fusion.planes.plain_segments`) is refit
         with its measured pixels within ``plane_edge_rim`` px of its edge placed on the edge's ray, where a
@@ -226,6 +230,7 @@ class PipelineConfig:
     plane_extent: float = 1.25
     edge_min_height: int = 256
     plane_inlier_fraction: float = 0.6
+    plane_hull_margin: float | None = 0.3
     far_evidence: bool = True
     far_confidence: float = 0.3
     far_min_angle_deg: float = 30.0
@@ -671,7 +676,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         plain = plain_segments(image, labels, config.plane_plain_gradient)
         plane, accepted = segment_planes(data, measured, labels, grid, extent=config.plane_extent,
                                          min_inlier_fraction=config.plane_inlier_fraction,
-                                         edge_rim=config.plane_edge_rim, plain=plain)
+                                         edge_rim=config.plane_edge_rim, plain=plain,
+                                         hull_margin=config.plane_hull_margin)
         if config.plane_neighbours:  # a plain segment measured on one side: its edges with planes fix it
             plane, accepted = neighbour_planes(data, measured, labels, grid, plane, accepted, plain,
                                                extent=config.plane_extent, edge_rim=config.plane_edge_rim,

@@ -247,8 +247,8 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
                    min_inliers: int = 200, min_inlier_fraction: float = 0.6, min_data_fraction: float = 0.02,
                    margin: int = 3, hypotheses: int = 200,
                    max_samples: int = 4000, seed: int = 0, extent: float = 0.0, edge_rim: int = 0,
-                   plain: np.ndarray | None = None, max_rival: float = 0.9, probes: int = 256
-                   ) -> tuple[np.ndarray, np.ndarray]:
+                   plain: np.ndarray | None = None, max_rival: float = 0.9, probes: int = 256,
+                   hull_margin: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Each segment's plane range at its pixels, where the segment's measured pixels fit one plane.
 
     Args:
@@ -276,6 +276,11 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             (median log range over ``probes`` of its pixels more than 0.1 apart) scores at least ``max_rival``
             times as well: its data do not pick a plane (data along one line fit every plane turned about
             it), and which one won would be the draw's luck (0 = off; docs/results.md section z).
+        hull_margin: a plain segment's plane (``plain``; every segment's when None) fills only its pixels within
+            its inliers' convex hull on the sphere, grown by this share of its size, or nearer than all its inliers
+            (:func:`_plane_fill`; None: the whole segment). A plain segment that joins two faces of a building,
+            or two buildings, measured on one, keeps the other for the local fits; a textured segment's matches
+            cover it, and the hull would only cut the plane where a few of them were dropped.
 
     Returns:
         ``(plane_range, accepted)``: ``(H, W)`` float32 range of the accepted planes (0 elsewhere, and where
@@ -287,8 +292,8 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
     _check_shapes(depth, measured, labels, grid)
     rays = _flat_rays(grid)
     data, inv = _plane_data(depth, measured, labels, margin)
+    plain = np.ones(labels.size, bool) if plain is None else np.asarray(plain, bool).ravel()
     if edge_rim > 0:
-        plain = np.ones(labels.size, bool) if plain is None else np.asarray(plain, bool).ravel()
         edge_rays = _edge_rays(labels, rays, edge_rim)
     out = np.zeros(labels.size, np.float32)
     accepted = np.zeros(labels.size, bool)
@@ -308,7 +313,7 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             x = edge_rays[di]
         best, *_ = np.linalg.lstsq(x[inliers], y[inliers], rcond=None)  # refit on all the inliers
         p = rays[idx] @ best
-        front = _within_extent(p, y[inliers], extent)
+        front = _plane_fill(p, y[inliers], x[inliers], rays[idx], extent, hull_margin if plain[idx[0]] else None)
         out[idx[front]] = 1.0 / p[front]
         accepted[idx] = True
     return out.reshape(grid.shape), accepted.reshape(grid.shape)
@@ -322,6 +327,21 @@ def _within_extent(plane_inv: np.ndarray, inlier_inv: np.ndarray, extent: float)
         r_in = 1.0 / inlier_inv
         front &= (plane_inv * r_in.max() * extent > 1.0) & (plane_inv * r_in.min() / extent < 1.0)
     return front
+
+
+def _plane_fill(plane_inv: np.ndarray, inlier_inv: np.ndarray, inlier_rays: np.ndarray, rays: np.ndarray,
+                extent: float, hull_margin: float | None) -> np.ndarray:
+    """``(m,)`` bool: where a segment's plane fills its pixels (``rays`` ``(m, 3)``, the plane's inverse ranges
+    ``plane_inv`` there): in front of the camera and within ``extent`` of its inliers (inverse ranges
+    ``inlier_inv``, rays ``inlier_rays`` ``(n, 3)``; :func:`_within_extent`), and with ``hull_margin`` also inside
+    their convex hull grown by that share (:func:`_within_hull`), or nearer than all of them: pixels toward the
+    foot of the camera's perpendicular on the plane, where data along a surface's far edges leave its middle
+    open (docs/results.md section af)."""
+    fill = _within_extent(plane_inv, inlier_inv, extent)
+    if hull_margin is not None:
+        support = inlier_rays / np.linalg.norm(inlier_rays, axis=1, keepdims=True)
+        fill &= _within_hull(support, rays, hull_margin) | (plane_inv >= inlier_inv.max())
+    return fill
 
 
 def segment_edges(labels: np.ndarray) -> np.ndarray:
@@ -366,6 +386,8 @@ def _within_hull(support: np.ndarray, rays: np.ndarray, margin: float = 0.1, siz
     about 78 degrees from it count as outside; all are outside with fewer than 3 support rays in view)."""
     inside = np.zeros(len(rays), bool)
     centre = rays.mean(0)
+    if np.linalg.norm(centre) < 0.2 and len(support):  # rays all around the sphere: no view holds them, the
+        centre = support.mean(0)  # support's does what it can
     centre /= max(float(np.linalg.norm(centre)), 1e-12)
     e1, e2 = _perpendicular_basis(centre).T
 

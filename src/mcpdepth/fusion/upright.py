@@ -16,8 +16,8 @@ import numpy as np
 
 from ..geometry.erp import ERP
 from .planes import (_best_plane, _check_shapes, _edge_rays, _flat_rays, _log_ratio, _open_plain_segments,
-                     _perpendicular_basis, _plane_coefficients, _plane_data, _probe_rays, _scoring_pixels,
-                     _within_extent, _within_hull)
+                     _perpendicular_basis, _plane_coefficients, _plane_data, _plane_fill, _probe_rays,
+                     _scoring_pixels)
 
 __all__ = ["scene_up", "upright_planes", "plane_band"]
 
@@ -165,15 +165,16 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             well: no plane).
         hull_margin: a plane fills only the segment's pixels within its inliers' convex hull on the sphere,
             grown by this share of its size, and within about 78 degrees of the segment's mean ray (the
-            gnomonic view of ``_within_hull``; None: the whole segment). A segment that joins two faces of a
-            building fits one face, and the plane must not reach across the corner onto the other.
+            gnomonic view of ``_within_hull``), or nearer than all its inliers within ``extent``
+            (:func:`~mcpdepth.fusion.planes._plane_fill`; None: the whole segment). A segment that joins two
+            faces of a building fits one face, and the plane must not reach across the corner onto the other.
         band, band_fit: with ``band``, a ``(2, H, W)`` float32 array (0 = no band), a segment whose data pick no
             one plane (the rival test refuses it), while one of its rivals has ``band_fit`` of the data within
             ``own_tolerance``, writes there, at its pixels in front of every rival, the nearest and the farthest of
             their ranges (m): the surface lies in that family of planes, though which one is open
             (:func:`plane_band`). Its pixels get no plane.
         level_whole: a level plane (a ceiling, a floor) also fills its segment's pixels nearer than all its
-            inliers, in front of the camera, hull or not: they lie toward the foot of the camera's
+            inliers, in front of the camera, beyond ``extent`` too: they lie toward the foot of the camera's
             perpendicular on it, where no other face of the surface can hide, and a plain ceiling's matches lie
             along its creases, far from its pole (docs/results.md section ae). False: as a vertical plane.
 
@@ -217,10 +218,7 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         else:  # vertical: its two
             best = across @ np.linalg.lstsq(x[inliers] @ across, y[inliers], rcond=None)[0]
         p = rays[idx] @ best
-        fill = _within_extent(p, y[inliers], extent)
-        if hull_margin is not None:
-            support = x[inliers] / np.linalg.norm(x[inliers], axis=1, keepdims=True)
-            fill &= _within_hull(support, rays[idx], hull_margin)
+        fill = _plane_fill(p, y[inliers], x[inliers], rays[idx], extent, hull_margin)
         if level and level_whole:  # nearer than all its inliers is nearer its foot: no other face there
             fill |= p >= y[inliers].max()
         out[idx[fill]] = 1.0 / p[fill]
