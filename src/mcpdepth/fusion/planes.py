@@ -404,9 +404,10 @@ def _within_hull(support: np.ndarray, rays: np.ndarray, margin: float = 0.1, siz
     raster = np.zeros((size, size), np.uint8)
     cv2.fillConvexPoly(raster, hull, 1)
     grow = max(1, int(round(margin * np.sqrt(max(cv2.contourArea(hull), 1.0)))))
-    raster = cv2.dilate(raster, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1,) * 2))
+    # grown by a disc: the exact distance to the hull costs the same for any growth, a dilation grows with it
+    near = cv2.distanceTransform(1 - raster, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= grow
     q = np.clip(np.round((p2 - lo) * scale).astype(np.int64), 0, size - 1)
-    inside[seen] = raster[q[:, 1], q[:, 0]] > 0
+    inside[seen] = near[q[:, 1], q[:, 0]]
     return inside
 
 
