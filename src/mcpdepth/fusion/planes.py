@@ -280,7 +280,7 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             its inliers' convex hull on the sphere, grown by this share of its size, or nearer than all its inliers
             (:func:`_plane_fill`; None: the whole segment). A plain segment that joins two faces of a building,
             or two buildings, measured on one, keeps the other for the local fits; a textured segment's matches
-            cover it, and the hull would only cut the plane where a few of them were dropped.
+            mostly cover it (docs/results.md section af).
 
     Returns:
         ``(plane_range, accepted)``: ``(H, W)`` float32 range of the accepted planes (0 elsewhere, and where
