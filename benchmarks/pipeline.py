@@ -188,7 +188,8 @@ def reference_layout_backend():
 
 
 def config_overrides(items: list[str], config, flag: str = "--set") -> dict:
-    """``["plane_extent=1.25", "segment_planes=false"]`` -> fields of the dataclass ``config``, typed like its values."""
+    """``["plane_extent=1.25", "segment_planes=false"]`` -> fields of the dataclass ``config``, typed like its values
+    (``none`` for None)."""
     out = {}
     names = {f.name for f in dataclasses.fields(config)}
     for item in items:
@@ -196,7 +197,9 @@ def config_overrides(items: list[str], config, flag: str = "--set") -> dict:
         if not sep or name not in names:
             raise SystemExit(f"{flag} {item}: expected FIELD=VALUE with a {type(config).__name__} field")
         current = getattr(config, name)
-        if isinstance(current, bool):
+        if value.lower() == "none":  # an optional field turned off (e.g. plane_hull_margin=none)
+            out[name] = None
+        elif isinstance(current, bool):
             out[name] = value.lower() in ("1", "true", "yes")
         elif isinstance(current, int) or (current is None and value.lstrip("-").isdigit()):
             out[name] = int(value)  # a None default (e.g. height) takes an int when given one

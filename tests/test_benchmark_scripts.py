@@ -79,3 +79,15 @@ def test_pipeline_reports_what_the_pairs_can_measure(capsys):
         assert 0 < case["coverage_of_pair_measurable"] <= 1
         # what no pair can measure is left unknown rather than guessed, so the narrower set is covered at least as well
         assert case["coverage_of_pair_measurable"] >= case["coverage_of_observable"] - 1e-6
+
+
+def test_pipeline_overrides_are_typed_like_the_config_and_none_turns_an_optional_field_off():
+    from mcpdepth.pipeline import PipelineConfig
+
+    parse = _module("pipeline").config_overrides
+    got = parse(["plane_extent=1.5", "segment_planes=false", "plane_hull_margin=none", "edge_band=3"],
+                PipelineConfig())
+    assert got == {"plane_extent": 1.5, "segment_planes": False, "plane_hull_margin": None, "edge_band": 3}
+    assert parse(["plane_hull_margin=0.1"], PipelineConfig()) == {"plane_hull_margin": 0.1}
+    with pytest.raises(SystemExit):
+        parse(["no_such_field=1"], PipelineConfig())
