@@ -382,8 +382,9 @@ def _hull_share(support: np.ndarray, rays: np.ndarray, margin: float = 0.1, size
 
 def _within_hull(support: np.ndarray, rays: np.ndarray, margin: float = 0.1, size: int = 512) -> np.ndarray:
     """``(m,)`` bool: which unit ``rays`` ``(m, 3)`` lie inside the convex hull of the unit ``support`` rays
-    ``(n, 3)``, grown by ``margin`` of its size, in the gnomonic view centred on the rays' mean (rays more than
-    about 78 degrees from it count as outside; all are outside with fewer than 3 support rays in view)."""
+    ``(n, 3)``, grown by ``margin`` of its size, in the gnomonic view centred on the rays' mean, or on the
+    support's where the rays surround the sphere (their mean shorter than 0.2): rays more than about 78 degrees
+    from the centre count as outside; all are outside with fewer than 3 support rays in view."""
     inside = np.zeros(len(rays), bool)
     centre = rays.mean(0)
     if np.linalg.norm(centre) < 0.2 and len(support):  # rays all around the sphere: no view holds them, the
