@@ -215,14 +215,21 @@ def complete_range(depth: np.ndarray, weight: np.ndarray, image: np.ndarray, gri
     return _evaluate(a, mean, support, grid.rays(np.float32)[0], max_extrapolation, min_support)
 
 
+def _known_inverse(depth: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fits' data: the known pixels of ``depth`` (finite, > 0), their inverse range and their weight clipped
+    to [0, 1] (float32, 0 elsewhere)."""
+    known = np.isfinite(depth) & (depth > 0)
+    inv = np.where(known, 1.0 / np.where(known, depth, 1.0), 0.0).astype(np.float32)
+    w = np.where(known, np.clip(np.nan_to_num(weight), 0, 1), 0.0).astype(np.float32)
+    return known, inv, w
+
+
 def _local_planes(depth: np.ndarray, weight: np.ndarray, image: np.ndarray, grid: ERP, smoothness: float,
                   edge_sigma: float, ridge: float, outlier_log: float, iterations: int, max_extrapolation: float
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`complete_range`'s fits: each pixel's plane ``a`` ``(H, W, 3)`` (inverse range ``a . ray``), the local
     mean inverse range and the smoothed weight (support), both ``(H, W)``."""
-    known = np.isfinite(depth) & (depth > 0)
-    inv = np.where(known, 1.0 / np.where(known, depth, 1.0), 0.0).astype(np.float32)
-    w = np.where(known, np.clip(np.nan_to_num(weight), 0, 1), 0.0).astype(np.float32)
+    known, inv, w = _known_inverse(depth, weight)
     rays = grid.rays(np.float32)[0]
     # lambda acts on squared pixel distances: scaled so that a fill reaches as far in degrees at any size
     lam = smoothness * (grid.height / 512.0) ** 2
@@ -289,9 +296,7 @@ def complete_within_segments(depth: np.ndarray, weight: np.ndarray, labels: np.n
     if scale < 1 or grid.height % scale:
         raise ValueError(f"scale must be a positive divisor of the grid's height {grid.height}, got {scale}")
     block = labels[::scale, ::scale]
-    known = np.isfinite(depth) & (depth > 0)
-    inv = np.where(known, 1.0 / np.where(known, depth, 1.0), 0.0)
-    w = np.where(known, np.clip(np.nan_to_num(weight), 0, 1), 0.0)
+    known, inv, w = _known_inverse(depth, weight)
     num, den, count = (np.zeros(block.shape) for _ in range(3))
     for dy in range(scale):
         for dx in range(scale):

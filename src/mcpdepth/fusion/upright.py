@@ -30,6 +30,14 @@ def _solid_angle(labels: np.ndarray) -> np.ndarray:
     return np.bincount(labels.ravel(), weights=np.repeat(pixel, w), minlength=int(labels.max()) + 1)
 
 
+def _unit(v: np.ndarray, name: str) -> np.ndarray:
+    """``v`` ``(3,)`` as a float64 unit vector; a ValueError naming ``name`` if it is not a finite non-zero 3-vector."""
+    v = np.asarray(v, np.float64)
+    if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) < 1e-9:
+        raise ValueError(f"{name} must be a finite non-zero 3-vector, got {v!r}")
+    return v / np.linalg.norm(v)
+
+
 def scene_up(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: ERP, angle_deg: float = 5.0,
              min_share: float = 0.5, candidates: int = 16, prior: np.ndarray | None = None,
              prior_deg: float = 10.0, prior_share: float = 0.4) -> np.ndarray | None:
@@ -75,10 +83,7 @@ def scene_up(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: 
         return None
     best = int(level_area.argmax())
     if prior is not None:
-        prior = np.asarray(prior, np.float64)
-        if prior.shape != (3,) or not np.isfinite(prior).all() or np.linalg.norm(prior) < 1e-9:
-            raise ValueError(f"prior must be a finite non-zero 3-vector, got {prior!r}")
-        prior = prior / np.linalg.norm(prior)
+        prior = _unit(prior, "prior")
         near = np.abs(proposals @ prior) > np.cos(np.radians(prior_deg))
         near &= level_area >= prior_share * level_area[best]
         if near.any():
@@ -185,10 +190,7 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
     measured = np.asarray(measured, bool)
     labels = np.asarray(labels)
     _check_shapes(depth, measured, labels, grid)
-    up = np.asarray(up, np.float64)
-    if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-9:
-        raise ValueError(f"up must be a finite non-zero 3-vector, got {up!r}")
-    up = up / np.linalg.norm(up)
+    up = _unit(up, "up")
     across = _perpendicular_basis(up)  # (3, 2): the normals of vertical planes
     plain = np.asarray(plain, bool).ravel()
     rays = _flat_rays(grid)
