@@ -45,6 +45,7 @@ from .fusion.classical import fuse_classical
 from .fusion.completion import (_points, complete_range, complete_within_segments, cross_checked, pairs_covering,
                                 seen_by_another_camera)
 from .fusion.planes import neighbour_planes, occluded_rims, plain_segments, segment_image, segment_planes
+from .fusion.extrusion import vertical_extrusions
 from .fusion.rim_planes import rim_planes
 from .fusion.upright import plane_band, scene_up, upright_planes
 from .fusion.far import far_segments, splat_directions
@@ -150,6 +151,13 @@ class PipelineConfig:
         own matches alone (:func:`~mcpdepth.fusion.completion.complete_within_segments`, at half size): across a
         weak colour edge the image-guided fit takes in the range of a nearer object, and local fits on plain
         segments are mostly too near (docs/results.md sections ad and ae).
+    plain_extrusion, extrusion_side_deg: a plain segment's pixels that no plane took, in a segment that reaches
+        above and below the horizon about the scene's up, take the vertical extrusion of its matches
+        (:func:`~mcpdepth.fusion.extrusion.vertical_extrusions`: one horizontal distance per azimuth, carried down
+        the column; matches within ``extrusion_side_deg`` of a side edge are not used) where it is farther than
+        their local fit, by at most a factor ``plain_extrusion`` (0 = off): a facade or a wall with two faces fits
+        no one plane, and its matches along the roof line still fix every column they reach, while the local fits
+        run too near (docs/results.md section ag).
     plane_rims: a plain segment still without a plane gets the plane of the matches along its edges, where
         they surround it (:mod:`~mcpdepth.fusion.rim_planes`): at its creases with other surfaces a window
         matcher has texture, in its interior one pair's matches are noise. With two or more pairs a plane that
@@ -246,6 +254,8 @@ class PipelineConfig:
     upright_prior_deg: float = 10.0
     plain_own_fit: bool = True
     plane_rims: bool = True
+    plain_extrusion: float = 1.3
+    extrusion_side_deg: float = 8.4
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -632,7 +642,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     the scene's up (near the image's up with ``config.upright_prior_deg``) and with ``config.plane_rims`` the
     plane of its rim's matches, else the local fits, held with ``config.plane_band_fit`` inside the planes a
     segment's data allow, on a plain segment the farther of it and the fit from the segment's own matches
-    alone with ``config.plain_own_fit``) and its
+    alone with ``config.plain_own_fit``, and farther still, up to ``config.plain_extrusion`` times, where the
+    vertical extrusion of its matches says so) and its
     support, capped at ``config.inferred_confidence``, within ``config.max_gap_deg`` of a measured pixel, and, with
     ``geometry``, where some pair could have measured that range and some other camera sees it
     (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they stay unknown (the rig cannot observe
@@ -701,6 +712,13 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if config.plain_own_fit and grid.height % 2 == 0 and open_plain.any():  # a leak from a nearer object
             own = complete_within_segments(data, weight, labels, grid, smoothness=config.completion_smoothness)
             fit = np.where(open_plain & (own > 0), np.maximum(fit, own), fit)
+        if config.plain_extrusion > 0 and up is not None and open_plain.any():  # walls and facades stand upright
+            extruded = vertical_extrusions(data, measured, labels, grid, open_plain, plain, up,
+                                           lateral_rim_deg=config.extrusion_side_deg)
+            # farther than the local fit (which runs too near on plain segments) by at most the cap: a column
+            # that holds a near building below a far one's roof line carries the far one's distance
+            capped = np.where(fit > 0, np.clip(extruded, fit, config.plain_extrusion * fit), extruded)
+            fit = np.where(extruded > 0, capped, fit).astype(np.float32)
         if band is not None:  # where the data allow a family of planes, the fit stays in it
             fit = plane_band(fit, band)
         fit = np.where(plane > 0, plane, fit)
