@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.erp import ERP
-from .planes import _check_shapes, _edge_rays, _flat_rays, _perpendicular_basis, _plane_data, _segment_pixels
+from .planes import _check_shapes, _flat_rays, _perpendicular_basis, _plane_data, _segment_pixels
 from .upright import _unit
 
 __all__ = ["vertical_extrusions"]
@@ -28,7 +28,7 @@ def vertical_extrusions(depth: np.ndarray, measured: np.ndarray, labels: np.ndar
                         plain: np.ndarray, up: np.ndarray, bin_deg: float = 1.0, max_gap_deg: float = 10.0,
                         min_bin_data: int = 3, horizon_deg: float = 3.0, min_span_share: float = 0.3,
                         spread_deg: float = 5.0, tolerance: float = 0.1, min_agreement: float = 0.6,
-                        min_data: int = 30, margin: int = 3, edge_rim: int = 0, lateral_rim_deg: float = 0.0, bin_agreement: float = 0.0) -> np.ndarray:
+                        min_data: int = 30, margin: int = 3, lateral_rim_deg: float = 0.0) -> np.ndarray:
     """``(H, W)`` float32 range (m) at the ``where`` pixels of plain segments taken as vertical extrusions; 0 elsewhere.
 
     Args:
@@ -46,9 +46,12 @@ def vertical_extrusions(depth: np.ndarray, measured: np.ndarray, labels: np.ndar
         spread_deg, tolerance, min_agreement: in the bins whose data span ``spread_deg`` of elevation or more, at
             least ``min_agreement`` of the data must lie within ``tolerance`` (log) of their bin's distance.
         min_data, margin: a segment needs this many data pixels, ``margin`` px or more inside it.
-        edge_rim: within this many px of a segment's edge a pixel's data sit on its nearest edge pixel's ray (the
-            window matcher took the edge's disparity there), as for
-            :func:`~mcpdepth.fusion.planes.segment_planes`; 0: on their own rays.
+        lateral_rim_deg: matches with another segment within this angle to either side, horizontally about
+            ``up``, are not used: beside a side edge a window matcher takes the neighbour's range, while along a
+            top or bottom edge (a roof line against the sky) the matches are the surface's own (0 = all used).
+
+    Returns:
+        ``(H, W)`` float32 range (m), 0 where nothing was extruded.
     """
     depth = np.asarray(depth, np.float32)
     measured = np.asarray(measured, bool)
@@ -62,7 +65,6 @@ def vertical_extrusions(depth: np.ndarray, measured: np.ndarray, labels: np.ndar
                          f"{np.shape(plain)}")
     up = _unit(up, "up")
     rays = _flat_rays(grid)
-    own_rays = _edge_rays(labels, rays, edge_rim) if edge_rim > 0 else rays
     across = _perpendicular_basis(up)
     out = np.zeros(labels.size)
     data, inv = _plane_data(depth, measured, labels, margin)
@@ -86,14 +88,11 @@ def vertical_extrusions(depth: np.ndarray, measured: np.ndarray, labels: np.ndar
         occupied = np.bincount(b, minlength=bins) > 0
         if (above & below).sum() < min_span_share * occupied.sum():
             continue
-        x = own_rays[di]
+        x = rays[di]
         xs = x @ up
         rho = np.log(np.sqrt(np.maximum(1.0 - xs ** 2, 1e-12)) / inv[di])  # log horizontal distance
         db = _azimuth_bin(x, across, width, bins)
         known, median = _bin_medians(db, rho, bins, min_bin_data)
-        if bin_agreement > 0:  # a bin whose data lie on two surfaces (an object and the wall behind) holds neither
-            close = np.bincount(db, weights=np.abs(rho - median[db]) < tolerance, minlength=bins)
-            known &= close >= bin_agreement * np.bincount(db, minlength=bins)
         if not known.any():
             continue
         # where a bin's data span a range of elevations, they must agree on one distance (a level surface's do not)
