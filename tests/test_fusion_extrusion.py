@@ -156,3 +156,22 @@ def test_extrusion_rejects_bad_inputs():
         vertical_extrusions(room, ok, labels, GRID, ok, ok, UP, bin_deg=0.0)
     with pytest.raises(ValueError, match="where and plain"):
         vertical_extrusions(room, ok, labels, GRID, ok[:-1], ok, UP)
+
+
+def test_the_pipeline_takes_the_extrusion_factors_as_factors():
+    import dataclasses
+
+    from mcpdepth.pipeline import PipelineConfig, complete_prediction
+
+    grid = ERP(32, 64)
+    depth = np.full(grid.shape, 2.0, np.float32)
+    pairs = np.stack([depth, depth])
+    image = np.full(grid.shape + (3,), 100, np.uint8)
+    for bad in (dict(plain_extrusion=0.5), dict(extrusion_near=0.9)):
+        config = dataclasses.replace(PipelineConfig(edge_band=0), **bad)
+        with pytest.raises(ValueError, match="factors"):
+            complete_prediction(depth, np.ones_like(depth), pairs, image, grid, config)
+    # off: any near factor is accepted
+    off = dataclasses.replace(PipelineConfig(edge_band=0), plain_extrusion=0.0, extrusion_near=0.5)
+    out, _, _ = complete_prediction(depth, np.ones_like(depth), pairs, image, grid, off)
+    np.testing.assert_array_equal(out, depth)

@@ -151,13 +151,15 @@ class PipelineConfig:
         own matches alone (:func:`~mcpdepth.fusion.completion.complete_within_segments`, at half size): across a
         weak colour edge the image-guided fit takes in the range of a nearer object, and local fits on plain
         segments are mostly too near (docs/results.md sections ad and ae).
-    plain_extrusion, extrusion_side_deg: a plain segment's pixels that no plane took, in a segment that reaches
-        above and below the horizon about the scene's up, take the vertical extrusion of its matches
-        (:func:`~mcpdepth.fusion.extrusion.vertical_extrusions`: one horizontal distance per azimuth, carried down
-        the column; matches within ``extrusion_side_deg`` of a side edge are not used) where it is farther than
-        their local fit, by at most a factor ``plain_extrusion`` (0 = off): a facade or a wall with two faces fits
-        no one plane, and its matches along the roof line still fix every column they reach, while the local fits
-        run too near (docs/results.md section ag).
+    plain_extrusion, extrusion_near, extrusion_side_deg: a plain segment's pixels that no plane took, in a
+        segment that reaches above and below the horizon about the scene's up, take the vertical extrusion of its
+        matches (:func:`~mcpdepth.fusion.extrusion.vertical_extrusions`: one horizontal distance per azimuth,
+        carried down the column; matches within ``extrusion_side_deg`` of a side edge are not used), held
+        between their local fit over ``extrusion_near`` and times ``plain_extrusion`` (0 = off): a facade or a
+        wall with two faces fits no one plane, and its matches along the roof line still fix every column they
+        reach, while the local fits run too near; a segment that holds two surfaces in one column (a near
+        building below a far one's roof line) is where the extrusion fails, and the bounds keep that small
+        (docs/results.md section ag).
     plane_rims: a plain segment still without a plane gets the plane of the matches along its edges, where
         they surround it (:mod:`~mcpdepth.fusion.rim_planes`): at its creases with other surfaces a window
         matcher has texture, in its interior one pair's matches are noise. With two or more pairs a plane that
@@ -256,6 +258,7 @@ class PipelineConfig:
     plane_rims: bool = True
     plain_extrusion: float = 1.3
     extrusion_side_deg: float = 8.4
+    extrusion_near: float = 1.1
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -642,8 +645,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     the scene's up (near the image's up with ``config.upright_prior_deg``) and with ``config.plane_rims`` the
     plane of its rim's matches, else the local fits, held with ``config.plane_band_fit`` inside the planes a
     segment's data allow, on a plain segment the farther of it and the fit from the segment's own matches
-    alone with ``config.plain_own_fit``, and farther still, up to ``config.plain_extrusion`` times, where the
-    vertical extrusion of its matches says so) and its
+    alone with ``config.plain_own_fit``, moved toward the vertical extrusion of its matches with
+    ``config.plain_extrusion``, within ``config.extrusion_near`` nearer and ``config.plain_extrusion`` farther) and
+    its
     support, capped at ``config.inferred_confidence``, within ``config.max_gap_deg`` of a measured pixel, and, with
     ``geometry``, where some pair could have measured that range and some other camera sees it
     (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they stay unknown (the rig cannot observe
@@ -712,12 +716,16 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if config.plain_own_fit and grid.height % 2 == 0 and open_plain.any():  # a leak from a nearer object
             own = complete_within_segments(data, weight, labels, grid, smoothness=config.completion_smoothness)
             fit = np.where(open_plain & (own > 0), np.maximum(fit, own), fit)
+        if config.plain_extrusion > 0 and (config.plain_extrusion < 1 or config.extrusion_near < 1):
+            raise ValueError(f"plain_extrusion ({config.plain_extrusion}) and extrusion_near "
+                             f"({config.extrusion_near}) are factors: 1 or more (plain_extrusion 0: off)")
         if config.plain_extrusion > 0 and up is not None and open_plain.any():  # walls and facades stand upright
             extruded = vertical_extrusions(data, measured, labels, grid, open_plain, plain, up,
                                            lateral_rim_deg=config.extrusion_side_deg)
-            # farther than the local fit (which runs too near on plain segments) by at most the cap: a column
+            # held near the local fit, more room farther (the local fits on plain segments run too near): a column
             # that holds a near building below a far one's roof line carries the far one's distance
-            capped = np.where(fit > 0, np.clip(extruded, fit, config.plain_extrusion * fit), extruded)
+            capped = np.where(fit > 0, np.clip(extruded, fit / config.extrusion_near, config.plain_extrusion * fit),
+                              extruded)
             fit = np.where(extruded > 0, capped, fit).astype(np.float32)
         if band is not None:  # where the data allow a family of planes, the fit stays in it
             fit = plane_band(fit, band)
