@@ -1,6 +1,7 @@
 """Vertical extrusions: a plain wall or a box corner measured only along its top is carried down its columns, in
 any camera orientation and about either sign of up; level surfaces, segments whose columns disagree, azimuths
-far from any match, textured segments and pixels outside ``where`` get nothing; bad inputs."""
+far from any match, textured segments and pixels outside ``where`` get nothing; matches beside a side edge are
+not data; bad inputs, and the pipeline's bounds on the extrusion."""
 
 from __future__ import annotations
 
