@@ -155,6 +155,8 @@ def test_extrusion_rejects_bad_inputs():
         vertical_extrusions(room, ok, labels, GRID, ok, ok, np.zeros(3))
     with pytest.raises(ValueError, match="bin_deg"):
         vertical_extrusions(room, ok, labels, GRID, ok, ok, UP, bin_deg=0.0)
+    with pytest.raises(ValueError, match="max_gap_deg < 180"):  # opposite azimuths fix no plane between them
+        vertical_extrusions(room, ok, labels, GRID, ok, ok, UP, max_gap_deg=180.0)
     with pytest.raises(ValueError, match="where and plain"):
         vertical_extrusions(room, ok, labels, GRID, ok[:-1], ok, UP)
 

@@ -57,8 +57,9 @@ def vertical_extrusions(depth: np.ndarray, measured: np.ndarray, labels: np.ndar
     measured = np.asarray(measured, bool)
     labels = np.asarray(labels)
     _check_shapes(depth, measured, labels, grid)
-    if not (bin_deg > 0 and max_gap_deg >= bin_deg and min_bin_data >= 1):
-        raise ValueError(f"need bin_deg > 0, max_gap_deg >= bin_deg and min_bin_data >= 1, got {bin_deg}, "
+    if not (bin_deg > 0 and bin_deg <= max_gap_deg < 180 and min_bin_data >= 1):
+        # two azimuths 180 degrees apart or more fix no vertical plane between them
+        raise ValueError(f"need bin_deg > 0, bin_deg <= max_gap_deg < 180 and min_bin_data >= 1, got {bin_deg}, "
                          f"{max_gap_deg}, {min_bin_data}")
     if np.shape(where) != grid.shape or np.shape(plain) != grid.shape:
         raise ValueError(f"where and plain must be the grid's {grid.shape}, got {np.shape(where)} and "
@@ -82,7 +83,8 @@ def vertical_extrusions(depth: np.ndarray, measured: np.ndarray, labels: np.ndar
         if len(di) < min_data:
             continue
         s = rays[idx] @ up  # sine of the elevation
-        b = _azimuth_bin(rays[idx], across, width, bins)
+        phi = _azimuth(rays[idx], across)
+        b = _bin(phi, width, bins)
         above = np.bincount(b[s > horizon], minlength=bins) > 0
         below = np.bincount(b[s < -horizon], minlength=bins) > 0
         occupied = np.bincount(b, minlength=bins) > 0
@@ -91,7 +93,7 @@ def vertical_extrusions(depth: np.ndarray, measured: np.ndarray, labels: np.ndar
         x = rays[di]
         xs = x @ up
         rho = np.log(np.sqrt(np.maximum(1.0 - xs ** 2, 1e-12)) / inv[di])  # log horizontal distance
-        db = _azimuth_bin(x, across, width, bins)
+        db = _bin(_azimuth(x, across), width, bins)
         known, median = _bin_medians(db, rho, bins, min_bin_data)
         if not known.any():
             continue
@@ -104,7 +106,7 @@ def vertical_extrusions(depth: np.ndarray, measured: np.ndarray, labels: np.ndar
         tested = spread[db]
         if tested.sum() >= min_data and (np.abs(rho - median[db])[tested] < tolerance).mean() < min_agreement:
             continue
-        out[idx] = _extrude(rays[idx], s, across, known, np.exp(median), width, int(round(max_gap_deg / bin_deg)))
+        out[idx] = _extrude(phi, s, known, np.exp(median), width, int(round(max_gap_deg / bin_deg)))
     return np.where(where, out, 0.0).reshape(grid.shape).astype(np.float32)
 
 
@@ -127,10 +129,15 @@ def _beside_side_edge(labels: np.ndarray, grid: ERP, rays: np.ndarray, idx: np.n
     return out
 
 
-def _azimuth_bin(rays: np.ndarray, across: np.ndarray, width: float, bins: int) -> np.ndarray:
-    """Each ray's azimuth bin about up (``across`` ``(3, 2)``: the horizontal basis)."""
+def _azimuth(rays: np.ndarray, across: np.ndarray) -> np.ndarray:
+    """Each ray's azimuth about up, in [-pi, pi] (``across`` ``(3, 2)``: the horizontal basis)."""
     h = rays @ across
-    return (np.floor((np.arctan2(h[:, 1], h[:, 0]) + np.pi) / width).astype(np.int64)) % bins
+    return np.arctan2(h[:, 1], h[:, 0])
+
+
+def _bin(phi: np.ndarray, width: float, bins: int) -> np.ndarray:
+    """The azimuth bin (``width`` radians, ``bins`` of them) of each azimuth ``phi``."""
+    return (np.floor((phi + np.pi) / width).astype(np.int64)) % bins
 
 
 def _bin_medians(b: np.ndarray, v: np.ndarray, bins: int, min_count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -144,16 +151,13 @@ def _bin_medians(b: np.ndarray, v: np.ndarray, bins: int, min_count: int) -> tup
     return known, median
 
 
-def _extrude(rays: np.ndarray, s: np.ndarray, across: np.ndarray, known: np.ndarray, rho: np.ndarray,
-             width: float, max_gap: int) -> np.ndarray:
-    """The range on ``rays`` ``(n, 3)`` (``s``: their elevation sines) of the vertical surface through the known
-    bins' centres at horizontal distances ``rho`` (bins,): the vertical plane through the two known centres on
-    either side, where they are at most ``max_gap`` bins apart; 0 elsewhere."""
-    bins = len(known)
+def _extrude(phi: np.ndarray, s: np.ndarray, known: np.ndarray, rho: np.ndarray, width: float,
+             max_gap: int) -> np.ndarray:
+    """The range on the rays at azimuths ``phi`` ``(n,)`` and elevation sines ``s`` of the vertical surface through
+    the known bins' centres at horizontal distances ``rho`` (bins,): the vertical plane through the two known
+    centres on either side, where they are at most ``max_gap`` bins apart (less than 180 degrees); 0 elsewhere."""
     k = np.flatnonzero(known)
     centre = (k + 0.5) * width - np.pi
-    h = rays @ across
-    phi = np.arctan2(h[:, 1], h[:, 0])
     # known centres around the circle once more on either side, so that every azimuth has a left and a right one
     c = np.concatenate([centre - 2 * np.pi, centre, centre + 2 * np.pi])
     r = np.concatenate([rho[k]] * 3)
@@ -167,13 +171,11 @@ def _extrude(rays: np.ndarray, s: np.ndarray, across: np.ndarray, known: np.ndar
     # the vertical plane through both points: 1 / rho(phi) = a . (cos phi, sin phi), two equations in a
     ul = np.stack([np.cos(c[left]), np.sin(c[left])], -1)
     ur = np.stack([np.cos(c[right]), np.sin(c[right])], -1)
-    det = ul[:, 0] * ur[:, 1] - ul[:, 1] * ur[:, 0]
-    one = np.abs(det) < 1e-9  # the same bin on both sides (one known bin): its distance
-    det = np.where(one, 1.0, det)
+    det = np.where(ok, ul[:, 0] * ur[:, 1] - ul[:, 1] * ur[:, 0], 1.0)  # sin(gap): > 0 where the gap is used
     il, ir = 1.0 / r[left], 1.0 / r[right]
     a0 = (il * ur[:, 1] - ir * ul[:, 1]) / det
     a1 = (ir * ul[:, 0] - il * ur[:, 0]) / det
-    inv_rho = np.where(one, il, a0 * np.cos(phi) + a1 * np.sin(phi))
+    inv_rho = a0 * np.cos(phi) + a1 * np.sin(phi)
     inv_rho = np.where(alone, 1.0 / r[near], inv_rho)
     ok |= alone
     cos_el = np.sqrt(np.maximum(1.0 - s ** 2, 1e-12))
