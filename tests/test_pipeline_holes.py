@@ -86,10 +86,16 @@ def test_completion_keeps_measured_pixels_and_marks_the_rest_inferred():
     pairs[0, 50:54, 0:6] = 3.5
     fused = np.where(pairs[0] > 0, pairs[0], 0.0).astype(np.float32)
     conf = np.where(fused > 0, 0.9, 0.0).astype(np.float32)
-    # no edge band: at 64 rows the floor near its cut changes range by > 15 % in 2 px (a "jump"), see below
-    config = PipelineConfig(edge_band=0)
+    # no edge band: at 64 rows the floor near its cut changes range by > 15 % in 2 px (a "jump"), see below;
+    # no plane snap: measured pixels keep their range exactly (the snap moves them onto the floor's plane, below)
+    config = PipelineConfig(edge_band=0, plane_snap=0.0)
     image = np.full(grid.shape + (3,), 100, np.uint8)
+    snapped, _, snapped_measured = complete_prediction(fused, conf, pairs, image, grid,
+                                                       dataclasses.replace(config, plane_snap=0.1,
+                                                                           plane_snap_min_height=0))
     out, out_conf, measured = complete_prediction(fused, conf, pairs, image, grid, config)
+    np.testing.assert_array_equal(snapped_measured, measured)
+    assert np.abs(snapped[measured] / truth[measured] - 1).max() < 1e-3
     assert measured[truth > 0].mean() > 0.9 and not measured[truth == 0].any()
     assert not measured[50:54, 0:6].any() and not measured[48:54, 40:50].any()
     np.testing.assert_array_equal(out[measured], fused[measured])
@@ -257,3 +263,39 @@ def test_a_plain_walls_strip_at_the_range_of_the_board_in_front_is_given_the_wal
     out, out_conf, measured = complete_prediction(depth, conf, pairs, image, GRID, exact)
     assert not measured[inner].any() and (out_conf[inner] <= PipelineConfig().inferred_confidence).all()
     assert np.abs(out[inner] / wall[inner] - 1).max() < 0.05
+
+
+def test_measured_pixels_near_their_segments_plane_take_its_range_and_the_rest_keep_theirs():
+    """A plain wall block 3 m away measured everywhere with ±2 % noise (two agreeing pairs), and a patch of it
+    measured at 0.7x (something in front): with ``plane_snap`` the wall's measured pixels take the plane through
+    them, within 0.5 % of the truth; the patch, off the plane by more than the tolerance, keeps its range, as does
+    every pixel with the snap off or on a grid coarser than ``plane_snap_min_height``. (The segmentation cuts thin segments along the block's edge, too small for a
+    plane of their own: only the block's main segment is checked.)"""
+    from mcpdepth.pipeline import PipelineConfig, complete_prediction, segment_image
+    from test_fusion_planes import GRID, _plane_range  # a sibling module (tests/ is on the path)
+
+    wall = _plane_range(GRID.rays()[0][90, 130], 3.0)
+    block = np.zeros(GRID.shape, bool)
+    block[70:110, 90:170] = True
+    noise = np.random.default_rng(0).uniform(-0.02, 0.02, GRID.shape)
+    depth = np.where(block, wall * (1 + noise), 0.0).astype(np.float32)
+    patch = np.zeros(GRID.shape, bool)
+    patch[80:92, 100:112] = True
+    depth[patch] = 0.7 * wall[patch]
+    image = np.full(GRID.shape + (3,), 200, np.uint8)
+    image[block] = (120, 120, 120)
+    pairs = np.stack([depth, depth * 1.001])
+    conf = np.where(depth > 0, 0.9, 0.0).astype(np.float32)
+    base = PipelineConfig(edge_band=0, plane_edge_rim=0, plane_snap_min_height=0)
+    for config in (dataclasses.replace(base, plane_snap=0.0), dataclasses.replace(base, plane_snap_min_height=129)):
+        off, _, measured = complete_prediction(depth, conf, pairs, image, GRID, config)  # off, or a coarse grid
+        assert measured[block].all()
+        np.testing.assert_array_equal(off[block], depth[block])
+    out, _, measured = complete_prediction(depth, conf, pairs, image, GRID, dataclasses.replace(base, plane_snap=0.1))
+    assert measured[block].all()
+    labels = segment_image(image)
+    on_wall = (labels == labels[90, 130]) & ~patch
+    assert on_wall.sum() > 0.8 * block.sum()
+    assert np.abs(out[on_wall] / wall[on_wall] - 1).max() < 0.005
+    assert np.abs(depth[on_wall] / wall[on_wall] - 1).mean() > 0.008  # the noise the snap took away
+    np.testing.assert_array_equal(out[patch], depth[patch])

@@ -208,8 +208,9 @@ def test_the_pipeline_on_the_360sd_pair_matches_only_in_the_right_order():
 
 
 def test_completion_on_the_sweepnet_rig_keeps_what_was_measured():
-    """On the real fisheye rig the completed map equals the uncompleted one wherever it says "measured", fills
-    more of the view, and gives its inferred pixels no more than the capped confidence."""
+    """On the real fisheye rig the completed map keeps the uncompleted one's range wherever it says "measured"
+    (or moves it onto its segment's plane, by less than ``plane_snap``), fills more of the view, and gives its
+    inferred pixels no more than the capped confidence."""
     from mcpdepth.matching import SGBMMatcher
     from mcpdepth.pipeline import PipelineConfig, predict
 
@@ -219,7 +220,9 @@ def test_completion_on_the_sweepnet_rig_keeps_what_was_measured():
     m = done.measured
     print(f"\nSweepNet completed: coverage {(plain.depth > 0).mean():.2f} -> {(done.depth > 0).mean():.2f}, "
           f"measured {m.mean():.2f}")
-    assert m.any() and np.array_equal(done.depth[m], plain.depth[m])
+    assert m.any() and (plain.depth[m] > 0).all()
+    moved = np.abs(np.log(done.depth[m] / plain.depth[m]))
+    assert moved.max() < PipelineConfig().plane_snap and (moved == 0).mean() > 0.2
     assert (done.depth > 0).mean() > (plain.depth > 0).mean()
     inferred = (done.depth > 0) & ~m
     assert inferred.any() and done.confidence[inferred].max() <= PipelineConfig().inferred_confidence

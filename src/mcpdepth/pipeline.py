@@ -202,6 +202,12 @@ class PipelineConfig:
         completed; docs/results.md section u). Segment planes fill only plain segments there, as far as
         ``max_gap_deg``: one pair's wrong plane is contradicted by nothing, but on a painted wall its matches
         are no better (sections w and ab).
+    plane_snap: a measured pixel within this of its segment's plane (``|log|`` of their range ratio) takes the
+        plane's range: the plane is fitted through the segment's many matches, and on a capture one window match
+        is noisier than that fit (docs/results.md section ah). Pixels farther off keep their own range (something
+        in front, or a curved surface). 0 = off. Only on grids of at least ``plane_snap_min_height`` rows: on
+        coarser ones a segment's plane is fitted through few pixels, and its error, which changes with each
+        frame's segmentation, moved the ego-motion of a 128-row sequence 2-5x (section ah).
     rim_front: with two or more pairs, measured pixels on the rim of a plain colour segment that lie more
         than this (relative) in front of the segment's far plane, at the range of another segment's pixels
         beside them, are not measurements (:func:`~mcpdepth.fusion.planes.occluded_rims`): every pair gave
@@ -259,6 +265,8 @@ class PipelineConfig:
     plain_extrusion: float = 1.3
     extrusion_side_deg: float = 8.4
     extrusion_near: float = 1.1
+    plane_snap: float = 0.1
+    plane_snap_min_height: int = 256
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -634,28 +642,28 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(range, confidence, measured)`` of a fused map completed by :func:`complete_range`.
 
-    Measured pixels keep their range and confidence: ``config.measured_agreement`` pairs of ``pair_ranges``
-    ``(N, H, W)`` agree there (counting only candidates of ``pair_confidences`` ``(N, H, W)`` at least
-    ``config.measured_confidence``, when given), or, with ``geometry``, only one pair could have measured the point
-    (:func:`pairs_covering`) and its match has at least ``config.single_cover_confidence``; not, with
-    ``config.rim_front``, on a plain segment's rim at the range of the occluder beside it
-    (:func:`~mcpdepth.fusion.planes.occluded_rims`). The rest take the completion's range (a segment's plane where
-    ``config.segment_planes`` and its measured pixels fit one, with ``config.plane_neighbours`` for a plain segment
-    also its neighbours' planes along its edges, with ``config.plane_upright`` a level or vertical plane about
-    the scene's up (near the image's up with ``config.upright_prior_deg``) and with ``config.plane_rims`` the
-    plane of its rim's matches, else the local fits, held with ``config.plane_band_fit`` inside the planes a
-    segment's data allow, on a plain segment the farther of it and the fit from the segment's own matches
-    alone with ``config.plain_own_fit``, moved toward the vertical extrusion of its matches with
-    ``config.plain_extrusion``, within ``config.extrusion_near`` nearer and ``config.plain_extrusion`` farther) and
-    its
-    support, capped at ``config.inferred_confidence``, within ``config.max_gap_deg`` of a measured pixel, and, with
-    ``geometry``, where some pair could have measured that range and some other camera sees it
-    (:func:`pairs_covering`, :func:`seen_by_another_camera`); elsewhere they stay unknown (the rig cannot observe
-    them: a fill there would be a guess). ``far`` ``(H, W)`` float: where some pairs matched beyond their range,
-    the range (m) the point lies beyond (0 = no evidence); there, and over the colour segments such pixels
-    dominate (:func:`~mcpdepth.fusion.far.far_segments`), no fill nearer than that is kept. With one pair every
-    match is measured, the local fits reach ``config.single_pair_gap_deg`` and only plain segments take planes
-    (see :class:`PipelineConfig`).
+    - **Measured** pixels: ``config.measured_agreement`` pairs of ``pair_ranges`` ``(N, H, W)`` agree there
+      (counting only candidates of ``pair_confidences`` ``(N, H, W)`` at least ``config.measured_confidence``,
+      when given), or, with ``geometry``, only one pair could have measured the point (:func:`pairs_covering`)
+      and its match has at least ``config.single_cover_confidence``; not, with ``config.rim_front``, on a plain
+      segment's rim at the range of the occluder beside it (:func:`~mcpdepth.fusion.planes.occluded_rims`).
+      They keep their confidence, and their range unless it lies within ``config.plane_snap`` of their
+      segment's plane, which they then take.
+    - **Inferred** pixels take the completion's range, capped in confidence at ``config.inferred_confidence``:
+      a segment's plane (``config.segment_planes``; for a plain segment also its neighbours' planes along its
+      edges, ``config.plane_neighbours``; a level or vertical plane about the scene's up, ``config.plane_upright``
+      and ``config.upright_prior_deg``; the plane of its rim's matches, ``config.plane_rims``), else the local
+      fits: held inside the planes a segment's data allow (``config.plane_band_fit``); on a plain segment the
+      farther of it and the fit from the segment's own matches (``config.plain_own_fit``), moved toward the
+      vertical extrusion of its matches (``config.plain_extrusion``, ``config.extrusion_near``).
+    - **Unknown** stay the pixels farther than ``config.max_gap_deg`` from a measured one and, with ``geometry``,
+      those no pair could have measured at that range or no other camera sees (:func:`pairs_covering`,
+      :func:`seen_by_another_camera`): the rig cannot observe them, and a fill there would be a guess.
+      ``far`` ``(H, W)`` float is the range (m) some pairs matched beyond (0 = no evidence); there, and over the
+      colour segments such pixels dominate (:func:`~mcpdepth.fusion.far.far_segments`), no nearer fill is kept.
+
+    With one pair every match is measured, the local fits reach ``config.single_pair_gap_deg`` and only plain
+    segments take planes (see :class:`PipelineConfig`).
     """
     single = len(pair_ranges) < 2  # one pair: nothing to cross-check, its matches are the measurements
     if single and config.single_pair_gap_deg <= 0:
@@ -730,6 +738,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if band is not None:  # where the data allow a family of planes, the fit stays in it
             fit = plane_band(fit, band)
         fit = np.where(plane > 0, plane, fit)
+        if config.plane_snap > 0 and grid.height >= config.plane_snap_min_height:  # less noisy than any one match
+            near = np.abs(np.log(np.maximum(depth, 1e-9) / np.maximum(plane, 1e-9))) < config.plane_snap
+            depth = np.where(measured & (plane > 0) & near, plane, depth).astype(np.float32)
     if geometry is not None:
         kept = (fit > 0) & ~measured  # measured pixels keep their own range below
         fit = np.where(kept & (geometry.covering(fit, grid, kept) > 0), fit, 0.0)
