@@ -270,7 +270,8 @@ def test_measured_pixels_near_their_segments_plane_take_its_range_and_the_rest_k
     measured at 0.7x (something in front): with ``plane_snap`` the wall's measured pixels take the plane through
     them, within 0.5 % of the truth; the patch, off the plane by more than the tolerance, keeps its range, as does
     every pixel with the snap off or on a grid coarser than ``plane_snap_min_height``. (The segmentation cuts thin segments along the block's edge, too small for a
-    plane of their own: only the block's main segment is checked.)"""
+    plane of their own: only the block's main segment is checked.) A one-pair rig's matches snap as well, on a
+    segment that is not plain too, whose plane fills nothing there."""
     from mcpdepth.pipeline import PipelineConfig, complete_prediction, segment_image
     from test_fusion_planes import GRID, _plane_range  # a sibling module (tests/ is on the path)
 
@@ -299,3 +300,9 @@ def test_measured_pixels_near_their_segments_plane_take_its_range_and_the_rest_k
     assert np.abs(out[on_wall] / wall[on_wall] - 1).max() < 0.005
     assert np.abs(depth[on_wall] / wall[on_wall] - 1).mean() > 0.008  # the noise the snap took away
     np.testing.assert_array_equal(out[patch], depth[patch])
+    # one pair: a segment that is not plain takes no fill from its plane, but its matches still snap to it
+    textured = dataclasses.replace(base, plane_snap=0.1, plane_plain_gradient=-1.0, single_pair_gap_deg=3.0)
+    one, _, one_measured = complete_prediction(depth, conf, pairs[:1], image, GRID, textured)
+    np.testing.assert_array_equal(one_measured, depth > 0)
+    assert np.abs(one[on_wall] / wall[on_wall] - 1).max() < 0.005
+    np.testing.assert_array_equal(one[patch], depth[patch])

@@ -718,6 +718,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if config.plane_rims:  # the rest: the plane of their creases, where those surround them
             plane, accepted = rim_planes(data, measured, labels, grid, plane, accepted, plain,
                                          check_interior=not single)
+        snapped_to = plane  # a one-pair rig's textured segments: no fill from their plane, but their matches snap
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)
         open_plain = plain & (plane <= 0)  # where a plain segment keeps its local fit
@@ -739,8 +740,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             fit = plane_band(fit, band)
         fit = np.where(plane > 0, plane, fit)
         if config.plane_snap > 0 and grid.height >= config.plane_snap_min_height:  # less noisy than any one match
-            near = np.abs(np.log(np.maximum(depth, 1e-9) / np.maximum(plane, 1e-9))) < config.plane_snap
-            depth = np.where(measured & (plane > 0) & near, plane, depth).astype(np.float32)
+            near = np.abs(np.log(np.maximum(depth, 1e-9) / np.maximum(snapped_to, 1e-9))) < config.plane_snap
+            depth = np.where(measured & (snapped_to > 0) & near, snapped_to, depth).astype(np.float32)
     if geometry is not None:
         kept = (fit > 0) & ~measured  # measured pixels keep their own range below
         fit = np.where(kept & (geometry.covering(fit, grid, kept) > 0), fit, 0.0)
