@@ -266,12 +266,14 @@ def test_a_plain_walls_strip_at_the_range_of_the_board_in_front_is_given_the_wal
 
 
 def test_measured_pixels_near_their_segments_plane_take_its_range_and_the_rest_keep_theirs():
-    """A plain wall block 3 m away measured everywhere with ±2 % noise (two agreeing pairs), and a patch of it
-    measured at 0.7x (something in front): with ``plane_snap`` the wall's measured pixels take the plane through
-    them, within 0.5 % of the truth; the patch, off the plane by more than the tolerance, keeps its range, as does
-    every pixel with the snap off or on a grid coarser than ``plane_snap_min_height``. (The segmentation cuts thin segments along the block's edge, too small for a
-    plane of their own: only the block's main segment is checked.) A one-pair rig's matches snap as well, on a
-    segment that is not plain too, whose plane fills nothing there."""
+    """A plain wall block 3 m away measured everywhere with ±2 % noise (two agreeing pairs), a patch of it measured
+    at 0.6x (something in front) and a strip at 0.8x (a plain surface's wrong guesses): with ``plane_snap`` the
+    wall's measured pixels take the plane through them, within 0.5 % of the truth, and so does the strip, inside the
+    plain segment's wider ``plane_snap_plain``; the patch keeps its range, as does every pixel with the snap off
+    or on a grid coarser than ``plane_snap_min_height``. (The segmentation cuts thin segments along the block's
+    edge, too small for a plane of their own: only the block's main segment is checked.) A one-pair rig's matches
+    snap as well, on a segment that is not plain too, whose plane fills nothing there, with the narrower
+    tolerance: the strip keeps its range."""
     from mcpdepth.pipeline import PipelineConfig, complete_prediction, segment_image
     from test_fusion_planes import GRID, _plane_range  # a sibling module (tests/ is on the path)
 
@@ -282,7 +284,10 @@ def test_measured_pixels_near_their_segments_plane_take_its_range_and_the_rest_k
     depth = np.where(block, wall * (1 + noise), 0.0).astype(np.float32)
     patch = np.zeros(GRID.shape, bool)
     patch[80:92, 100:112] = True
-    depth[patch] = 0.7 * wall[patch]
+    strip = np.zeros(GRID.shape, bool)
+    strip[96:100, 120:160] = True
+    depth[patch] = 0.6 * wall[patch]
+    depth[strip] = 0.8 * wall[strip]
     image = np.full(GRID.shape + (3,), 200, np.uint8)
     image[block] = (120, 120, 120)
     pairs = np.stack([depth, depth * 1.001])
@@ -292,17 +297,19 @@ def test_measured_pixels_near_their_segments_plane_take_its_range_and_the_rest_k
         off, _, measured = complete_prediction(depth, conf, pairs, image, GRID, config)  # off, or a coarse grid
         assert measured[block].all()
         np.testing.assert_array_equal(off[block], depth[block])
-    out, _, measured = complete_prediction(depth, conf, pairs, image, GRID, dataclasses.replace(base, plane_snap=0.1))
+    out, _, measured = complete_prediction(depth, conf, pairs, image, GRID, base)
     assert measured[block].all()
     labels = segment_image(image)
-    on_wall = (labels == labels[90, 130]) & ~patch
-    assert on_wall.sum() > 0.8 * block.sum()
+    main = labels == labels[90, 130]
+    on_wall = main & ~patch & ~strip
+    assert on_wall.sum() > 0.7 * block.sum() and (main & strip).sum() > 0.8 * strip.sum()
     assert np.abs(out[on_wall] / wall[on_wall] - 1).max() < 0.005
     assert np.abs(depth[on_wall] / wall[on_wall] - 1).mean() > 0.008  # the noise the snap took away
+    assert np.abs(out[main & strip] / wall[main & strip] - 1).max() < 0.005
     np.testing.assert_array_equal(out[patch], depth[patch])
     # one pair: a segment that is not plain takes no fill from its plane, but its matches still snap to it
-    textured = dataclasses.replace(base, plane_snap=0.1, plane_plain_gradient=-1.0, single_pair_gap_deg=3.0)
+    textured = dataclasses.replace(base, plane_plain_gradient=-1.0, single_pair_gap_deg=3.0)
     one, _, one_measured = complete_prediction(depth, conf, pairs[:1], image, GRID, textured)
     np.testing.assert_array_equal(one_measured, depth > 0)
     assert np.abs(one[on_wall] / wall[on_wall] - 1).max() < 0.005
-    np.testing.assert_array_equal(one[patch], depth[patch])
+    np.testing.assert_array_equal(one[patch | strip], depth[patch | strip])

@@ -205,9 +205,11 @@ class PipelineConfig:
     plane_snap: a measured pixel within this of its segment's plane (``|log|`` of their range ratio) takes the
         plane's range: the plane is fitted through the segment's many matches, and on a capture one window match
         is noisier than that fit (docs/results.md section ah). Pixels farther off keep their own range (something
-        in front, or a curved surface). 0 = off. Only on grids of at least ``plane_snap_min_height`` rows: on
-        coarser ones a segment's plane is fitted through few pixels, and its error, which changes with each
-        frame's segmentation, moved the ego-motion of a 128-row sequence 2-5x (section ah).
+        in front, or a curved surface). On a plain segment (:func:`~mcpdepth.fusion.planes.plain_segments`) the
+        tolerance is ``plane_snap_plain``: its matches are guesses as often as not, and of those 0.1-0.35 off its
+        plane, the plane was the nearer to the truth for about 80 %. 0 = off. Only on grids of at least
+        ``plane_snap_min_height`` rows: on coarser ones a segment's plane is fitted through few pixels, and its
+        error, which changes with each frame's segmentation, moved the ego-motion of a 128-row sequence 2-5x.
     rim_front: with two or more pairs, measured pixels on the rim of a plain colour segment that lie more
         than this (relative) in front of the segment's far plane, at the range of another segment's pixels
         beside them, are not measurements (:func:`~mcpdepth.fusion.planes.occluded_rims`): every pair gave
@@ -266,6 +268,7 @@ class PipelineConfig:
     extrusion_side_deg: float = 8.4
     extrusion_near: float = 1.1
     plane_snap: float = 0.1
+    plane_snap_plain: float = 0.35
     plane_snap_min_height: int = 256
 
 
@@ -740,7 +743,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             fit = plane_band(fit, band)
         fit = np.where(plane > 0, plane, fit)
         if config.plane_snap > 0 and grid.height >= config.plane_snap_min_height:  # less noisy than any one match
-            near = np.abs(np.log(np.maximum(depth, 1e-9) / np.maximum(snapped_to, 1e-9))) < config.plane_snap
+            tolerance = np.where(plain, config.plane_snap_plain, config.plane_snap)  # a plain one's matches: guesses
+            near = np.abs(np.log(np.maximum(depth, 1e-9) / np.maximum(snapped_to, 1e-9))) < tolerance
             depth = np.where(measured & (snapped_to > 0) & near, snapped_to, depth).astype(np.float32)
     if geometry is not None:
         kept = (fit > 0) & ~measured  # measured pixels keep their own range below
