@@ -209,8 +209,8 @@ def test_the_pipeline_on_the_360sd_pair_matches_only_in_the_right_order():
 
 def test_completion_on_the_sweepnet_rig_keeps_what_was_measured():
     """On the real fisheye rig the completed map keeps the uncompleted one's range wherever it says "measured"
-    (or moves it onto its segment's plane, by less than ``plane_snap``), fills more of the view, and gives its
-    inferred pixels no more than the capped confidence."""
+    (exactly on this grid, coarser than ``plane_snap_min_height``; on finer ones the plane snap may move it within
+    its tolerances), fills more of the view, and gives its inferred pixels no more than the capped confidence."""
     from mcpdepth.matching import SGBMMatcher
     from mcpdepth.pipeline import PipelineConfig, predict
 
@@ -221,8 +221,10 @@ def test_completion_on_the_sweepnet_rig_keeps_what_was_measured():
     print(f"\nSweepNet completed: coverage {(plain.depth > 0).mean():.2f} -> {(done.depth > 0).mean():.2f}, "
           f"measured {m.mean():.2f}")
     assert m.any() and (plain.depth[m] > 0).all()
-    moved = np.abs(np.log(done.depth[m] / plain.depth[m]))
-    assert moved.max() < PipelineConfig().plane_snap and (moved == 0).mean() > 0.2
+    config = PipelineConfig()
+    snaps = PAIR_HEIGHT // 2 >= config.plane_snap_min_height
+    bound = max(config.plane_snap, config.plane_snap_plain) if snaps else 0.0
+    assert np.abs(np.log(done.depth[m] / plain.depth[m])).max() <= bound
     assert (done.depth > 0).mean() > (plain.depth > 0).mean()
     inferred = (done.depth > 0) & ~m
     assert inferred.any() and done.confidence[inferred].max() <= PipelineConfig().inferred_confidence

@@ -651,7 +651,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
       and its match has at least ``config.single_cover_confidence``; not, with ``config.rim_front``, on a plain
       segment's rim at the range of the occluder beside it (:func:`~mcpdepth.fusion.planes.occluded_rims`).
       They keep their confidence, and their range unless it lies within ``config.plane_snap`` of their
-      segment's plane, which they then take.
+      segment's plane (``config.plane_snap_plain`` on a plain segment; on grids of at least
+      ``config.plane_snap_min_height`` rows), which they then take.
     - **Inferred** pixels take the completion's range, capped in confidence at ``config.inferred_confidence``:
       a segment's plane (``config.segment_planes``; for a plain segment also its neighbours' planes along its
       edges, ``config.plane_neighbours``; a level or vertical plane about the scene's up, ``config.plane_upright``
