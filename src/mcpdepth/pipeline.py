@@ -49,6 +49,7 @@ from .fusion.extrusion import vertical_extrusions
 from .fusion.rim_planes import rim_planes
 from .fusion.upright import plane_band, scene_up, upright_planes
 from .fusion.far import far_segments, splat_directions
+from .fusion.skyline import skyline_extrusions
 from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
@@ -210,6 +211,14 @@ class PipelineConfig:
         plane, the plane was the nearer to the truth for about 80 %. 0 = off. Only on grids of at least
         ``plane_snap_min_height`` rows: on coarser ones a segment's plane is fitted through few pixels, and its
         error, which changes with each frame's segmentation, moved the ego-motion of a 128-row sequence 2-5x.
+    skyline_extrusion, skyline_stop, skyline_baselines: where a plain segment's roof line lies against the sky,
+        its pixels whose fill is more than ``skyline_extrusion`` (``|log|`` of the range ratio) off the vertical
+        extrusion of that roof line take the extrusion (:func:`~mcpdepth.fusion.skyline.skyline_extrusions`; a
+        measured pixel more than ``skyline_stop`` times nearer ends it in its column; roof pixels farther than
+        ``skyline_baselines`` times the rig's longest baseline are not used). Against the sky a facade is the nearer surface and
+        the roof line's matches are its own, while inside it the matcher carries in the ranges of the nearer
+        buildings beside it. 0 = off. Within the tolerance the fill stays: a nearer building of the same colour
+        below a far one's roof line is where the extrusion is wrong (docs/results.md section ai).
     rim_front: with two or more pairs, measured pixels on the rim of a plain colour segment that lie more
         than this (relative) in front of the segment's far plane, at the range of another segment's pixels
         beside them, are not measurements (:func:`~mcpdepth.fusion.planes.occluded_rims`): every pair gave
@@ -270,6 +279,9 @@ class PipelineConfig:
     plane_snap: float = 0.1
     plane_snap_plain: float = 0.35
     plane_snap_min_height: int = 256
+    skyline_extrusion: float = 0.35
+    skyline_stop: float = 1.15
+    skyline_baselines: float = 80.0
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -743,6 +755,12 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if band is not None:  # where the data allow a family of planes, the fit stays in it
             fit = plane_band(fit, band)
         fit = np.where(plane > 0, plane, fit)
+        if config.skyline_extrusion > 0 and far_known and up is not None:  # a facade's roof line against the sky
+            longest = max((p.baseline for p in geometry.pairs), default=0.0) if geometry is not None else 0.0
+            roofed = skyline_extrusions(depth, measured, labels, grid, plain, far_segments(far, measured, labels) > 0,
+                                        up, stop=config.skyline_stop, max_range=config.skyline_baselines * longest)
+            off = np.abs(np.log(np.maximum(fit, 1e-9) / np.maximum(roofed, 1e-9))) > config.skyline_extrusion
+            fit = np.where(plain & ~measured & (roofed > 0) & (fit > 0) & off, roofed, fit).astype(np.float32)
         if config.plane_snap > 0 and grid.height >= config.plane_snap_min_height:  # less noisy than any one match
             tolerance = np.where(plain, config.plane_snap_plain, config.plane_snap)  # a plain one's matches: guesses
             near = np.abs(np.log(np.maximum(depth, 1e-9) / np.maximum(snapped_to, 1e-9))) < tolerance
