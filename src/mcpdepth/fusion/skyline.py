@@ -170,13 +170,14 @@ def _roof_line(labels: np.ndarray, depth: np.ndarray, sky: np.ndarray, plain: np
     top = np.zeros((h, w), bool)
     top[1:] = labels[1:] != labels[:-1]
     roof = plain & top & ~sky & (rows <= reach)
-    window = np.full((above + below + 1, h, w), np.nan, np.float32)
-    known = np.where(depth > 0, depth, np.nan).astype(np.float32)
-    for i, k in enumerate(range(-above, below + 1)):  # row y + k of the window, for every y
-        lo, hi = max(0, -k), min(h, h - k)
-        window[i, lo:hi] = known[lo + k:hi + k]
+    ys, xs = np.nonzero(roof)
+    window = ys[:, None] + np.arange(-above, below + 1)[None, :]  # rows y - above .. y + below
+    inside = (window >= 0) & (window < h)
+    values = np.where(inside, depth[np.clip(window, 0, h - 1), xs[:, None]], 0.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows: no range
-        values = np.nanmedian(np.where(roof[None], window, np.nan), axis=0)
-    roof &= np.isfinite(values)
-    return roof, np.where(roof, values, 0.0)
+        values = np.nanmedian(np.where(values > 0, values, np.nan), axis=1)
+    ranges = np.zeros((h, w))
+    ranges[ys, xs] = np.where(np.isfinite(values), values, 0.0)
+    roof &= ranges > 0
+    return roof, ranges
