@@ -671,7 +671,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
       and ``config.upright_prior_deg``; the plane of its rim's matches, ``config.plane_rims``), else the local
       fits: held inside the planes a segment's data allow (``config.plane_band_fit``); on a plain segment the
       farther of it and the fit from the segment's own matches (``config.plain_own_fit``), moved toward the
-      vertical extrusion of its matches (``config.plain_extrusion``, ``config.extrusion_near``).
+      vertical extrusion of its matches (``config.plain_extrusion``, ``config.extrusion_near``); under a plain
+      segment's roof line against the sky, the roof line's vertical extrusion where the fill lies far off it
+      (``config.skyline_extrusion``).
     - **Unknown** stay the pixels farther than ``config.max_gap_deg`` from a measured one and, with ``geometry``,
       those no pair could have measured at that range or no other camera sees (:func:`pairs_covering`,
       :func:`seen_by_another_camera`): the rig cannot observe them, and a fill there would be a guess.
