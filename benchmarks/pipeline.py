@@ -188,26 +188,14 @@ def reference_layout_backend():
 
 
 def config_overrides(items: list[str], config, flag: str = "--set") -> dict:
-    """``["plane_extent=1.25", "segment_planes=false"]`` -> fields of the dataclass ``config``, typed like its values
-    (``none`` for None)."""
-    out = {}
-    names = {f.name for f in dataclasses.fields(config)}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or name not in names:
-            raise SystemExit(f"{flag} {item}: expected FIELD=VALUE with a {type(config).__name__} field")
-        current = getattr(config, name)
-        if value.lower() == "none":  # an optional field turned off (e.g. plane_hull_margin=none)
-            out[name] = None
-        elif isinstance(current, bool):
-            out[name] = value.lower() in ("1", "true", "yes")
-        elif isinstance(current, int) or (current is None and value.lstrip("-").isdigit()):
-            out[name] = int(value)  # a None default (e.g. height) takes an int when given one
-        elif isinstance(current, float) or current is None:
-            out[name] = float(value)
-        else:
-            out[name] = value
-    return out
+    """:func:`mcpdepth.cli.overrides.config_overrides`, its error as the script's exit message."""
+    from mcpdepth.cli.overrides import config_overrides as parse
+    from mcpdepth.errors import InputError
+
+    try:
+        return parse(items, config, flag)
+    except InputError as e:
+        raise SystemExit(str(e)) from None
 
 
 def main(argv=None) -> int:

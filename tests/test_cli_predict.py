@@ -72,6 +72,43 @@ def test_fusion_options_reach_the_pipeline(tmp_path, capsys, rig_dir):
     assert depth_metrics(b, renders["a"][1])["absrel"] < 0.05
 
 
+def test_set_overrides_reach_the_pipeline_as_their_flags_do(tmp_path, capsys, rig_dir):
+    rig, _ = rig_dir
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "f", "--quiet", "--fusion-precision", "disparity",
+                        "--fusion-tolerance", "5", "--no-complete")
+    assert code == 0, err
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "s", "--quiet", "--set", "fusion_precision=disparity",
+                        "fusion_tolerance=5", "complete=false")
+    assert code == 0, err
+    np.testing.assert_array_equal(np.load(tmp_path / "s" / "depth.npy"), np.load(tmp_path / "f" / "depth.npy"))
+    assert "measured.png" not in {p.name for p in (tmp_path / "s").iterdir()}
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "d", "--quiet")
+    assert code == 0, err
+    assert (np.load(tmp_path / "d" / "depth.npy") != np.load(tmp_path / "s" / "depth.npy")).mean() > 0.01
+
+
+@pytest.mark.parametrize("item, words", [("no_such_field=1", ["--set no_such_field=1", "PipelineConfig field"]),
+                                         ("plane_snap", ["--set plane_snap", "FIELD=VALUE"]),
+                                         ("plane_snap=abc", ["plane_snap takes a float", "'abc'"]),
+                                         ("complete=maybe", ["complete takes a bool", "'maybe'"])])
+def test_bad_set_overrides_are_one_line(tmp_path, capsys, rig_dir, item, words):
+    rig, _ = rig_dir
+    code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--set", item)
+    _one_line_error(code, err, *words)
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_config_overrides_are_typed_like_the_fields():
+    from mcpdepth.cli.overrides import config_overrides
+    from mcpdepth.pipeline import PipelineConfig
+
+    got = config_overrides(["plane_snap=0", "segment_planes=no", "plane_hull_margin=none", "edge_band=3",
+                            "height=256"], PipelineConfig())
+    assert got == {"plane_snap": 0.0, "segment_planes": False, "plane_hull_margin": None, "edge_band": 3,
+                   "height": 256}
+    assert type(got["plane_snap"]) is float and type(got["edge_band"]) is int
+
+
 def test_images_on_the_command_line_in_rig_order(tmp_path, capsys, rig_dir):
     rig, _ = rig_dir
     # strip the rig's image paths: the images must then come from the command line

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import InputError
+from .overrides import config_overrides
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -55,6 +57,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "motion between frames is estimated from the fused range maps by ICP and the past frames "
                         "are warped into the current view; a frame whose motion cannot be estimated passes "
                         "unfiltered; OUT/<frame>/motion.json)")
+    p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="override PipelineConfig fields (mcpdepth.pipeline: numbers, true/false or none), e.g. "
+                        "--set plane_snap=0 to keep every measured pixel's own match")
     p.add_argument("--no-complete", action="store_true",
                    help="leave the pixels no two pairs measured unknown (default: fill them by edge-aware plane "
                         "fits from the measured ones, marked in measured.png)")
@@ -273,6 +278,8 @@ def _setup(args, rig, images) -> _Setup:
     extra.update(fusion_tolerance=args.fusion_tolerance, fusion_precision=args.fusion_precision)
     config = PipelineConfig(height=height, pair_height=pair_height, min_depth=args.min_depth,
                             fusion=fusion, complete=not args.no_complete, **extra)
+    if args.set:  # named fields win over the flags that set them too
+        config = dataclasses.replace(config, **config_overrides(args.set, config))
     return _Setup(matcher, config, fusion, fusion_model, pair_height)
 
 
