@@ -214,10 +214,10 @@ class PipelineConfig:
     skyline_extrusion, skyline_stop, skyline_baselines: where a plain segment's roof line lies against the sky,
         its pixels whose fill is more than ``skyline_extrusion`` (``|log|`` of the range ratio) off the vertical
         extrusion of that roof line take the extrusion (:func:`~mcpdepth.fusion.skyline.skyline_extrusions`; a
-        measured pixel more than ``skyline_stop`` times nearer ends it in its column; roof pixels farther than
-        ``skyline_baselines`` times the rig's longest baseline are not used). Against the sky a facade is the nearer surface and
-        the roof line's matches are its own, while inside it the matcher carries in the ranges of the nearer
-        buildings beside it. 0 = off. Within the tolerance the fill stays: a nearer building of the same colour
+        measured pixel more than ``skyline_stop`` times nearer ends it in its column; a segment whose roof pixels
+        lie farther than ``skyline_baselines`` times the rig's longest baseline, in the median, is not extruded).
+        Against the sky a facade is the nearer surface and the roof line's matches are its own, while inside it
+        the matcher carries in the ranges of the nearer buildings beside it. 0 = off. Within the tolerance the fill stays: a nearer building of the same colour
         below a far one's roof line is where the extrusion is wrong (docs/results.md section ai).
     rim_front: with two or more pairs, measured pixels on the rim of a plain colour segment that lie more
         than this (relative) in front of the segment's far plane, at the range of another segment's pixels
@@ -711,6 +711,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         borrowed = occluded_rims(depth, measured, labels, grid, sky, front=config.rim_front)
         measured &= ~borrowed
         data = np.where(borrowed, 0.0, depth).astype(np.float32)
+    # the colour segments that see the sky, over the final measured pixels: for the skyline and the far limit
+    sky_bound = far_segments(far, measured, labels) if far_known else None
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(data, weight, image, grid, smoothness=config.completion_smoothness)
     if planes:
@@ -759,8 +761,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         fit = np.where(plane > 0, plane, fit)
         if config.skyline_extrusion > 0 and far_known and up is not None:  # a facade's roof line against the sky
             longest = max((p.baseline for p in geometry.pairs), default=0.0) if geometry is not None else 0.0
-            roofed = skyline_extrusions(depth, measured, labels, grid, plain, far_segments(far, measured, labels) > 0,
-                                        up, stop=config.skyline_stop, max_range=config.skyline_baselines * longest)
+            roofed = skyline_extrusions(depth, measured, labels, grid, plain, sky_bound > 0, up,
+                                        stop=config.skyline_stop, max_range=config.skyline_baselines * longest)
             off = np.abs(np.log(np.maximum(fit, 1e-9) / np.maximum(roofed, 1e-9))) > config.skyline_extrusion
             fit = np.where(plain & ~measured & (roofed > 0) & (fit > 0) & off, roofed, fit).astype(np.float32)
         if config.plane_snap > 0 and grid.height >= config.plane_snap_min_height:  # less noisy than any one match
@@ -785,7 +787,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             seen[filled] = ~geometry.seen_past(_points(out, grid, geometry.reference, filled))
         out = np.where(~measured & ~seen, 0.0, out).astype(np.float32)
     if far_known:  # fills nearer than what the pairs saw past: dropped
-        limit = np.maximum(np.asarray(far, np.float32), far_segments(far, measured, labels))
+        limit = np.maximum(np.asarray(far, np.float32), sky_bound)
         nothing = ~measured & (limit > 0) & (out < limit)
         out = np.where(nothing, 0.0, out).astype(np.float32)
         weak &= ~nothing
