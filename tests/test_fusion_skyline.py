@@ -51,10 +51,10 @@ def _matched(rng: np.ndarray, labels: np.ndarray, near: float = 0.7):
         for dx in (-1, 0, 1):
             rim |= np.roll(np.roll(sky, dy, axis=0), dx, axis=1)
     roof = facade & rim
-    spread = sky & np.roll(np.roll(facade, -2, axis=0), 0, axis=1)  # the roof's range carried into the sky
+    spread = sky & np.roll(facade, -2, axis=0)  # sky 2 rows above the facade: the roof's range carried into it
     depth = np.where(roof, rng, np.where(facade, near * rng, 0.0))
     depth = np.where(labels == GROUND, rng, depth)
-    depth = np.where(spread, np.roll(rng, 2, axis=0), depth).astype(np.float32)
+    depth = np.where(spread, np.roll(rng, -2, axis=0), depth).astype(np.float32)  # the range 2 rows below
     measured = labels == GROUND
     return depth, measured
 
