@@ -1,5 +1,5 @@
 """Upright planes: the scene's up direction from its planes in any camera orientation, level and vertical planes
-for plain segments whose scattered data pick no free plane, a prior where the planes leave the up open, level
+for plain segments whose scattered data pick no free plane, or whose matches are all unmeasured, a prior where the planes leave the up open, level
 planes filled to their pole, vertical ones nearer than their data within extent, other fills kept to the data's
 hull, bad inputs."""
 
@@ -10,7 +10,7 @@ import pytest
 
 import rooms
 from mcpdepth.fusion.planes import segment_planes
-from mcpdepth.fusion.upright import plane_band, scene_up, upright_planes
+from mcpdepth.fusion.upright import plane_band, scene_up, unmeasured_upright_planes, upright_planes
 from mcpdepth.geometry.erp import ERP
 from mcpdepth.synth.rigs import random_rotation
 
@@ -215,6 +215,48 @@ def test_a_wall_measured_on_one_small_patch_gets_a_band_of_planes_not_a_plane():
     strict = np.zeros_like(band)
     upright_planes(depth, strip, labels, GRID, *none, plain, UP, band=strict, band_fit=1.01, **kw)
     assert not strict.any()
+
+
+def test_a_plain_wall_whose_matches_are_unmeasured_takes_the_plane_under_their_outliers():
+    """A plain wall matched over a third of its pixels with none of them measured (its pairs did not agree): 45 %
+    of the matches within 3 % of the truth, the rest 0.5-2x off. The pass over measured data has nothing; the
+    pass over all matches finds the wall's plane, unless the extrusion of measured matches covers the segment."""
+    room, labels, wall = _wall_segment()
+    rng = np.random.default_rng(12)
+    matched = wall & (rng.random(GRID.shape) < 0.35)
+    good = rng.random(GRID.shape) < 0.45
+    noise = np.where(good, np.exp(rng.uniform(-0.03, 0.03, GRID.shape)), np.exp(rng.uniform(-0.7, 0.7, GRID.shape)))
+    depth = np.where(matched, room * noise, 0.0).astype(np.float32)
+    plain = np.ones(GRID.shape, bool)
+    none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    measured = np.zeros(GRID.shape, bool)
+    fill, ok = upright_planes(depth, measured, labels, GRID, *none, plain, UP)
+    assert not ok.any() and not fill.any()
+    # control: as if measured, at the share of inliers measured data need (0.6), no plane either
+    _, strict_ok = upright_planes(depth, matched, labels, GRID, *none, plain, UP)
+    assert not strict_ok[wall].any()
+    fill, ok = unmeasured_upright_planes(depth, labels, GRID, *none, plain, UP)
+    assert ok[wall].all() and not ok[~wall].any()
+    filled = wall & (fill > 0)
+    assert filled.sum() > 0.8 * wall.sum()
+    rel = np.abs(fill[filled] / room[filled] - 1)
+    assert np.median(rel) < 0.01 and rel.max() < 0.03, (np.median(rel), rel.max())
+    # the vertical extrusion of measured matches fills 60 % of the segment: left to it (up to max_covered)
+    covered = wall & (np.cumsum(wall, axis=1) <= 0.6 * wall.sum(1, keepdims=True))
+    _, skipped = unmeasured_upright_planes(depth, labels, GRID, *none, plain, UP, covered=covered)
+    assert not skipped.any()
+    _, allowed = unmeasured_upright_planes(depth, labels, GRID, *none, plain, UP, covered=covered, max_covered=0.7)
+    assert allowed[wall].all()
+    # a segment that has a plane, or is textured, keeps what it has
+    earlier = np.where(wall, 7.0, 0.0).astype(np.float32)
+    kept, kept_ok = unmeasured_upright_planes(depth, labels, GRID, earlier, wall, plain, UP)
+    np.testing.assert_array_equal(kept, earlier)
+    _, textured_ok = unmeasured_upright_planes(depth, labels, GRID, *none, ~wall, UP)
+    assert not textured_ok[wall].any()
+    with pytest.raises(ValueError, match="max_covered"):
+        unmeasured_upright_planes(depth, labels, GRID, *none, plain, UP, max_covered=1.5)
+    with pytest.raises(ValueError, match="covered"):
+        unmeasured_upright_planes(depth, labels, GRID, *none, plain, UP, covered=wall[:-1])
 
 
 def test_plane_band_clamps_the_fit_into_the_band_and_leaves_the_rest():

@@ -313,3 +313,42 @@ def test_measured_pixels_near_their_segments_plane_take_its_range_and_the_rest_k
     np.testing.assert_array_equal(one_measured, depth > 0)
     assert np.abs(one[on_wall] / wall[on_wall] - 1).max() < 0.005
     np.testing.assert_array_equal(one[patch | strip], depth[patch | strip])
+
+
+def test_a_plain_wall_matched_by_one_pair_only_takes_its_plane_from_those_matches():
+    """A box room seen by a tilted rig: every surface matched alike by two pairs (measured), but for one plain wall
+    that only one pair matched, over 40 % of its pixels, 70 % of them within 3 % and the rest 0.5-2x off in blocks. With
+    ``plane_unmeasured`` the wall takes its vertical plane through those matches; without it, the local fits. (The
+    box's wall meets measured planes on all four edges, which ``plane_neighbours`` and ``plane_rims`` would use:
+    they are off, as where its edges are hidden or cut across.)"""
+    import rooms
+    from mcpdepth.pipeline import PipelineConfig, complete_prediction
+    from test_fusion_upright import GRID, ROTATION
+
+    room, labels = rooms.room(GRID, rooms.BOX_ROOM, ROTATION)
+    image = np.zeros(GRID.shape + (3,), np.uint8)
+    for i, colour in enumerate([(200, 200, 200), (90, 60, 40), (150, 40, 40), (40, 150, 40), (40, 40, 150),
+                                (150, 150, 40)]):
+        image[labels == i] = colour
+    wall = labels == 4
+    rng = np.random.default_rng(7)
+    inner = ~wall & (rng.random(GRID.shape) < 0.5)  # the other surfaces, matched by both pairs
+    matched = wall & (rng.random(GRID.shape) < 0.4)
+    # the wrong ones in 8 x 8 px blocks of one wrong range each, as a window matcher errs on a plain surface
+    blocks = np.kron(rng.uniform(-0.7, 0.7, (GRID.height // 8, GRID.width // 8)), np.ones((8, 8)))
+    wrong = np.kron(rng.random((GRID.height // 8, GRID.width // 8)) < 0.3, np.ones((8, 8), bool))
+    noise = np.exp(np.where(wrong, blocks, rng.uniform(-0.03, 0.03, GRID.shape)))
+    fused = np.where(inner, room, np.where(matched, room * noise, 0.0)).astype(np.float32)
+    pairs = np.stack([fused, np.where(inner, room, 0.0)]).astype(np.float32)
+    conf = np.where(fused > 0, 0.9, 0.0).astype(np.float32)
+    config = PipelineConfig(plane_edge_rim=0, plane_neighbours=False, plane_rims=False)
+    out, out_conf, measured = complete_prediction(fused, conf, pairs, image, GRID, config)
+    assert not measured[wall].any() and measured[inner].all()
+    on = wall & (out > 0)
+    assert on.sum() > 0.9 * wall.sum()
+    rel = np.abs(out[on] / room[on] - 1)
+    assert np.median(rel) < 0.005 and (rel < 0.01).mean() > 0.6, (np.median(rel), (rel < 0.01).mean())
+    assert (out_conf[on] <= config.inferred_confidence).all()
+    off, _, _ = complete_prediction(fused, conf, pairs, image, GRID, dataclasses.replace(config, plane_unmeasured=0.0))
+    off_rel = np.abs(off[wall & (off > 0)] / room[wall & (off > 0)] - 1)
+    assert np.median(off_rel) > 0.02 and (off_rel < 0.01).mean() < 0.4, (np.median(off_rel), (off_rel < 0.01).mean())

@@ -47,7 +47,7 @@ from .fusion.completion import (_points, complete_range, complete_within_segment
 from .fusion.planes import neighbour_planes, occluded_rims, plain_segments, segment_image, segment_planes
 from .fusion.extrusion import vertical_extrusions
 from .fusion.rim_planes import rim_planes
-from .fusion.upright import plane_band, scene_up, upright_planes
+from .fusion.upright import plane_band, scene_up, unmeasured_upright_planes, upright_planes
 from .fusion.far import far_segments, splat_directions
 from .fusion.skyline import skyline_extrusions
 from .fusion.visibility import PairView
@@ -140,6 +140,12 @@ class PipelineConfig:
     plane_upright: a plain segment still without a plane gets a level or vertical one from its own data, about
         the up direction of the planes already found (:mod:`~mcpdepth.fusion.upright`; none when they share
         none): among planes with one or two degrees of freedom, few scattered matches pick one.
+    plane_unmeasured, plane_unmeasured_extruded: a plain segment still without a plane, on a rig of two pairs or
+        more, gets a level or vertical one from all its matches, measured or not, where ``plane_unmeasured`` of
+        them lie within 10 % of it (:func:`~mcpdepth.fusion.upright.unmeasured_upright_planes`; 0 = off), unless
+        the vertical extrusion of its measured matches fills more than ``plane_unmeasured_extruded`` of it (a
+        segment of two faces): on a plain wall the pairs seldom agree, yet the bulk of their matches lies on it
+        (docs/results.md section aj).
     plane_band_fit: a plain segment whose data fit several upright planes about as well (the rival test gives it
         none), one of them this share of its data within 10 %, keeps its local fit inside their envelope: the
         fit, extrapolated inward from the matches on its rim, otherwise drifts off every plane they allow
@@ -270,6 +276,8 @@ class PipelineConfig:
     plane_neighbours: bool = True
     plane_upright: bool = True
     plane_band_fit: float = 0.8
+    plane_unmeasured: float = 0.4
+    plane_unmeasured_extruded: float = 0.5
     upright_prior_deg: float = 10.0
     plain_own_fit: bool = True
     plane_rims: bool = True
@@ -668,7 +676,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     - **Inferred** pixels take the completion's range, capped in confidence at ``config.inferred_confidence``:
       a segment's plane (``config.segment_planes``; for a plain segment also its neighbours' planes along its
       edges, ``config.plane_neighbours``; a level or vertical plane about the scene's up, ``config.plane_upright``
-      and ``config.upright_prior_deg``; the plane of its rim's matches, ``config.plane_rims``), else the local
+      and ``config.upright_prior_deg``, from its measured pixels, else from all its matches
+      (``config.plane_unmeasured``); the plane of its rim's matches, ``config.plane_rims``), else the local
       fits: held inside the planes a segment's data allow (``config.plane_band_fit``); on a plain segment the
       farther of it and the fit from the segment's own matches (``config.plain_own_fit``), moved toward the
       vertical extrusion of its matches (``config.plain_extrusion``, ``config.extrusion_near``); under a plain
@@ -716,6 +725,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(data, weight, image, grid, smoothness=config.completion_smoothness)
     if planes:
+        if config.plain_extrusion > 0 and (config.plain_extrusion < 1 or config.extrusion_near < 1):
+            raise ValueError(f"plain_extrusion ({config.plain_extrusion}) and extrusion_near "
+                             f"({config.extrusion_near}) are factors: 1 or more (plain_extrusion 0: off)")
         plain = plain_segments(image, labels, config.plane_plain_gradient)
         plane, accepted = segment_planes(data, measured, labels, grid, extent=config.plane_extent,
                                          min_inlier_fraction=config.plane_inlier_fraction,
@@ -735,6 +747,16 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
                                              extent=config.plane_extent, edge_rim=config.plane_edge_rim,
                                              min_inlier_fraction=config.plane_inlier_fraction, band=band,
                                              band_fit=config.plane_band_fit)
+        extruded = np.zeros(grid.shape, np.float32)  # walls and facades stand upright: their matches per column
+        if config.plain_extrusion > 0 and up is not None and (plain & (plane <= 0)).any():
+            extruded = vertical_extrusions(data, measured, labels, grid, plain & (plane <= 0), plain, up,
+                                           lateral_rim_deg=config.extrusion_side_deg)
+        if config.plane_unmeasured > 0 and up is not None and not single:  # the rest: from all their matches
+            plane, accepted = unmeasured_upright_planes(data, labels, grid, plane, accepted, plain, up,
+                                                        covered=extruded > 0,
+                                                        max_covered=config.plane_unmeasured_extruded,
+                                                        min_inlier_fraction=config.plane_unmeasured,
+                                                        extent=config.plane_extent, edge_rim=config.plane_edge_rim)
         if config.plane_rims:  # the rest: the plane of their creases, where those surround them
             plane, accepted = rim_planes(data, measured, labels, grid, plane, accepted, plain,
                                          check_interior=not single)
@@ -745,12 +767,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if config.plain_own_fit and grid.height % 2 == 0 and open_plain.any():  # a leak from a nearer object
             own = complete_within_segments(data, weight, labels, grid, smoothness=config.completion_smoothness)
             fit = np.where(open_plain & (own > 0), np.maximum(fit, own), fit)
-        if config.plain_extrusion > 0 and (config.plain_extrusion < 1 or config.extrusion_near < 1):
-            raise ValueError(f"plain_extrusion ({config.plain_extrusion}) and extrusion_near "
-                             f"({config.extrusion_near}) are factors: 1 or more (plain_extrusion 0: off)")
-        if config.plain_extrusion > 0 and up is not None and open_plain.any():  # walls and facades stand upright
-            extruded = vertical_extrusions(data, measured, labels, grid, open_plain, plain, up,
-                                           lateral_rim_deg=config.extrusion_side_deg)
+        if config.plain_extrusion > 0 and up is not None and open_plain.any():
+            extruded = np.where(open_plain, extruded, 0.0)  # a segment's extrusion does not depend on where
             # held near the local fit, more room farther (the local fits on plain segments run too near): a column
             # that holds a near building below a far one's roof line carries the far one's distance
             capped = np.where(fit > 0, np.clip(extruded, fit / config.extrusion_near, config.plain_extrusion * fit),

@@ -19,7 +19,7 @@ from .planes import (_best_plane, _check_shapes, _edge_rays, _flat_rays, _log_ra
                      _perpendicular_basis, _plane_coefficients, _plane_data, _plane_fill, _probe_rays,
                      _scoring_pixels)
 
-__all__ = ["scene_up", "upright_planes", "plane_band"]
+__all__ = ["scene_up", "upright_planes", "unmeasured_upright_planes", "plane_band"]
 
 
 def _solid_angle(labels: np.ndarray) -> np.ndarray:
@@ -226,3 +226,45 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         out[idx[fill]] = 1.0 / p[fill]
         acc[idx] = True
     return out.reshape(grid.shape), acc.reshape(grid.shape)
+
+
+def unmeasured_upright_planes(depth: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
+                              accepted: np.ndarray, plain: np.ndarray, up: np.ndarray,
+                              covered: np.ndarray | None = None, max_covered: float = 0.5,
+                              min_inlier_fraction: float = 0.4, **kwargs) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`upright_planes` over all of a plain segment's matches, measured or not.
+
+    On a plain wall the pairs seldom agree, so few of its matches count as measured and the passes over measured
+    data leave it without a plane; the bulk of its unmeasured matches still lies on it, and among level and
+    vertical planes (one or two degrees of freedom) RANSAC finds it under their scatter (docs/results.md
+    section aj). Only segments that the earlier passes left without a plane are considered, and not those of
+    which more than ``max_covered`` is ``covered`` (``(H, W)`` bool, None = nothing): the pixels the vertical
+    extrusion of the measured matches fills, which holds a segment of two faces or two buildings, where one
+    plane through all its matches is a chord.
+
+    Args:
+        depth: ``(H, W)`` range (m, 0 = no match): every match is data.
+        labels, grid, plane, accepted, plain, up: as for :func:`upright_planes`.
+        covered, max_covered: see above; ``max_covered`` in [0, 1].
+        min_inlier_fraction: the share of the segment's matches within ``own_tolerance`` of its plane (lower than
+            for measured data: a plain surface's unmeasured matches hold more outliers).
+        kwargs: the other keyword arguments of :func:`upright_planes`.
+
+    Returns:
+        ``(plane_range, accepted)`` as :func:`upright_planes`.
+    """
+    depth = np.asarray(depth, np.float32)
+    labels = np.asarray(labels)
+    matched = depth > 0
+    _check_shapes(depth, matched, labels, grid)
+    if not 0.0 <= max_covered <= 1.0:
+        raise ValueError(f"max_covered must lie in [0, 1], got {max_covered}")
+    plain = np.asarray(plain, bool)
+    if covered is not None:
+        if np.shape(covered) != grid.shape:
+            raise ValueError(f"covered must be the grid's {grid.shape}, got {np.shape(covered)}")
+        flat = labels.ravel()
+        share = np.bincount(flat, weights=np.asarray(covered, bool).ravel()) / np.maximum(np.bincount(flat), 1)
+        plain = plain & (share[labels] <= max_covered)
+    return upright_planes(depth, matched, labels, grid, plane, accepted, plain, up,
+                          min_inlier_fraction=min_inlier_fraction, **kwargs)
