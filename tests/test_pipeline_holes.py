@@ -352,3 +352,33 @@ def test_a_plain_wall_matched_by_one_pair_only_takes_its_plane_from_those_matche
     off, _, _ = complete_prediction(fused, conf, pairs, image, GRID, dataclasses.replace(config, plane_unmeasured=0.0))
     off_rel = np.abs(off[wall & (off > 0)] / room[wall & (off > 0)] - 1)
     assert np.median(off_rel) > 0.02 and (off_rel < 0.01).mean() < 0.4, (np.median(off_rel), (off_rel < 0.01).mean())
+
+
+def test_fills_beyond_the_farthest_measurement_are_left_unknown():
+    """A wall block 3-4 m away, measured by two agreeing pairs but for a 10 x 10 px patch of another colour that one pair
+    alone matched at 30 m (a stray match): the local fit follows the stray match there, 10x farther than anything measured. With
+    ``fill_extent`` 1.5 those pixels are left unknown, and nothing else changes; with 0 they are filled."""
+    from mcpdepth.pipeline import PipelineConfig, complete_prediction
+    from test_fusion_planes import GRID, _plane_range  # a sibling module (tests/ is on the path)
+
+    wall = _plane_range(GRID.rays()[0][64, 128], 3.0)
+    patch = np.zeros(GRID.shape, bool)
+    patch[60:70, 120:130] = True
+    block = np.zeros(GRID.shape, bool)
+    block[40:90, 90:170] = True
+    agreed = block & ~patch
+    farthest = float(wall[agreed].max())
+    fused = np.where(agreed, wall, np.where(patch, 30.0, 0.0)).astype(np.float32)
+    pairs = np.stack([fused, np.where(agreed, wall, 0.0)]).astype(np.float32)
+    conf = np.where(fused > 0, 0.9, 0.0).astype(np.float32)
+    image = np.full(GRID.shape + (3,), 120, np.uint8)
+    image[patch] = (40, 90, 160)  # an object of its own colour: the image-guided fit keeps to its own match
+    base = PipelineConfig(segment_planes=False, edge_band=0)
+    kept, _, measured = complete_prediction(fused, conf, pairs, image, GRID, dataclasses.replace(base, fill_extent=0.0))
+    assert not measured[patch].any() and measured[agreed].all()
+    stray = patch & (kept > 1.5 * farthest)
+    assert stray.sum() > 20  # the local fit took in the stray match
+    out, out_conf, _ = complete_prediction(fused, conf, pairs, image, GRID, base)
+    assert not out[stray].any() and not out_conf[stray].any()
+    np.testing.assert_array_equal(out[~stray], kept[~stray])
+    assert (out[~measured] <= 1.5 * farthest).all()

@@ -223,8 +223,13 @@ class PipelineConfig:
         measured pixel more than ``skyline_stop`` times nearer ends it in its column; a segment whose roof pixels
         lie farther than ``skyline_baselines`` times the rig's longest baseline, in the median, is not extruded).
         Against the sky a facade is the nearer surface and the roof line's matches are its own, while inside it
-        the matcher carries in the ranges of the nearer buildings beside it. 0 = off. Within the tolerance the fill stays: a nearer building of the same colour
-        below a far one's roof line is where the extrusion is wrong (docs/results.md section ai).
+        the matcher carries in the ranges of the nearer buildings beside it. 0 = off. Within the tolerance the
+        fill stays: a nearer building of the same colour below a far one's roof line is where the extrusion is
+        wrong (docs/results.md section ai).
+    fill_extent: an inferred pixel farther than this times the farthest measured range (or far evidence) is left
+        unknown (0 = off): nothing the rig measured lies that far, and a plane already keeps within
+        ``plane_extent`` of its inliers; such fills are a local fit's echo of a stray match (docs/results.md
+        section aj).
     rim_front: with two or more pairs, measured pixels on the rim of a plain colour segment that lie more
         than this (relative) in front of the segment's far plane, at the range of another segment's pixels
         beside them, are not measurements (:func:`~mcpdepth.fusion.planes.occluded_rims`): every pair gave
@@ -290,6 +295,7 @@ class PipelineConfig:
     skyline_extrusion: float = 0.35
     skyline_stop: float = 1.15
     skyline_baselines: float = 80.0
+    fill_extent: float = 1.5
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -812,6 +818,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     restored = weak & (out <= 0)  # where the completion found nothing better, a weak match stays (as inferred)
     out = np.where(restored, depth, out).astype(np.float32)
     support = np.where(restored, confidence, support)
+    if config.fill_extent > 0 and measured.any():  # nothing the rig measured lies that far: a fill there is a guess
+        farthest = max(float(depth[measured].max()), float(np.max(far)) if far_known else 0.0)
+        out = np.where(~measured & (out > config.fill_extent * farthest), 0.0, out).astype(np.float32)
     conf = np.where(measured, confidence, np.minimum(support, config.inferred_confidence)).astype(np.float32)
     return out, np.where(out > 0, conf, 0.0).astype(np.float32), measured
 
