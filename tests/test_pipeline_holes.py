@@ -233,9 +233,11 @@ def test_the_gap_limit_is_an_angle_on_the_sphere_so_a_ceiling_is_filled_across_t
     far = np.zeros(grid.shape, bool)
     far[22:26, 10:30] = True                                     # 28-39 degrees below the measured rows
     assert (out[far] == 0).all()
+    # it is the gap limit that leaves them empty (they lie 1.9-2.7x farther than any measurement, so the
+    # fill_extent limit is off for this control)
     wide, _, _ = complete_prediction(fused, conf, pairs, image, grid, PipelineConfig(segment_planes=False, edge_band=0,
-                                                                                     max_gap_deg=90.0))
-    assert (wide[far] > 0).all()                                 # it is the gap limit that leaves them empty
+                                                                                     max_gap_deg=90.0, fill_extent=0.0))
+    assert (wide[far] > 0).all()
 
 
 def test_a_plain_walls_strip_at_the_range_of_the_board_in_front_is_given_the_walls_range():
