@@ -170,10 +170,9 @@ def test_the_pipeline_takes_the_extrusion_factors_as_factors():
     depth = np.full(grid.shape, 2.0, np.float32)
     pairs = np.stack([depth, depth])
     image = np.full(grid.shape + (3,), 100, np.uint8)
-    for bad in (dict(plain_extrusion=0.5), dict(extrusion_near=0.9)):
-        config = dataclasses.replace(PipelineConfig(edge_band=0), **bad)
+    for bad in (dict(plain_extrusion=0.5), dict(extrusion_near=0.9)):  # refused by the config itself
         with pytest.raises(ValueError, match="factors"):
-            complete_prediction(depth, np.ones_like(depth), pairs, image, grid, config)
+            dataclasses.replace(PipelineConfig(edge_band=0), **bad)
     # off: any near factor is accepted
     off = dataclasses.replace(PipelineConfig(edge_band=0), plain_extrusion=0.0, extrusion_near=0.5)
     out, _, _ = complete_prediction(depth, np.ones_like(depth), pairs, image, grid, off)

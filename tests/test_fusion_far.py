@@ -82,7 +82,11 @@ def test_the_completion_leaves_a_far_segment_and_the_far_pixels_unknown():
     fused = np.where(weak, 40.0, truth).astype(np.float32)
     pairs = np.stack([fused, truth * 1.005])
     conf = np.where(weak, 0.1, np.where(fused > 0, 0.9, 0.0)).astype(np.float32)
-    config = PipelineConfig(segment_planes=False, edge_band=0)
+    # the sky's 40 m fills lie 8x beyond the wall, the farthest measurement: fill_extent alone leaves them unknown
+    default, _, _ = complete_prediction(fused, conf, pairs, image, grid, PipelineConfig(segment_planes=False,
+                                                                                        edge_band=0))
+    assert (default[:29] == 0).all() and (default[32:] > 0).all()
+    config = PipelineConfig(segment_planes=False, edge_band=0, fill_extent=0.0)  # here: what the far evidence does
     plain, _, _ = complete_prediction(fused, conf, pairs, image, grid, config)
     assert (plain[:32] > 0).mean() > 0.3                           # without the evidence the sky is filled
     far = np.zeros(grid.shape, np.float32)

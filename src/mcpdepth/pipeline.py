@@ -297,6 +297,16 @@ class PipelineConfig:
     skyline_baselines: float = 80.0
     fill_extent: float = 1.5
 
+    def __post_init__(self):
+        # the completion's factors and shares, checked here so that a bad `predict --set` fails before matching
+        if self.plain_extrusion > 0 and (self.plain_extrusion < 1 or self.extrusion_near < 1):
+            raise ValueError(f"plain_extrusion ({self.plain_extrusion}) and extrusion_near ({self.extrusion_near}) "
+                             f"are factors: 1 or more (plain_extrusion 0: off)")
+        if not 0 <= self.plane_unmeasured_extruded <= 1:
+            raise ValueError(f"plane_unmeasured_extruded is a share in [0, 1], got {self.plane_unmeasured_extruded}")
+        if self.fill_extent != 0 and self.fill_extent < 1:
+            raise ValueError(f"fill_extent is a factor: 1 or more (0: off), got {self.fill_extent}")
+
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
 #: frames (not the test sets). Sparse (SGBM, whose left-right check leaves holes): tolerance 1.0 instead of 0.1
@@ -731,9 +741,6 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(data, weight, image, grid, smoothness=config.completion_smoothness)
     if planes:
-        if config.plain_extrusion > 0 and (config.plain_extrusion < 1 or config.extrusion_near < 1):
-            raise ValueError(f"plain_extrusion ({config.plain_extrusion}) and extrusion_near "
-                             f"({config.extrusion_near}) are factors: 1 or more (plain_extrusion 0: off)")
         plain = plain_segments(image, labels, config.plane_plain_gradient)
         plane, accepted = segment_planes(data, measured, labels, grid, extent=config.plane_extent,
                                          min_inlier_fraction=config.plane_inlier_fraction,
