@@ -188,19 +188,14 @@ def reference_layout_backend():
 
 
 def config_overrides(items: list[str], config, flag: str = "--set") -> dict:
-    """:func:`mcpdepth.cli.overrides.config_overrides`, its error (or the settings' range check's) as the script's
-    exit message."""
+    """:func:`mcpdepth.cli.overrides.config_overrides`, its error as the script's exit message."""
     from mcpdepth.cli.overrides import config_overrides as parse
     from mcpdepth.errors import InputError
 
     try:
-        out = parse(items, config, flag)
-        dataclasses.replace(config, **out)  # the settings' own range checks, before any scene is rendered
+        return parse(items, config, flag)
     except InputError as e:
         raise SystemExit(str(e)) from None
-    except ValueError as e:
-        raise SystemExit(f"{flag}: {e}") from None
-    return out
 
 
 def main(argv=None) -> int:

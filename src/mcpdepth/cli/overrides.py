@@ -15,7 +15,8 @@ def config_overrides(items: list[str], config, flag: str = "--set") -> dict:
     a field whose default is None takes an int, a float or a word).
 
     Raises:
-        InputError: an item that is not ``FIELD=VALUE``, names no field of ``config``, or whose value does not parse.
+        InputError: an item that is not ``FIELD=VALUE``, names no field of ``config``, or whose value does not parse;
+            or values the dataclass itself refuses (its ``__post_init__`` range checks).
     """
     out = {}
     names = {f.name for f in dataclasses.fields(config)}
@@ -43,6 +44,10 @@ def config_overrides(items: list[str], config, flag: str = "--set") -> dict:
                 out[name] = value
         except ValueError:
             raise InputError(f"{flag} {item}: {name} takes a {type(current).__name__}, not {value!r}") from None
+    try:
+        dataclasses.replace(config, **out)  # before any work is done with them
+    except ValueError as e:
+        raise InputError(f"{flag}: {e}") from None
     return out
 
 

@@ -279,10 +279,7 @@ def _setup(args, rig, images) -> _Setup:
     config = PipelineConfig(height=height, pair_height=pair_height, min_depth=args.min_depth,
                             fusion=fusion, complete=not args.no_complete, **extra)
     if args.set:  # named fields win over the flags that set them too
-        try:
-            config = dataclasses.replace(config, **config_overrides(args.set, config))
-        except ValueError as e:  # PipelineConfig's own checks of a value's range
-            raise InputError(f"--set: {e}") from None
+        config = dataclasses.replace(config, **config_overrides(args.set, config))
     return _Setup(matcher, config, fusion, fusion_model, pair_height)
 
 
