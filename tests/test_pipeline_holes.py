@@ -384,3 +384,43 @@ def test_fills_beyond_the_farthest_measurement_are_left_unknown():
     assert not out[stray].any() and not out_conf[stray].any()
     np.testing.assert_array_equal(out[~stray], kept[~stray])
     assert (out[~measured] <= 1.5 * farthest).all()
+
+
+def test_a_plain_wall_matched_too_far_is_held_at_the_floor_it_stands_on():
+    """A box room seen by a tilted rig: the floor and the other surfaces matched alike by two pairs (measured), one
+    plain wall matched by one pair only, over 40 % of its pixels, all 1.5x too far (a plain wall's matches carry the
+    range of what lies beyond its edges). Its fills follow those matches out to 1.5x; with ``footing_bound`` they are
+    held at the floor's distance along the wall's foot. (Neighbour and rim planes are
+    off, as in the test above, so that the wall's measured edges do not fix it first.)"""
+    import rooms
+    from mcpdepth.pipeline import PipelineConfig, complete_prediction
+    from test_fusion_upright import GRID, ROTATION
+
+    room, labels = rooms.room(GRID, rooms.BOX_ROOM, ROTATION)
+    image = np.zeros(GRID.shape + (3,), np.uint8)
+    for i, colour in enumerate([(200, 200, 200), (90, 60, 40), (150, 40, 40), (40, 150, 40), (40, 40, 150),
+                                (150, 150, 40)]):
+        image[labels == i] = colour
+    wall = labels == 4
+    rng = np.random.default_rng(3)
+    inner = ~wall & (rng.random(GRID.shape) < 0.5)
+    matched = wall & (rng.random(GRID.shape) < 0.4)
+    fused = np.where(inner, room, np.where(matched, 1.5 * room, 0.0)).astype(np.float32)
+    pairs = np.stack([fused, np.where(inner, room, 0.0)]).astype(np.float32)
+    conf = np.where(fused > 0, 0.9, 0.0).astype(np.float32)
+    config = PipelineConfig(plane_edge_rim=0, plane_neighbours=False, plane_rims=False)
+    assert config.footing_bound > 0  # on by default
+    out, _, measured = complete_prediction(fused, conf, pairs, image, GRID, config)
+    assert not measured[wall].any() and measured[inner].all()
+    on = wall & (out > 0)
+    assert on.sum() > 0.9 * wall.sum()
+    ratio = out[on] / room[on]
+    # at 128 rows the foot is known to a row or two (1.4 degrees each, the segments' blend between wall and floor);
+    # the blend's ring around the wall is a segment of its own, not plain, and keeps its fit
+    assert np.median(ratio) < 1.12 and np.percentile(ratio, 75) < 1.2, (np.median(ratio), np.percentile(ratio, 75))
+    assert ratio.min() > 0.95  # a bound, not a guess: not nearer than the wall
+    off, _, _ = complete_prediction(fused, conf, pairs, image, GRID, dataclasses.replace(config, footing_bound=0.0))
+    moved = ~wall & (out != off)  # elsewhere only a few inferred pixels move, and only a little nearer
+    assert moved.sum() < 0.001 * moved.size and not (moved & measured).any()
+    assert (out[moved] <= off[moved]).all() and (out[moved] > 0.97 * off[moved]).all()
+    assert np.median(off[wall & (off > 0)] / room[wall & (off > 0)]) > 1.3

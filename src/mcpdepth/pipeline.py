@@ -50,6 +50,7 @@ from .fusion.rim_planes import rim_planes
 from .fusion.upright import plane_band, scene_up, unmeasured_upright_planes, upright_planes
 from .fusion.far import far_segments, splat_directions
 from .fusion.skyline import skyline_extrusions
+from .fusion.footing import footing_bounds
 from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
@@ -230,6 +231,13 @@ class PipelineConfig:
         unknown (0 = off): nothing the rig measured lies that far, and a plane already keeps within
         ``plane_extent`` of its inliers; such fills are a local fit's echo of a stray match (docs/results.md
         section aj).
+    footing_bound, footing_violation: an inferred pixel of a plain segment farther than ``footing_bound`` times the
+        farthest an upright surface standing on the floor along the segment's foot (or hanging from the ceiling
+        along its top) could be takes that bound (:func:`~mcpdepth.fusion.footing.footing_bounds`; 0 = off). The
+        floor is textured and measured where a plain wall is not, and the ray past a surface's lower edge meets
+        the floor behind it or at its foot; up each column from the foot, a measured pixel more than
+        ``footing_violation`` times beyond the bound ends it (a taller building behind a low one in one
+        segment; docs/results.md section ak).
     rim_front: with two or more pairs, measured pixels on the rim of a plain colour segment that lie more
         than this (relative) in front of the segment's far plane, at the range of another segment's pixels
         beside them, are not measurements (:func:`~mcpdepth.fusion.planes.occluded_rims`): every pair gave
@@ -296,6 +304,8 @@ class PipelineConfig:
     skyline_stop: float = 1.15
     skyline_baselines: float = 80.0
     fill_extent: float = 1.5
+    footing_bound: float = 1.0
+    footing_violation: float = 1.25
 
     def __post_init__(self):
         # the completion's factors and shares, checked here so that a bad `predict --set` fails before matching
@@ -306,6 +316,9 @@ class PipelineConfig:
             raise ValueError(f"plane_unmeasured_extruded is a share in [0, 1], got {self.plane_unmeasured_extruded}")
         if self.fill_extent != 0 and self.fill_extent < 1:
             raise ValueError(f"fill_extent is a factor: 1 or more (0: off), got {self.fill_extent}")
+        if self.footing_bound != 0 and self.footing_bound < 1 or self.footing_violation < 1:
+            raise ValueError(f"footing_bound (0: off) and footing_violation are factors: 1 or more, got "
+                             f"{self.footing_bound} and {self.footing_violation}")
 
 
 #: classical-fusion settings per kind of matcher, ``(fusion_tolerance, fusion_precision)``, chosen on validation
@@ -796,6 +809,11 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
                                         stop=config.skyline_stop, max_range=config.skyline_baselines * longest)
             off = np.abs(np.log(np.maximum(fit, 1e-9) / np.maximum(roofed, 1e-9))) > config.skyline_extrusion
             fit = np.where(plain & ~measured & (roofed > 0) & (fit > 0) & off, roofed, fit).astype(np.float32)
+        if config.footing_bound > 0 and up is not None and not single:  # nothing stands beyond the floor
+            ceiling = footing_bounds(data, measured, snapped_to, accepted, labels, grid, plain & ~measured, up,
+                                     violation=config.footing_violation)
+            over = (ceiling > 0) & (fit > config.footing_bound * ceiling)
+            fit = np.where(over, ceiling, fit).astype(np.float32)
         if config.plane_snap > 0 and grid.height >= config.plane_snap_min_height:  # less noisy than any one match
             tolerance = np.where(plain, config.plane_snap_plain, config.plane_snap)  # a plain one's matches: guesses
             near = np.abs(np.log(np.maximum(depth, 1e-9) / np.maximum(snapped_to, 1e-9))) < tolerance
