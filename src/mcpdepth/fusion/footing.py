@@ -4,11 +4,12 @@ A surface whose lower edge borders the floor (or the ground; the ceiling likewis
 camera's side of that floor: the ray just past the edge meets the floor behind the surface's edge, or at it where
 the surface stands there. So the floor's horizontal distance along that edge bounds the surface's, and for an
 upright surface (a wall, a facade, a pillar) every pixel above the edge in the same azimuth about the scene's up.
-The floor is textured and measured where a plain wall is not; a plain wall's matches come out too far by up to
-1.6x where its own texture gives the matcher nothing (docs/results.md section ak), and this bound holds them.
+The floor is textured and measured where a plain wall is not, and a plain wall's or facade's matches come out far
+where its own texture gives the matcher nothing (docs/results.md section ak): this bound holds them.
 
-Only the lowest level planes count as the floor (the highest as the ceiling): a table top in front of a wall hides
-the wall's foot, and its edge is nearer than the wall.
+Only the farthest level planes count as the floor (and as the ceiling): a table top in front of a wall hides the
+wall's foot, and its edge is nearer than the wall. Two surfaces in one segment, a tall building seen above a low one
+in front of it, break the bound's premise; up each column a measured pixel well beyond the bound ends it.
 """
 
 from __future__ import annotations
@@ -25,29 +26,37 @@ __all__ = ["footing_bounds"]
 
 def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, accepted: np.ndarray,
                    labels: np.ndarray, grid: ERP, where: np.ndarray, up: np.ndarray, level_deg: float = 5.0,
-                   floor_share: float = 0.1, floor_tolerance: float = 0.05, reach: int = 4,
-                   thin: float = 8.0, bin_deg: float = 1.0, spread_bins: int = 1, violation: float = 1.25
-                   ) -> np.ndarray:
+                   floor_share: float = 0.1, min_floor_sr: float = 0.05, floor_tolerance: float = 0.05,
+                   reach: int = 4, thin: float = 8.0, bin_deg: float = 1.0, spread_bins: int = 1,
+                   violation: float = 1.25) -> np.ndarray:
     """``(H, W)`` float32 range bound (m) at the ``where`` pixels of segments that border the floor or the ceiling.
 
     Args:
+        depth, measured: ``(H, W)`` fused range (m, 0 = unknown) and its measured pixels: measured points at the
+            floor's height are floor pixels (a floor split into segments without a plane), and a measured pixel
+            beyond the bound ends it up its column.
         plane, accepted: the plane passes' ``(H, W)`` plane range (m, 0 = none) and accepted segments; the floor is
             read from them.
         labels: ``(H, W)`` int segment labels ``0..n-1``; grid: their ERP grid.
-        where: ``(H, W)`` bool, the segments to bound (a segment is bounded when its first pixel is in ``where``).
+        where: ``(H, W)`` bool, the pixels to bound; their segments' edges are searched.
         up: ``(3,)`` the scene's up (any length, any sign).
         level_deg: a plane whose normal lies within this of ``up`` is level.
-        floor_share: on each side of the camera, the level plane with the most solid angle gives the floor's (or
-            the ceiling's) height; level planes within this share of that height are the floor too.
+        floor_share, min_floor_sr: on each side of the camera, the farthest level plane of at least
+            ``min_floor_sr`` steradians gives the floor's (or the ceiling's) height; level planes within
+            ``floor_share`` of that height are the floor too.
+        floor_tolerance: a measured point within this (relative) of the floor's height is a floor pixel.
         reach, thin: the floor must lie at most ``reach`` rows past the segment's edge, through segments at most
-            ``thin`` px thick on average (the blend that JPEG and antialiasing leave along the edge).
+            ``thin`` px thick on average (the blend that JPEG and antialiasing leave along the edge); the foot is
+            taken midway between the edge pixel and the first floor pixel.
         bin_deg, spread_bins: the floor's horizontal distance along the edge is kept per azimuth bin (the farthest
             of the bin's edge pixels) and bounds the segment in that bin and ``spread_bins`` to either side (the
             farthest of them: an inside corner between two bins is not cut).
+        violation: up each column from the edge, a measured pixel more than this factor beyond the bound ends the
+            bound there and above it, within the segment.
 
     Returns:
-        ``(H, W)`` float32 range (m): the farthest the pixel's surface can be if it is upright; 0 where no floor
-        edge bounds it.
+        ``(H, W)`` float32 range (m): the farthest the pixel's surface can be if it is upright (up to the foot's
+        half-row uncertainty); 0 where no floor edge bounds it.
     """
     plane, accepted, labels = np.asarray(plane, np.float32), np.asarray(accepted, bool), np.asarray(labels)
     _check_shapes(plane, accepted, labels, grid)
@@ -55,14 +64,14 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
     if where.shape != grid.shape:
         raise ValueError(f"where must be the grid's {grid.shape}, got {where.shape}")
     if not (0 < level_deg < 90 and 0 <= floor_share < 1 and reach >= 1 and thin > 0 and bin_deg > 0
-            and spread_bins >= 0 and violation >= 1):
+            and spread_bins >= 0 and violation >= 1 and min_floor_sr >= 0):
         raise ValueError(f"need 0 < level_deg < 90, 0 <= floor_share < 1, reach >= 1, thin > 0, bin_deg > 0, "
                          f"spread_bins >= 0 and violation >= 1, got {level_deg}, {floor_share}, {reach}, {thin}, "
                          f"{bin_deg}, {spread_bins}, {violation}")
     h, w = grid.shape
     out = np.zeros((h, w), np.float32)
     up = _unit(up, "up")
-    floor_label, heights = _floor_segments(plane, accepted, labels, grid, up, level_deg, floor_share)
+    floor_label, heights = _floor_segments(plane, accepted, labels, grid, up, level_deg, floor_share, min_floor_sr)
     if not floor_label.any() or not where.any():
         return out
     forward, backward = upright_resampling(grid, up)
@@ -73,9 +82,8 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
     lab, pl = upright(labels), upright(plane)
     lat = (0.5 - (np.arange(h) + 0.5) / h) * np.pi  # the upright twin's rows are elevations about up
     # the floor's (or ceiling's) height on each side: its pixels are those segments' and the measured points there
-    side = np.where(lat > 0, 1.0, -1.0)[:, None]
     level = np.where(lat > 0, heights[0], heights[1])[:, None]  # (H, 1), 0 where that side has none
-    height = side * upright(depth) * np.sin(lat)[:, None]
+    height = upright(depth) * np.abs(np.sin(lat))[:, None]
     floor = (floor_label[lab] & (pl > 0)) | (upright(measured) & (np.abs(height / np.maximum(level, 1e-9) - 1)
                                                                   < floor_tolerance))
     floor &= level > 0
@@ -105,17 +113,17 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
         best = best.reshape(n, bins)
         if spread_bins:
             best = np.max([np.roll(best, k, axis=1) for k in range(-spread_bins, spread_bins + 1)], axis=0)
-        side = best[lab, col_bin[None, :]] / np.cos(lat)[:, None]
+        limit = best[lab, col_bin[None, :]] / np.cos(lat)[:, None]
         # up the column from the edge, a measured pixel beyond the bound ends it: a farther surface above a nearer
         # one in the same segment (a tall building behind a low one), or one that is not upright
-        beyond = umeasured & (side > 0) & (udepth > violation * side)
+        beyond = umeasured & (limit > 0) & (udepth > violation * limit)
         blocked = beyond.copy()
         inward = np.arange(h - 2, -1, -1) if rows[0] < rows[-1] else np.arange(1, h)
         step = 1 if rows[0] < rows[-1] else -1
         for y in inward:
             prev = y + step
             blocked[y] |= (lab[y] == lab[prev]) & blocked[prev]
-        bound = np.maximum(bound, np.where(blocked, 0.0, side))
+        bound = np.maximum(bound, np.where(blocked, 0.0, limit))
     bound = np.where(bounded[lab], bound, 0.0)
     return np.where(where, bound.ravel()[backward].reshape(h, w), 0.0).astype(np.float32)
 
@@ -133,7 +141,7 @@ def _floor_within(floor: np.ndarray, passable: np.ndarray, rows: np.ndarray) -> 
 
 
 def _floor_segments(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: ERP, up: np.ndarray,
-                    level_deg: float, floor_share: float, min_solid_angle: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+                    level_deg: float, floor_share: float, min_solid_angle: float) -> tuple[np.ndarray, np.ndarray]:
     """``(n,)`` bool: the segments whose accepted plane is level and at the floor's (or the ceiling's) height; and
     ``(2,)`` those heights (m) above and below the camera along ``up`` (0 = none)."""
     n = int(labels.max()) + 1
