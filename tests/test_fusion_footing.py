@@ -148,6 +148,25 @@ def test_measured_floor_pixels_without_a_plane_count():
     assert not footing_bounds(plane, half, plane, half, split, GRID, walls, UP)[wall].any()
 
 
+def test_a_fill_on_the_floor_is_not_bounded_as_if_upright():
+    """A plain patch of floor in front of a wall, its own segment, its lower edge on the measured floor: bounded as an
+    upright surface it would be cut to its edge's distance; its fill at the floor's height marks it as floor."""
+    room, labels = _room()
+    rays = _room_rays()
+    t = room
+    x, z = t * rays[..., 0], t * rays[..., 2]
+    patch = (labels == FLOOR) & (x > 1.2) & (x < 2.2) & (np.abs(z) < 1.0)  # a rug on the floor before wall x = 2.5
+    labels = np.where(patch, 6, labels).astype(np.int32)
+    floor = labels == FLOOR
+    plane = np.where(floor, room, 0.0).astype(np.float32)
+    as_upright = footing_bounds(plane, floor, plane, floor, labels, GRID, patch, UP)
+    assert (patch & (as_upright > 0) & (as_upright < 0.9 * room)).sum() > 0.3 * patch.sum()
+    right = footing_bounds(plane, floor, plane, floor, labels, GRID, patch, UP, fill=room)
+    assert not right[patch].any()
+    far = footing_bounds(plane, floor, plane, floor, labels, GRID, patch, UP, fill=1.6 * room)  # a fill off the floor
+    np.testing.assert_array_equal(far, as_upright)
+
+
 def test_no_level_plane_or_nothing_to_bound_gives_nothing():
     room, labels = _room()
     walls = labels >= 2
@@ -167,6 +186,6 @@ def test_bad_inputs_raise():
     with pytest.raises(ValueError, match="up"):
         footing_bounds(plane, floor, plane, floor, labels, GRID, floor, np.zeros(3))
     for bad in (dict(level_deg=0), dict(floor_share=1.0), dict(reach=0), dict(bin_deg=0), dict(spread_bins=-1),
-                dict(violation=0.9)):
+                dict(violation=0.9), dict(fill_floor_tolerance=-0.1)):
         with pytest.raises(ValueError, match="need"):
             footing_bounds(plane, floor, plane, floor, labels, GRID, floor, UP, **bad)

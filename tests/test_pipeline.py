@@ -405,3 +405,28 @@ def test_a_one_pair_rig_checks_its_matches_correlation_and_fills_only_near_them(
     assert inferred.any() and (erp_angular_distance(on.measured)[inferred] <= 15.0 + 2 * 180 / 128).all()
     # the cameras are within 0.3 m of the 3 m sphere's centre: its range from the reference is 2.7-3.3 m
     assert (on.depth[inferred] > 2.6).all() and (on.depth[inferred] < 3.4).all()
+
+
+def test_the_reference_sees_its_fisheye_field_of_view_and_all_of_an_erp():
+    """``RigGeometry.reference_sees``: a 190° fisheye reference sees the 190° cap about its axis (and its image's
+    square cuts it no further here); an ERP reference sees the whole sphere. The completion keeps the fisheye's blank
+    surround out of the footing bounds (its segments are no surfaces)."""
+    from mcpdepth.pipeline import RigGeometry
+    from mcpdepth.rig import rig_from_json
+
+    size = 160
+    fish = {"model": "equidistant", "fx": size / np.pi, "fy": size / np.pi, "cx": (size - 1) / 2,
+            "cy": (size - 1) / 2, "fov_deg": 190.0}
+    rig = rig_from_json({"reference": "a", "cameras": [
+        {"name": n, "position": list(p), "rotation": np.eye(3).tolist(), **fish} for n, p in TRIANGLE.items()]})
+    grid = ERP(64, 128)
+    geometry = RigGeometry(rig.reference_camera, [], {c.name: (size, size) for c in rig.cameras}, 64, 0.5)
+    sees = geometry.reference_sees(grid)
+    angle = np.degrees(np.arccos(np.clip(grid.rays(np.float64)[0][..., 2], -1, 1)))  # from the optical axis (+z)
+    assert sees.shape == grid.shape and sees.dtype == bool
+    assert sees[angle < 90].all() and not sees[angle > 100].any()
+    assert abs(sees.mean() - (1 - np.cos(np.radians(95))) / 2) < 0.03  # the cap's share of the sphere
+    erp_rig = rig_from_json({"reference": "a", "cameras": [
+        {"name": n, "position": list(p), "rotation": np.eye(3).tolist(), "model": "erp"} for n, p in TRIANGLE.items()]})
+    erp_geometry = RigGeometry(erp_rig.reference_camera, [], {c.name: (64, 128) for c in erp_rig.cameras}, 64, 0.5)
+    assert erp_geometry.reference_sees(grid).all()

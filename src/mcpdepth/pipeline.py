@@ -39,7 +39,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .cameras import MODELS, ImageSizes
+from .cameras import MODELS, ImageSizes, camera_projection
 from .errors import InputError
 from .fusion.classical import fuse_classical
 from .fusion.completion import (_points, complete_range, complete_within_segments, cross_checked, pairs_covering,
@@ -641,6 +641,15 @@ class RigGeometry:
     #: each pair's matches (:class:`~mcpdepth.fusion.visibility.PairView`), for occlusion from its own cameras
     views: Sequence[PairView] = ()
 
+    def reference_sees(self, grid: ERP) -> np.ndarray:
+        """``(H, W)`` bool: the pixels of ``grid`` (the reference camera's ERP) inside its own image; a fisheye's
+        ERP is blank beyond its field of view, where the colour segments are no surfaces."""
+        shape = self.image_shapes.get(self.reference.name)
+        if shape is None or MODELS[self.reference.model].panoramic:
+            return np.ones(grid.shape, bool)
+        _, _, valid = camera_projection(self.reference, *shape).ray_to_pixel(grid.rays(np.float64)[0])
+        return np.asarray(valid, bool)
+
     def observers(self) -> list[np.ndarray]:
         return [np.asarray(c.position) for c in self._others()]
 
@@ -810,8 +819,14 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             off = np.abs(np.log(np.maximum(fit, 1e-9) / np.maximum(roofed, 1e-9))) > config.skyline_extrusion
             fit = np.where(plain & ~measured & (roofed > 0) & (fit > 0) & off, roofed, fit).astype(np.float32)
         if config.footing_bound > 0 and up is not None and not single:  # nothing stands beyond the floor
-            ceiling = footing_bounds(data, measured, snapped_to, accepted, labels, grid, plain & ~measured, up,
-                                     violation=config.footing_violation)
+            bounded = plain & ~measured
+            if geometry is not None:  # not the segments of a fisheye's blank surround: no surfaces, no feet
+                blind = ~geometry.reference_sees(grid)
+                n = int(labels.max()) + 1
+                blind_px = np.bincount(labels.ravel(), blind.ravel(), n)
+                bounded &= ~blind & (blind_px <= 0.5 * np.bincount(labels.ravel(), None, n))[labels]
+            ceiling = footing_bounds(data, measured, snapped_to, accepted, labels, grid, bounded, up,
+                                     violation=config.footing_violation, fill=fit)
             over = (ceiling > 0) & (fit > config.footing_bound * ceiling)
             fit = np.where(over, ceiling, fit).astype(np.float32)
         if config.plane_snap > 0 and grid.height >= config.plane_snap_min_height:  # less noisy than any one match

@@ -28,7 +28,8 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
                    labels: np.ndarray, grid: ERP, where: np.ndarray, up: np.ndarray, level_deg: float = 5.0,
                    floor_share: float = 0.1, min_floor_sr: float = 0.05, floor_tolerance: float = 0.05,
                    reach: int = 4, thin: float = 8.0, bin_deg: float = 1.0, spread_bins: int = 1,
-                   violation: float = 1.25) -> np.ndarray:
+                   violation: float = 1.25, fill: np.ndarray | None = None, fill_floor_tolerance: float = 0.15
+                   ) -> np.ndarray:
     """``(H, W)`` float32 range bound (m) at the ``where`` pixels of segments that border the floor or the ceiling.
 
     Args:
@@ -53,6 +54,9 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
             farthest of them: an inside corner between two bins is not cut).
         violation: up each column from the edge, a measured pixel more than this factor beyond the bound ends the
             bound there and above it, within the segment.
+        fill, fill_floor_tolerance: ``(H, W)`` range (m) the bound is for, or None: a pixel whose fill lies at the
+            floor's (or the ceiling's) height, within ``fill_floor_tolerance``, is taken for the floor and not
+            bounded (a plain patch of floor beyond its edge with the textured floor is not upright).
 
     Returns:
         ``(H, W)`` float32 range (m): the farthest the pixel's surface can be if it is upright (up to the foot's
@@ -64,7 +68,7 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
     if where.shape != grid.shape:
         raise ValueError(f"where must be the grid's {grid.shape}, got {where.shape}")
     if not (0 < level_deg < 90 and 0 <= floor_share < 1 and reach >= 1 and thin > 0 and bin_deg > 0
-            and spread_bins >= 0 and violation >= 1 and min_floor_sr >= 0):
+            and spread_bins >= 0 and violation >= 1 and min_floor_sr >= 0 and fill_floor_tolerance >= 0):
         raise ValueError(f"need 0 < level_deg < 90, 0 <= floor_share < 1, reach >= 1, thin > 0, bin_deg > 0, "
                          f"spread_bins >= 0 and violation >= 1, got {level_deg}, {floor_share}, {reach}, {thin}, "
                          f"{bin_deg}, {spread_bins}, {violation}")
@@ -125,6 +129,10 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
             blocked[y] |= (lab[y] == lab[prev]) & blocked[prev]
         bound = np.maximum(bound, np.where(blocked, 0.0, limit))
     bound = np.where(bounded[lab], bound, 0.0)
+    if fill is not None:
+        on_floor = (level > 0) & (np.abs(upright(fill) * np.abs(np.sin(lat))[:, None] / np.maximum(level, 1e-9) - 1)
+                                  < fill_floor_tolerance)
+        bound = np.where(on_floor, 0.0, bound)
     return np.where(where, bound.ravel()[backward].reshape(h, w), 0.0).astype(np.float32)
 
 
