@@ -317,14 +317,10 @@ def test_measured_pixels_near_their_segments_plane_take_its_range_and_the_rest_k
     np.testing.assert_array_equal(one[patch | strip], depth[patch | strip])
 
 
-def test_a_plain_wall_matched_by_one_pair_only_takes_its_plane_from_those_matches():
-    """A box room seen by a tilted rig: every surface matched alike by two pairs (measured), but for one plain wall
-    that only one pair matched, over 40 % of its pixels, 70 % of them within 3 % and the rest 0.5-2x off in blocks. With
-    ``plane_unmeasured`` the wall takes its vertical plane through those matches; without it, the local fits. (The
-    box's wall meets measured planes on all four edges, which ``plane_neighbours`` and ``plane_rims`` would use:
-    they are off, as where its edges are hidden or cut across.)"""
+def _painted_box_room():
+    """The box room of ``tests/rooms.py`` seen by ``test_fusion_upright``'s tilted camera: ``(range, labels, image)``,
+    each surface painted one plain colour."""
     import rooms
-    from mcpdepth.pipeline import PipelineConfig, complete_prediction
     from test_fusion_upright import GRID, ROTATION
 
     room, labels = rooms.room(GRID, rooms.BOX_ROOM, ROTATION)
@@ -332,6 +328,19 @@ def test_a_plain_wall_matched_by_one_pair_only_takes_its_plane_from_those_matche
     for i, colour in enumerate([(200, 200, 200), (90, 60, 40), (150, 40, 40), (40, 150, 40), (40, 40, 150),
                                 (150, 150, 40)]):
         image[labels == i] = colour
+    return room, labels, image
+
+
+def test_a_plain_wall_matched_by_one_pair_only_takes_its_plane_from_those_matches():
+    """A box room seen by a tilted rig: every surface matched alike by two pairs (measured), but for one plain wall
+    that only one pair matched, over 40 % of its pixels, 70 % of them within 3 % and the rest 0.5-2x off in blocks. With
+    ``plane_unmeasured`` the wall takes its vertical plane through those matches; without it, the local fits. (The
+    box's wall meets measured planes on all four edges, which ``plane_neighbours`` and ``plane_rims`` would use:
+    they are off, as where its edges are hidden or cut across.)"""
+    from mcpdepth.pipeline import PipelineConfig, complete_prediction
+    from test_fusion_upright import GRID
+
+    room, labels, image = _painted_box_room()
     wall = labels == 4
     rng = np.random.default_rng(7)
     inner = ~wall & (rng.random(GRID.shape) < 0.5)  # the other surfaces, matched by both pairs
@@ -392,15 +401,10 @@ def test_a_plain_wall_matched_too_far_is_held_at_the_floor_it_stands_on():
     range of what lies beyond its edges). Its fills follow those matches out to 1.5x; with ``footing_bound`` they are
     held at the floor's distance along the wall's foot. (Neighbour and rim planes are
     off, as in the test above, so that the wall's measured edges do not fix it first.)"""
-    import rooms
     from mcpdepth.pipeline import PipelineConfig, complete_prediction
-    from test_fusion_upright import GRID, ROTATION
+    from test_fusion_upright import GRID
 
-    room, labels = rooms.room(GRID, rooms.BOX_ROOM, ROTATION)
-    image = np.zeros(GRID.shape + (3,), np.uint8)
-    for i, colour in enumerate([(200, 200, 200), (90, 60, 40), (150, 40, 40), (40, 150, 40), (40, 40, 150),
-                                (150, 150, 40)]):
-        image[labels == i] = colour
+    room, labels, image = _painted_box_room()
     wall = labels == 4
     rng = np.random.default_rng(3)
     inner = ~wall & (rng.random(GRID.shape) < 0.5)

@@ -54,9 +54,10 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
             farthest of them: an inside corner between two bins is not cut).
         violation: up each column from the edge, a measured pixel more than this factor beyond the bound ends the
             bound there and above it, within the segment.
-        fill, fill_floor_tolerance: ``(H, W)`` range (m) the bound is for, or None: a pixel whose fill lies at the
-            floor's (or the ceiling's) height, within ``fill_floor_tolerance``, is taken for the floor and not
-            bounded (a plain patch of floor beyond its edge with the textured floor is not upright).
+        fill, fill_floor_tolerance: ``(H, W)`` range (m) the bound is for, or None: a segment of which half the
+            ``where`` pixels are filled at the floor's (or the ceiling's) height, within ``fill_floor_tolerance``, is
+            taken for floor and not bounded (a plain patch of floor beyond its edge with the textured floor is not
+            upright; a too far wall's fills cross the floor's height in one band only).
 
     Returns:
         ``(H, W)`` float32 range (m): the farthest the pixel's surface can be if it is upright (up to the foot's
@@ -129,10 +130,12 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
             blocked[y] |= (lab[y] == lab[prev]) & blocked[prev]
         bound = np.maximum(bound, np.where(blocked, 0.0, limit))
     bound = np.where(bounded[lab], bound, 0.0)
-    if fill is not None:
+    if fill is not None:  # a segment filled mostly at the floor's height is floor: not upright, not bounded
         on_floor = (level > 0) & (np.abs(upright(fill) * np.abs(np.sin(lat))[:, None] / np.maximum(level, 1e-9) - 1)
                                   < fill_floor_tolerance)
-        bound = np.where(on_floor, 0.0, bound)
+        mine = upright(where)
+        floor_like = np.bincount(lab[mine], on_floor[mine], n) >= 0.5 * np.bincount(lab[mine], None, n)
+        bound = np.where(floor_like[lab], 0.0, bound)
     return np.where(where, bound.ravel()[backward].reshape(h, w), 0.0).astype(np.float32)
 
 
