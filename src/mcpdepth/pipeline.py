@@ -44,7 +44,8 @@ from .errors import InputError
 from .fusion.classical import fuse_classical
 from .fusion.completion import (_points, complete_range, complete_within_segments, cross_checked, pairs_covering,
                                 seen_by_another_camera)
-from .fusion.planes import neighbour_planes, occluded_rims, plain_segments, segment_image, segment_planes
+from .fusion.planes import (_segment_share, neighbour_planes, occluded_rims, plain_segments, segment_image,
+                            segment_planes)
 from .fusion.extrusion import vertical_extrusions
 from .fusion.rim_planes import rim_planes
 from .fusion.upright import plane_band, scene_up, unmeasured_upright_planes, upright_planes
@@ -823,9 +824,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             bounded = plain & ~measured
             if geometry is not None:  # not the segments of a fisheye's blank surround: no surfaces, no feet
                 blind = ~geometry.reference_sees(grid)
-                n = int(labels.max()) + 1
-                blind_px = np.bincount(labels.ravel(), blind.ravel(), n)
-                bounded &= ~blind & (blind_px <= 0.5 * np.bincount(labels.ravel(), None, n))[labels]
+                bounded &= ~blind & (_segment_share(labels, blind) <= 0.5)[labels]
             ceiling = footing_bounds(data, measured, snapped_to, accepted, labels, grid, bounded, up,
                                      violation=config.footing_violation, fill=fit)
             over = (ceiling > 0) & (fit > config.footing_bound * ceiling)

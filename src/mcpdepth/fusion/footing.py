@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.erp import ERP
-from .planes import _check_shapes, _plane_coefficients, _flat_rays
+from .planes import _check_shapes, _flat_rays, _plane_coefficients, _segment_share
 from .skyline import upright_resampling
 from .upright import _solid_angle, _unit
 
@@ -134,7 +134,7 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
         on_floor = (level > 0) & (np.abs(upright(fill) * np.abs(np.sin(lat))[:, None] / np.maximum(level, 1e-9) - 1)
                                   < fill_floor_tolerance)
         mine = upright(where)
-        floor_like = np.bincount(lab[mine], on_floor[mine], n) >= 0.5 * np.bincount(lab[mine], None, n)
+        floor_like = _segment_share(lab[mine], on_floor[mine], n) >= 0.5
         bound = np.where(floor_like[lab], 0.0, bound)
     return np.where(where, bound.ravel()[backward].reshape(h, w), 0.0).astype(np.float32)
 

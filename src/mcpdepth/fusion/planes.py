@@ -129,6 +129,14 @@ def _segment_pixels(labels: np.ndarray):
         yield order[starts[s]:starts[s + 1]]
 
 
+def _segment_share(labels: np.ndarray, mask: np.ndarray, n: int | None = None) -> np.ndarray:
+    """``(n,)`` float: each segment's share of its pixels in ``mask`` (``labels`` and ``mask`` of one shape, any;
+    ``n`` segments, default ``labels.max() + 1``; 0 for a segment without pixels)."""
+    flat = np.asarray(labels).ravel()
+    n = int(flat.max()) + 1 if n is None else n
+    return np.bincount(flat, np.asarray(mask, bool).ravel(), n) / np.maximum(np.bincount(flat, None, n), 1)
+
+
 def _open_plain_segments(labels: np.ndarray, accepted: np.ndarray, plain: np.ndarray, data: np.ndarray,
                          min_data: int):
     """For the later plane passes: each plain segment (``plain``, flat bool) not yet ``accepted`` (flat bool,

@@ -17,7 +17,7 @@ import numpy as np
 from ..geometry.erp import ERP
 from .planes import (_best_plane, _check_shapes, _edge_rays, _flat_rays, _log_ratio, _open_plain_segments,
                      _perpendicular_basis, _plane_coefficients, _plane_data, _plane_fill, _probe_rays,
-                     _scoring_pixels)
+                     _scoring_pixels, _segment_share)
 
 __all__ = ["scene_up", "upright_planes", "unmeasured_upright_planes", "plane_band"]
 
@@ -263,8 +263,6 @@ def unmeasured_upright_planes(depth: np.ndarray, labels: np.ndarray, grid: ERP, 
     if covered is not None:
         if np.shape(covered) != grid.shape:
             raise ValueError(f"covered must be the grid's {grid.shape}, got {np.shape(covered)}")
-        flat = labels.ravel()
-        share = np.bincount(flat, weights=np.asarray(covered, bool).ravel()) / np.maximum(np.bincount(flat), 1)
-        plain = plain & (share[labels] <= max_covered)
+        plain = plain & (_segment_share(labels, covered)[labels] <= max_covered)
     return upright_planes(depth, matched, labels, grid, plane, accepted, plain, up,
                           min_inlier_fraction=min_inlier_fraction, **kwargs)
