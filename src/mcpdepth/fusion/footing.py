@@ -71,8 +71,9 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
     if not (0 < level_deg < 90 and 0 <= floor_share < 1 and reach >= 1 and thin > 0 and bin_deg > 0
             and spread_bins >= 0 and violation >= 1 and min_floor_sr >= 0 and fill_floor_tolerance >= 0):
         raise ValueError(f"need 0 < level_deg < 90, 0 <= floor_share < 1, reach >= 1, thin > 0, bin_deg > 0, "
-                         f"spread_bins >= 0 and violation >= 1, got {level_deg}, {floor_share}, {reach}, {thin}, "
-                         f"{bin_deg}, {spread_bins}, {violation}")
+                         f"spread_bins >= 0, violation >= 1, min_floor_sr >= 0 and fill_floor_tolerance >= 0, got "
+                         f"{level_deg}, {floor_share}, {reach}, {thin}, {bin_deg}, {spread_bins}, {violation}, "
+                         f"{min_floor_sr}, {fill_floor_tolerance}")
     h, w = grid.shape
     out = np.zeros((h, w), np.float32)
     up = _unit(up, "up")
@@ -84,13 +85,13 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
     def upright(x: np.ndarray) -> np.ndarray:
         return np.asarray(x).ravel()[forward].reshape(h, w)
 
-    lab, pl = upright(labels), upright(plane)
+    lab, pl, udepth, umeasured = upright(labels), upright(plane), upright(depth), upright(measured)
     lat = (0.5 - (np.arange(h) + 0.5) / h) * np.pi  # the upright twin's rows are elevations about up
     # the floor's (or ceiling's) height on each side: its pixels are those segments' and the measured points there
     level = np.where(lat > 0, heights[0], heights[1])[:, None]  # (H, 1), 0 where that side has none
-    height = upright(depth) * np.abs(np.sin(lat))[:, None]
-    floor = (floor_label[lab] & (pl > 0)) | (upright(measured) & (np.abs(height / np.maximum(level, 1e-9) - 1)
-                                                                  < floor_tolerance))
+    height = udepth * np.abs(np.sin(lat))[:, None]
+    floor = (floor_label[lab] & (pl > 0)) | (umeasured & (np.abs(height / np.maximum(level, 1e-9) - 1)
+                                                          < floor_tolerance))
     floor &= level > 0
     abs_lat = np.abs(lat)
     n = int(labels.max()) + 1
@@ -101,7 +102,6 @@ def footing_bounds(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, a
     bounded[labels.ravel()[np.flatnonzero(where.ravel())]] = True
     bins = int(round(360.0 / bin_deg))
     col_bin = (np.arange(w) * bins) // w
-    udepth, umeasured = upright(depth), upright(measured)
     bound = np.zeros((h, w))
     for rows in (np.arange(h // 2, h), np.arange(h // 2 - 1, -1, -1)):  # down to the floor, up to the ceiling
         best = np.zeros(n * bins)
