@@ -430,3 +430,45 @@ def test_the_reference_sees_its_fisheye_field_of_view_and_all_of_an_erp():
         {"name": n, "position": list(p), "rotation": np.eye(3).tolist(), "model": "erp"} for n, p in TRIANGLE.items()]})
     erp_geometry = RigGeometry(erp_rig.reference_camera, [], {c.name: (64, 128) for c in erp_rig.cameras}, 64, 0.5)
     assert erp_geometry.reference_sees(grid).all()
+
+
+def _fisheye_ring_images(size: int = 160, fov_deg: float = 220.0):
+    """Four equidistant fisheyes 0.2 m from the centre, 90° apart, looking outward (SweepNet-like), in the
+    sphere room: ``(rig, images)``."""
+    from mcpdepth.cameras import camera_projection
+    from mcpdepth.geometry.remap import build_map, remap
+    from mcpdepth.rig import rig_from_json
+
+    f = (size / 2) / np.radians(fov_deg / 2)
+    cams = []
+    for i, deg in enumerate((0, 90, 180, 270)):
+        c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        cams.append({"name": f"cam{i + 1}", "position": [0.2 * s, 0.0, 0.2 * c],
+                     "rotation": [[c, 0, s], [0, 1, 0], [-s, 0, c]], "model": "equidistant", "fx": f, "fy": f,
+                     "cx": (size - 1) / 2, "cy": (size - 1) / 2, "fov_deg": fov_deg})
+    rig = rig_from_json({"reference": "cam1", "cameras": cams})
+    erp = render_sphere_room(rig, size)
+    return rig, {c.name: remap(erp[c.name][0], build_map(ERP(size, 2 * size), camera_projection(c, size, size)))
+                 for c in rig.cameras}
+
+
+def test_a_fisheye_reference_keeps_only_measured_pixels_in_its_blank_surround():
+    """Behind a 220° fisheye reference the other cameras' pairs still measure, but the completion has no image
+    to follow there: by default only those measured pixels are kept; ``fill_blind_surround`` fills around them."""
+    from mcpdepth.pipeline import RigGeometry
+
+    rig, images = _fisheye_ring_images()
+    default = predict(rig, images, SGBMMatcher(), PipelineConfig(height=64))
+    filled = predict(rig, images, SGBMMatcher(), PipelineConfig(height=64, fill_blind_surround=True))
+    sees = RigGeometry(rig.reference_camera, [], {c.name: images[c.name].shape[:2] for c in rig.cameras}, 64,
+                       0.5).reference_sees(default.grid)
+    assert 0.1 < (~sees).mean() < 0.4  # the 140° cap behind the lens
+    blind = ~sees
+    gt = render_sphere_room(rig, 64)["cam1"][1]
+    measured_behind = blind & default.measured & (default.depth > 0)
+    assert measured_behind.sum() > 0.2 * blind.sum()  # the pairs of cam2, cam3 and cam4 see behind cam1
+    assert np.median(np.abs(default.depth[measured_behind] / gt[measured_behind] - 1)) < 0.05
+    assert (default.depth[blind & ~default.measured] == 0).all()  # inferred: none
+    assert (filled.depth[blind & ~filled.measured] > 0).sum() > 0.05 * blind.sum()  # the switch is live
+    # in front of the lens nothing depends on the switch
+    np.testing.assert_array_equal(default.measured[sees], filled.measured[sees])

@@ -239,6 +239,10 @@ class PipelineConfig:
         the floor behind it or at its foot; up each column from the foot, a measured pixel more than
         ``footing_violation`` times beyond the bound ends it (a taller building behind a low one in one
         segment; docs/results.md section ak).
+    fill_blind_surround: with a fisheye reference, whether the completion may fill the directions its own image
+        does not see (its blank surround, :meth:`RigGeometry.reference_sees`). Off by default: there the colour
+        segments and the edge-aware fit have no image to follow, and the pairs' matches are the only evidence
+        (docs/results.md section al). Measured pixels there are kept either way.
     rim_front: with two or more pairs, measured pixels on the rim of a plain colour segment that lie more
         than this (relative) in front of the segment's far plane, at the range of another segment's pixels
         beside them, are not measurements (:func:`~mcpdepth.fusion.planes.occluded_rims`): every pair gave
@@ -307,6 +311,7 @@ class PipelineConfig:
     fill_extent: float = 1.5
     footing_bound: float = 1.0
     footing_violation: float = 1.25
+    fill_blind_surround: bool = False
 
     def __post_init__(self):
         # the completion's factors and shares, checked here so that a bad `predict --set` fails before matching
@@ -533,6 +538,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     # gray images for the photometric check of the pairs without the reference camera (3+ cameras), once each
     checked = config.photo_max > 0 and len(rig.cameras) > 2
     grays = {c.name: _gray(ref_img if c.name == ref.name else images[c.name]) for c in rig.cameras} if checked else {}
+    ref_sees = sees_in_grid(ref, images[ref.name].shape[:2], grid) if checked else None
     d_min = min_resolvable_disparity(matcher, pair_h, config.max_range_error)
     pairs = rig.pairs()
 
@@ -552,7 +558,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         rng, rc = splat_pair(d_t, c_t, pair, proj, ref, grid, max_footprint=config.max_footprint)
         rng, rc = rng.float().cpu().numpy(), rc.float().cpu().numpy()
         if checked and ref.name not in (pair.left.name, pair.right.name):
-            rng, rc = _photo_check(rng, rc, pair, grays, rig, grid, config)
+            rng, rc = _photo_check(rng, rc, pair, grays, rig, grid, config, ref_sees)
         return PairResult(pair, proj, lp, rp, disp, conf, rng, rc), beyond
 
     t0 = time.perf_counter()
@@ -645,11 +651,7 @@ class RigGeometry:
     def reference_sees(self, grid: ERP) -> np.ndarray:
         """``(H, W)`` bool: the pixels of ``grid`` (the reference camera's ERP) inside its own image; a fisheye's
         ERP is blank beyond its field of view, where the colour segments are no surfaces."""
-        shape = self.image_shapes.get(self.reference.name)
-        if shape is None or MODELS[self.reference.model].panoramic:
-            return np.ones(grid.shape, bool)
-        _, _, valid = camera_projection(self.reference, *shape).ray_to_pixel(grid.rays(np.float64)[0])
-        return np.asarray(valid, bool)
+        return sees_in_grid(self.reference, self.image_shapes.get(self.reference.name), grid)
 
     def observers(self) -> list[np.ndarray]:
         return [np.asarray(c.position) for c in self._others()]
@@ -728,6 +730,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
       :func:`seen_by_another_camera`): the rig cannot observe them, and a fill there would be a guess.
       ``far`` ``(H, W)`` float is the range (m) some pairs matched beyond (0 = no evidence); there, and over the
       colour segments such pixels dominate (:func:`~mcpdepth.fusion.far.far_segments`), no nearer fill is kept.
+      A fisheye reference's blank surround (:meth:`RigGeometry.reference_sees`) keeps only its measured pixels
+      unless ``config.fill_blind_surround``: no image there guides a fill.
 
     With one pair every match is measured, the local fits reach ``config.single_pair_gap_deg`` and only plain
     segments take planes (see :class:`PipelineConfig`).
@@ -755,6 +759,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     far_known = far is not None and bool((np.asarray(far) > 0).any())
     labels = segment_image(image) if planes or rims or far_known else None
     data = depth
+    blind = None if geometry is None or MODELS[geometry.reference.model].panoramic else ~geometry.reference_sees(grid)
     if rims:  # a plain surface's rim measured at the range of the edge in front of it: not data
         sky = far_segments(far, measured, labels) if far_known else None
         borrowed = occluded_rims(depth, measured, labels, grid, sky, front=config.rim_front)
@@ -765,13 +770,17 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(data, weight, image, grid, smoothness=config.completion_smoothness)
     if planes:
+        # the segment rules see none of a fisheye reference's blank surround: its "segment" is no surface
+        seg_data, seg_measured = data, measured
+        if blind is not None:
+            seg_data, seg_measured = np.where(blind, 0.0, data).astype(np.float32), measured & ~blind
         plain = plain_segments(image, labels, config.plane_plain_gradient)
-        plane, accepted = segment_planes(data, measured, labels, grid, extent=config.plane_extent,
+        plane, accepted = segment_planes(seg_data, seg_measured, labels, grid, extent=config.plane_extent,
                                          min_inlier_fraction=config.plane_inlier_fraction,
                                          edge_rim=config.plane_edge_rim, plain=plain,
                                          hull_margin=config.plane_hull_margin)
         if config.plane_neighbours:  # a plain segment measured on one side: its edges with planes fix it
-            plane, accepted = neighbour_planes(data, measured, labels, grid, plane, accepted, plain,
+            plane, accepted = neighbour_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain,
                                                extent=config.plane_extent, edge_rim=config.plane_edge_rim,
                                                min_inlier_fraction=config.plane_inlier_fraction)
         prior = np.array([0.0, -1.0, 0.0]) if config.upright_prior_deg > 0 else None  # the image's up
@@ -780,29 +789,29 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         band = None
         if up is not None:  # the rest: level or vertical, where their own scattered data pick one
             band = np.zeros((2,) + grid.shape, np.float32) if config.plane_band_fit > 0 else None
-            plane, accepted = upright_planes(data, measured, labels, grid, plane, accepted, plain, up,
+            plane, accepted = upright_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain, up,
                                              extent=config.plane_extent, edge_rim=config.plane_edge_rim,
                                              min_inlier_fraction=config.plane_inlier_fraction, band=band,
                                              band_fit=config.plane_band_fit)
         extruded = np.zeros(grid.shape, np.float32)  # walls and facades stand upright: their matches per column
         if config.plain_extrusion > 0 and up is not None and (plain & (plane <= 0)).any():
-            extruded = vertical_extrusions(data, measured, labels, grid, plain & (plane <= 0), plain, up,
+            extruded = vertical_extrusions(seg_data, seg_measured, labels, grid, plain & (plane <= 0), plain, up,
                                            lateral_rim_deg=config.extrusion_side_deg)
         if config.plane_unmeasured > 0 and up is not None and not single:  # the rest: from all their matches
-            plane, accepted = unmeasured_upright_planes(data, labels, grid, plane, accepted, plain, up,
+            plane, accepted = unmeasured_upright_planes(seg_data, labels, grid, plane, accepted, plain, up,
                                                         covered=extruded > 0,
                                                         max_covered=config.plane_unmeasured_extruded,
                                                         min_inlier_fraction=config.plane_unmeasured,
                                                         extent=config.plane_extent, edge_rim=config.plane_edge_rim)
         if config.plane_rims:  # the rest: the plane of their creases, where those surround them
-            plane, accepted = rim_planes(data, measured, labels, grid, plane, accepted, plain,
+            plane, accepted = rim_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain,
                                          check_interior=not single)
         snapped_to = plane  # a one-pair rig's textured segments: no fill from their plane, but their matches snap
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)
         open_plain = plain & (plane <= 0)  # where a plain segment keeps its local fit
         if config.plain_own_fit and grid.height % 2 == 0 and open_plain.any():  # a leak from a nearer object
-            own = complete_within_segments(data, weight, labels, grid, smoothness=config.completion_smoothness)
+            own = complete_within_segments(seg_data, weight, labels, grid, smoothness=config.completion_smoothness)
             fit = np.where(open_plain & (own > 0), np.maximum(fit, own), fit)
         if config.plain_extrusion > 0 and up is not None and open_plain.any():
             extruded = np.where(open_plain, extruded, 0.0)  # a segment's extrusion does not depend on where
@@ -816,16 +825,16 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         fit = np.where(plane > 0, plane, fit)
         if config.skyline_extrusion > 0 and far_known and up is not None:  # a facade's roof line against the sky
             longest = max((p.baseline for p in geometry.pairs), default=0.0) if geometry is not None else 0.0
-            roofed = skyline_extrusions(depth, measured, labels, grid, plain, sky_bound > 0, up,
+            seen_depth = depth if blind is None else np.where(blind, 0.0, depth)
+            roofed = skyline_extrusions(seen_depth, seg_measured, labels, grid, plain, sky_bound > 0, up,
                                         stop=config.skyline_stop, max_range=config.skyline_baselines * longest)
             off = np.abs(np.log(np.maximum(fit, 1e-9) / np.maximum(roofed, 1e-9))) > config.skyline_extrusion
             fit = np.where(plain & ~measured & (roofed > 0) & (fit > 0) & off, roofed, fit).astype(np.float32)
         if config.footing_bound > 0 and up is not None and not single:  # nothing stands beyond the floor
             bounded = plain & ~measured
-            if geometry is not None:  # not the segments of a fisheye's blank surround: no surfaces, no feet
-                blind = ~geometry.reference_sees(grid)
+            if blind is not None:  # not the segments of a fisheye's blank surround: no surfaces, no feet
                 bounded &= ~blind & (_segment_share(labels, blind) <= 0.5)[labels]
-            ceiling = footing_bounds(data, measured, snapped_to, accepted, labels, grid, bounded, up,
+            ceiling = footing_bounds(seg_data, seg_measured, snapped_to, accepted, labels, grid, bounded, up,
                                      violation=config.footing_violation, fill=fit)
             over = (ceiling > 0) & (fit > config.footing_bound * ceiling)
             fit = np.where(over, ceiling, fit).astype(np.float32)
@@ -833,6 +842,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             tolerance = np.where(plain, config.plane_snap_plain, config.plane_snap)  # a plain one's matches: guesses
             near = np.abs(np.log(np.maximum(depth, 1e-9) / np.maximum(snapped_to, 1e-9))) < tolerance
             depth = np.where(measured & (snapped_to > 0) & near, snapped_to, depth).astype(np.float32)
+    if blind is not None and not config.fill_blind_surround:  # no image there: nothing to infer from
+        fit = np.where(blind, 0.0, fit).astype(np.float32)
     if geometry is not None:
         kept = (fit > 0) & ~measured  # measured pixels keep their own range below
         fit = np.where(kept & (geometry.covering(fit, grid, kept) > 0), fit, 0.0)
@@ -944,19 +955,33 @@ def fill_small_holes(depth: np.ndarray, confidence: np.ndarray, min_neighbours: 
     return out_d, out_c
 
 
+def sees_in_grid(camera: Camera, shape: tuple[int, int] | None, grid: ERP) -> np.ndarray:
+    """``(H, W)`` bool: the pixels of ``grid`` (``camera``'s own ERP) inside its ``shape`` image (all of them for a
+    panoramic camera, or without a shape)."""
+    if shape is None or MODELS[camera.model].panoramic:
+        return np.ones(grid.shape, bool)
+    _, _, valid = camera_projection(camera, *shape).ray_to_pixel(grid.rays(np.float64)[0])
+    return np.asarray(valid, bool)
+
+
 def _gray(image: np.ndarray) -> np.ndarray:
     """Lightly blurred float32 gray (0..255): the photometric check compares regions, not aliased pixels."""
     return cv2.GaussianBlur(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32), (0, 0), 1.0)
 
 
 def _photo_check(rng: np.ndarray, conf: np.ndarray, pair: StereoPair, grays: Mapping[str, np.ndarray], rig: Rig,
-                 grid: ERP, config: PipelineConfig) -> tuple[np.ndarray, np.ndarray]:
+                 grid: ERP, config: PipelineConfig, sees: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Down-weight / drop a non-reference pair's candidates whose colour disagrees with the reference's.
 
-    ``grays`` holds :func:`_gray` of every camera's image, the reference's resampled into ``grid``.
+    ``grays`` holds :func:`_gray` of every camera's image, the reference's resampled into ``grid``; ``sees``
+    ``(H, W)`` bool, the pixels the reference's image covers (:func:`sees_in_grid`; None: all).
     """
     ref = rig.reference_camera
-    res = np.stack([reprojection_residual(rng, grid, grays[ref.name], ref, cam, grays[cam.name])
+    # where the reference's own image is blank (beyond a fisheye's field of view) there is nothing to compare with:
+    # those candidates stay unchecked, and the blank pixels stay out of the gain match
+    checked = rng if sees is None else np.where(sees, rng, 0.0)
+    res = np.stack([reprojection_residual(checked, grid, grays[ref.name], ref, cam, grays[cam.name])
                     for cam in (pair.left, pair.right)])
     # the worse of the pair's two views: the background seen past a near object disagrees in both
     e = np.where(np.isnan(res).all(0), 0.0, np.nan_to_num(res, nan=-1.0).max(0))
