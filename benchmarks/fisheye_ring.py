@@ -7,7 +7,8 @@ self-calibrated from the images first with ``--refine``), runs the default ``pre
 evaluates the range in the reference fisheye's ERP grid as ``benchmarks/pipeline.py`` does (coverage of the
 observable pixels). The reference fisheye's own image covers about three quarters of the sphere; behind it (its
 *blank surround*, :meth:`mcpdepth.pipeline.RigGeometry.reference_sees`) only the other cameras' pairs see, and
-the errors and coverage there are reported apart.
+the errors and coverage there are reported apart, and so are the near field (closer than the rig's longest
+baseline, 0.4 m) and the rest.
 
     .venv/bin/python benchmarks/fisheye_ring.py --scenes 3 --capture all --refine       # about 2 minutes
     .venv/bin/python benchmarks/fisheye_ring.py --scenes 3 --set fill_blind_surround=true
@@ -43,6 +44,21 @@ def fisheye_ring(size: int, radius: float = 0.2, fov_deg: float = 220.0):
                         "rotation": [[c, 0, s], [0, 1, 0], [-s, 0, c]], "model": "equidistant", "fx": f, "fy": f,
                         "cx": size / 2 - 0.5, "cy": size / 2 - 0.5, "fov_deg": fov_deg, "image_size": [size, size]})
     return rig_from_json({"reference": "cam1", "cameras": cameras})
+
+
+def _mean(values) -> float:
+    """The mean of the finite ``values`` (NaN: a part no scene has, e.g. no near field)."""
+    finite = [float(v) for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def _json_safe(x):
+    """NaN -> None, recursively: the JSON line stays strict JSON."""
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_json_safe(v) for v in x]
+    return None if isinstance(x, float) and not np.isfinite(x) else x
 
 
 def main(argv=None) -> int:
@@ -93,10 +109,11 @@ def main(argv=None) -> int:
             pred = predict(given, images, SGBMMatcher(), config)
             seconds = time.perf_counter() - t0
             gt = render_range(scene, view_camera("reference", ref.position, ref.rotation), pred.grid)
-            evaluated, observable, _ = observability(kind, rig, seed, gt, pred.grid, max_depth)
+            evaluated, observable, near = observability(kind, rig, seed, gt, pred.grid, max_depth)
             sees = sees_in_grid(ref, (args.size, args.size), pred.grid)
             row = {"kind": kind, "seed": seed, "seconds": seconds}
-            for part, mask in (("all", observable), ("front", observable & sees), ("behind", observable & ~sees)):
+            for part, mask in (("all", observable), ("front", observable & sees), ("behind", observable & ~sees),
+                               ("near", observable & near), ("far", observable & ~near)):
                 m = depth_metrics(pred.depth, gt, max_depth=max_depth, mask=mask)
                 row[part] = {"absrel": m["absrel"], "delta1": m["delta1"], "coverage": m["coverage"],
                              "share": float(mask.sum() / max(evaluated.sum(), 1))}
@@ -106,18 +123,22 @@ def main(argv=None) -> int:
                   f"coverage {100 * row['all']['coverage']:.1f} % of observable | in front of the reference "
                   f"{row['front']['absrel']:.4f} / {100 * row['front']['coverage']:.1f} % | behind it "
                   f"({100 * row['behind']['share']:.0f} % of the view) {row['behind']['absrel']:.4f} / "
-                  f"{100 * row['behind']['coverage']:.1f} % | measured {100 * row['measured']:.1f} % | "
+                  f"{100 * row['behind']['coverage']:.1f} % | near field ({100 * row['near']['share']:.1f} %) "
+                  f"{row['near']['absrel']:.4f}, far {row['far']['absrel']:.4f} | measured {100 * row['measured']:.1f} % | "
                   f"{seconds:.1f} s", flush=True)
         mine = [r for r in rows if r["kind"] == kind]
-        summary[kind] = {part: {key: float(np.nanmean([r[part][key] for r in mine]))
-                                for key in ("absrel", "delta1", "coverage")} for part in ("all", "front", "behind")}
+        summary[kind] = {part: {key: _mean([r[part][key] for r in mine])
+                                for key in ("absrel", "delta1", "coverage", "share")}
+                         for part in ("all", "front", "behind", "near", "far")}
         summary[kind]["seconds"] = float(np.mean([r["seconds"] for r in mine]))
         s = summary[kind]
         print(f"{kind:8s} mean: AbsRel {s['all']['absrel']:.4f} δ1 {s['all']['delta1']:.1f} % coverage "
               f"{100 * s['all']['coverage']:.1f} % | behind the reference {s['behind']['absrel']:.4f} / "
-              f"{100 * s['behind']['coverage']:.1f} % | {s['seconds']:.1f} s", flush=True)
-    print(json.dumps({"benchmark": "fisheye_ring", "capture": args.capture, "refine": args.refine,
-                      "size": args.size, "height": args.height, "set": args.set, "summary": summary, "scenes": rows}))
+              f"{100 * s['behind']['coverage']:.1f} % | near field {s['near']['absrel']:.4f}, far field "
+              f"{s['far']['absrel']:.4f} | {s['seconds']:.1f} s", flush=True)
+    print(json.dumps(_json_safe({"benchmark": "fisheye_ring", "capture": args.capture, "refine": args.refine,
+                                 "size": args.size, "height": args.height, "set": args.set, "summary": summary,
+                                 "scenes": rows})))
     return 0
 
 

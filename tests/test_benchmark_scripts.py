@@ -91,3 +91,13 @@ def test_pipeline_overrides_are_typed_like_the_config_and_none_turns_an_optional
     assert parse(["plane_hull_margin=0.1"], PipelineConfig()) == {"plane_hull_margin": 0.1}
     with pytest.raises(SystemExit):
         parse(["no_such_field=1"], PipelineConfig())
+
+
+def test_fisheye_ring_scores_in_front_of_and_behind_the_reference(capsys):
+    """A tiny clean fisheye ring: the pairs of the other three cameras measure behind the reference fisheye."""
+    assert _main("fisheye_ring")(["--scenes", "1", "--kinds", "indoor", "--size", "240", "--height", "96"]) == 0
+    got = _last_json(capsys.readouterr().out)
+    row = got["scenes"][0]
+    assert 0.15 < row["behind"]["share"] < 0.35  # the 140° cap behind a 220° lens
+    assert row["front"]["coverage"] > 0.8 and row["behind"]["coverage"] > 0.3
+    assert row["all"]["absrel"] < 0.1 and got["summary"]["indoor"]["all"]["absrel"] == row["all"]["absrel"]

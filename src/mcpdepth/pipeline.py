@@ -242,7 +242,9 @@ class PipelineConfig:
     fill_blind_surround: with a fisheye reference, whether the completion may fill the directions its own image
         does not see (its blank surround, :meth:`RigGeometry.reference_sees`). Off by default: there the colour
         segments and the edge-aware fit have no image to follow, and the pairs' matches are the only evidence
-        (docs/results.md section al). Measured pixels there are kept either way.
+        (docs/results.md section al). Measured pixels there are kept either way. ``blind_rim_deg`` widens it
+        inward: along the image's edge the reference's pixels blend into the blank, and fills there were off by
+        up to 14x on the synthetic fisheye ring (``benchmarks/fisheye_ring.py``).
     rim_front: with two or more pairs, measured pixels on the rim of a plain colour segment that lie more
         than this (relative) in front of the segment's far plane, at the range of another segment's pixels
         beside them, are not measurements (:func:`~mcpdepth.fusion.planes.occluded_rims`): every pair gave
@@ -312,6 +314,7 @@ class PipelineConfig:
     footing_bound: float = 1.0
     footing_violation: float = 1.25
     fill_blind_surround: bool = False
+    blind_rim_deg: float = 1.5
 
     def __post_init__(self):
         # the completion's factors and shares, checked here so that a bad `predict --set` fails before matching
@@ -322,6 +325,8 @@ class PipelineConfig:
             raise ValueError(f"plane_unmeasured_extruded is a share in [0, 1], got {self.plane_unmeasured_extruded}")
         if self.fill_extent != 0 and self.fill_extent < 1:
             raise ValueError(f"fill_extent is a factor: 1 or more (0: off), got {self.fill_extent}")
+        if self.blind_rim_deg < 0:
+            raise ValueError(f"blind_rim_deg is an angle: 0 or more, got {self.blind_rim_deg}")
         if self.footing_bound != 0 and self.footing_bound < 1 or self.footing_violation < 1:
             raise ValueError(f"footing_bound (0: off) and footing_violation are factors: 1 or more, got "
                              f"{self.footing_bound} and {self.footing_violation}")
@@ -759,7 +764,10 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     far_known = far is not None and bool((np.asarray(far) > 0).any())
     labels = segment_image(image) if planes or rims or far_known else None
     data = depth
-    blind = None if geometry is None or MODELS[geometry.reference.model].panoramic else ~geometry.reference_sees(grid)
+    blind = None  # a fisheye reference's blank surround, and a rim inside its edge where the image fades out
+    if geometry is not None and not MODELS[geometry.reference.model].panoramic:
+        rim = round(config.blind_rim_deg * grid.width / 360.0)
+        blind = ~_seen(geometry.reference_sees(grid), rim)
     if rims:  # a plain surface's rim measured at the range of the edge in front of it: not data
         sky = far_segments(far, measured, labels) if far_known else None
         borrowed = occluded_rims(depth, measured, labels, grid, sky, front=config.rim_front)
