@@ -472,3 +472,18 @@ def test_a_fisheye_reference_keeps_only_measured_pixels_in_its_blank_surround():
     assert (filled.depth[blind & ~filled.measured] > 0).sum() > 0.05 * blind.sum()  # the switch is live
     # in front of the lens nothing depends on the switch
     np.testing.assert_array_equal(default.measured[sees], filled.measured[sees])
+    # the point cloud behind the lens takes the other cameras' colours of its points (the room's texture is on
+    # its wall, the same from every camera), in front the reference's own
+    import cv2
+
+    fine = render_sphere_room(rig, 160)["cam1"][0]  # the texture the fisheye images were resampled from
+    scale = 160 / 64
+    v, u = np.mgrid[0:64, 0:128]
+    truth = cv2.remap(fine, ((u + 0.5) * scale - 0.5).astype(np.float32), ((v + 0.5) * scale - 0.5).astype(np.float32),
+                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).astype(float)
+    behind = measured_behind & (np.abs(default.depth / gt - 1) < 0.02)
+    error = np.median(np.abs(default.image[behind].astype(float) - truth[behind]))
+    unrelated = np.median(np.abs(np.roll(truth, 7, axis=1)[behind] - truth[behind]))  # a wrong pixel's colour
+    print(f"colours behind the lens: {error:.1f} gray levels off in the median (unrelated pixels {unrelated:.1f})")
+    assert error < 0.5 * unrelated
+    assert (default.image[blind & (default.depth <= 0)] == 0).all()

@@ -65,7 +65,7 @@ from .pairs import pair_projection, rectification_map, rectify_pair
 from .rig import Camera, Rig, StereoPair
 
 __all__ = ["PipelineConfig", "PairResult", "Prediction", "RigGeometry", "load_rig_images", "predict", "match_pair",
-           "complete_prediction",
+           "complete_prediction", "sees_in_grid", "colours_behind",
            "range_to_points", "output_size", "write_outputs", "depth_to_png", "fill_small_holes"]
 
 
@@ -513,6 +513,42 @@ def _seen(valid: np.ndarray, border: int = 3) -> np.ndarray:
     return cv2.erode(valid.astype(np.uint8), kernel, borderType=cv2.BORDER_REPLICATE).astype(bool)
 
 
+def colours_behind(image: np.ndarray, depth: np.ndarray, grid: ERP, rig: Rig,
+                   images: Mapping[str, np.ndarray], sees: np.ndarray) -> np.ndarray:
+    """``image`` ``(H, W, 3)`` (the reference's colours in ``grid``) with its blank pixels (``~sees``) that have a
+    range in ``depth`` ``(H, W)`` (m) given the colour of their point in another camera: the one whose view of the
+    point is closest to the reference's own ray (the least parallax, so the fewest occlusion mistakes).
+
+    For the point cloud and the pictures only; the completion keeps the blank (it is no image of the scene).
+    """
+    out = np.array(image, copy=True)
+    todo = ~np.asarray(sees, bool) & (np.asarray(depth) > 0)
+    if not todo.any():
+        return out
+    ref = rig.reference_camera
+    ref_rot, ref_pos = np.asarray(ref.rotation, np.float64), np.asarray(ref.position, np.float64)
+    rays = grid.rays(np.float64)[0][todo] @ ref_rot.T  # rig frame
+    points = ref_pos + rays * np.asarray(depth, np.float64)[todo][:, None]
+    best = np.full(len(points), np.inf)
+    colour = out[todo]
+    for cam in rig.cameras:
+        if cam.name == ref.name:
+            continue
+        view = points - np.asarray(cam.position, np.float64)
+        view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
+        angle = np.arccos(np.clip((view * rays).sum(1), -1.0, 1.0))
+        img = images[cam.name]
+        u, v, ok = camera_projection(cam, img.shape[0], img.shape[1]).ray_to_pixel(view @ np.asarray(cam.rotation))
+        take = np.asarray(ok, bool) & (angle < best)
+        if take.any():
+            ui = np.clip(np.rint(u[take]).astype(int), 0, img.shape[1] - 1)
+            vi = np.clip(np.rint(v[take]).astype(int), 0, img.shape[0] - 1)
+            colour[take] = img[vi, ui]
+            best[take] = angle[take]
+    out[todo] = colour
+    return out
+
+
 def _reference_image(images: Mapping[str, np.ndarray], rig: Rig, grid: ERP) -> np.ndarray:
     ref = rig.reference_camera
     img = images[ref.name]
@@ -632,6 +668,9 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         depth, conf, measured = complete_prediction(depth, conf, pair_ranges, ref_img, grid, config, geometry,
                                                     pair_confs, far=far)
     timings = {"pairs": t1 - t0, "fusion": t2 - t1, "completion": time.perf_counter() - t2}
+    if not MODELS[ref.model].panoramic:  # the point cloud behind a fisheye: the other cameras' colours
+        ref_img = colours_behind(ref_img, depth, grid, rig, images,
+                                 sees_in_grid(ref, images[ref.name].shape[:2], grid))
     return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results,
                       measured=measured, timings=timings)
 
