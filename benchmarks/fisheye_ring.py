@@ -71,6 +71,7 @@ def main(argv=None) -> int:
     from mcpdepth.synth.capture import calibration_error, parse_effects, photometric, plain_scene
     from mcpdepth.synth.ground_truth import view_camera
     from mcpdepth.synth.render import render_camera, render_range
+    from mcpdepth.synth.scene import OUTDOOR_MAX_RANGE_M
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=3)
@@ -118,24 +119,32 @@ def main(argv=None) -> int:
                 row[part] = {"absrel": m["absrel"], "delta1": m["delta1"], "coverage": m["coverage"],
                              "share": float(mask.sum() / max(evaluated.sum(), 1))}
             row["measured"] = float((pred.measured & evaluated).sum() / max(evaluated.sum(), 1))
+            sky = gt >= np.float32(OUTDOOR_MAX_RANGE_M)  # the renderer's sky: no surface, any range is wrong
+            row["sky_filled"] = float(((pred.depth > 0) & sky).sum() / sky.sum()) if sky.any() else None
             rows.append(row)
-            print(f"{kind:8s} seed {seed}: AbsRel {row['all']['absrel']:.4f} δ1 {row['all']['delta1']:.1f} % "
-                  f"coverage {100 * row['all']['coverage']:.1f} % of observable | in front of the reference "
-                  f"{row['front']['absrel']:.4f} / {100 * row['front']['coverage']:.1f} % | behind it "
-                  f"({100 * row['behind']['share']:.0f} % of the view) {row['behind']['absrel']:.4f} / "
-                  f"{100 * row['behind']['coverage']:.1f} % | near field ({100 * row['near']['share']:.1f} %) "
-                  f"{row['near']['absrel']:.4f}, far {row['far']['absrel']:.4f} | measured {100 * row['measured']:.1f} % | "
-                  f"{seconds:.1f} s", flush=True)
+            parts = [f"AbsRel {row['all']['absrel']:.4f} δ1 {row['all']['delta1']:.1f} % coverage "
+                     f"{100 * row['all']['coverage']:.1f} % of observable",
+                     f"in front of the reference {row['front']['absrel']:.4f} / {100 * row['front']['coverage']:.1f} %",
+                     f"behind it ({100 * row['behind']['share']:.0f} % of the view) {row['behind']['absrel']:.4f} / "
+                     f"{100 * row['behind']['coverage']:.1f} %",
+                     f"near field ({100 * row['near']['share']:.1f} %) {row['near']['absrel']:.4f}, far "
+                     f"{row['far']['absrel']:.4f}", f"measured {100 * row['measured']:.1f} %"]
+            if row["sky_filled"] is not None:
+                parts.append(f"sky given a range {100 * row['sky_filled']:.1f} %")
+            print(f"{kind:8s} seed {seed}: " + " | ".join(parts + [f"{seconds:.1f} s"]), flush=True)
         mine = [r for r in rows if r["kind"] == kind]
         summary[kind] = {part: {key: _mean([r[part][key] for r in mine])
                                 for key in ("absrel", "delta1", "coverage", "share")}
                          for part in ("all", "front", "behind", "near", "far")}
         summary[kind]["seconds"] = float(np.mean([r["seconds"] for r in mine]))
+        summary[kind]["sky_filled"] = _mean([r["sky_filled"] for r in mine])
         s = summary[kind]
         print(f"{kind:8s} mean: AbsRel {s['all']['absrel']:.4f} δ1 {s['all']['delta1']:.1f} % coverage "
               f"{100 * s['all']['coverage']:.1f} % | behind the reference {s['behind']['absrel']:.4f} / "
               f"{100 * s['behind']['coverage']:.1f} % | near field {s['near']['absrel']:.4f}, far field "
-              f"{s['far']['absrel']:.4f} | {s['seconds']:.1f} s", flush=True)
+              f"{s['far']['absrel']:.4f} | " + (f"sky given a range {100 * s['sky_filled']:.1f} % | "
+                                                 if np.isfinite(s["sky_filled"]) else "") + f"{s['seconds']:.1f} s",
+              flush=True)
     print(json.dumps(_json_safe({"benchmark": "fisheye_ring", "capture": args.capture, "refine": args.refine,
                                  "size": args.size, "height": args.height, "set": args.set, "summary": summary,
                                  "scenes": rows})))

@@ -97,9 +97,11 @@ def test_the_completion_leaves_a_far_segment_and_the_far_pixels_unknown():
     assert (out[:29] == 0).all() and (out_conf[:29] == 0).all()
     np.testing.assert_array_equal(out[measured], fused[measured])  # the wall is untouched
     assert (out[32:] > 0).all()
-    # a bound nearer than the fills (a coarse pair's 30 m reach) contradicts none of them: they stay
+    # a bound nearer than the fills (a coarse pair's 30 m reach) contradicts none of them, but the rig cannot
+    # resolve a surface there either: they go too, and the wall stays
     near, _, _ = complete_prediction(fused, conf, pairs, image, grid, config, far=np.where(far > 0, 30.0, 0.0))
-    np.testing.assert_array_equal(near, plain)
+    assert (near[:29] == 0).all() and (plain[:29] > 0).any()
+    np.testing.assert_array_equal(near[32:], out[32:])
 
 
 def test_far_votes_count_only_from_pairs_whose_baselines_cross():

@@ -195,9 +195,11 @@ class PipelineConfig:
         ``far_min_angle_deg`` apart matched beyond their resolvable range with at least ``far_confidence``,
         and no pair confidently measured a surface, see nothing near (two parallel pairs of a square agreed
         on zero disparity on a checkered floor, docs/results.md section r);
-        their points lie beyond that pair's reach (``R B / d_min``), and the completion keeps no nearer fill
-        there, nor over the colour segments such pixels dominate (:mod:`~mcpdepth.fusion.far`): otherwise a
-        sky is filled at the skyline's range.
+        their points lie beyond that pair's reach (``R B / d_min``), and the completion keeps no fill there,
+        nor over the colour segments such pixels dominate (:mod:`~mcpdepth.fusion.far`): otherwise a sky is
+        filled at the skyline's range. A fill beyond the reach is no better: the rig cannot resolve a surface
+        there, and on a short-baseline rig (a fisheye ring, 0.28 m) its sky was filled at the reach's 50-65 m
+        (docs/results.md section al).
     outlier_ratio, outlier_confidence: a fused pixel whose range is more than ``outlier_ratio`` times (or
         less than ``1 / outlier_ratio`` of) the median of its 5x5 neighbourhood, with a fused confidence
         below ``outlier_confidence``, is dropped (:func:`drop_isolated_outliers`): a lone wrong match, e.g.
@@ -773,7 +775,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
       those no pair could have measured at that range or no other camera sees (:func:`pairs_covering`,
       :func:`seen_by_another_camera`): the rig cannot observe them, and a fill there would be a guess.
       ``far`` ``(H, W)`` float is the range (m) some pairs matched beyond (0 = no evidence); there, and over the
-      colour segments such pixels dominate (:func:`~mcpdepth.fusion.far.far_segments`), no nearer fill is kept.
+      colour segments such pixels dominate (:func:`~mcpdepth.fusion.far.far_segments`), no fill is kept.
       A fisheye reference's blank surround (:meth:`RigGeometry.reference_sees`) keeps only its measured pixels
       unless ``config.fill_blind_surround``: no image there guides a fill.
 
@@ -908,9 +910,10 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             filled = ~measured & seen & (out > 0)
             seen[filled] = ~geometry.seen_past(_points(out, grid, geometry.reference, filled))
         out = np.where(~measured & ~seen, 0.0, out).astype(np.float32)
-    if far_known:  # fills nearer than what the pairs saw past: dropped
+    if far_known:  # where the pairs saw past their reach no fill is kept: nearer ones are contradicted, farther
+        # ones unresolvable
         limit = np.maximum(np.asarray(far, np.float32), sky_bound)
-        nothing = ~measured & (limit > 0) & (out < limit)
+        nothing = ~measured & (limit > 0)
         out = np.where(nothing, 0.0, out).astype(np.float32)
         weak &= ~nothing
     restored = weak & (out <= 0)  # where the completion found nothing better, a weak match stays (as inferred)
