@@ -52,6 +52,7 @@ from .fusion.upright import plane_band, scene_up, unmeasured_upright_planes, upr
 from .fusion.far import far_segments, splat_directions
 from .fusion.skyline import skyline_extrusions
 from .fusion.footing import footing_bounds
+from .fusion.contradicted import contradicted_plane_fills
 from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
@@ -241,6 +242,12 @@ class PipelineConfig:
         the floor behind it or at its foot; up each column from the foot, a measured pixel more than
         ``footing_violation`` times beyond the bound ends it (a taller building behind a low one in one
         segment; docs/results.md section ak).
+    plane_local_deg, plane_local_tolerance: with two or more pairs, an inferred pixel of a textured segment does not
+        take its segment's plane where, within ``plane_local_deg`` (a square window), more of the measured pixels
+        lie more than ``plane_local_tolerance`` (``|log|`` of the range ratio) off their planes than on them (at
+        least 5; :func:`~mcpdepth.fusion.contradicted.contradicted_plane_fills`): they are another surface the
+        segmentation merged with the plane's, and the local fit from them fills it (docs/results.md section am).
+        0 = off.
     fill_blind_surround: with a fisheye reference, whether the completion may fill the directions its own image
         does not see (its blank surround, :meth:`RigGeometry.reference_sees`). Off by default: there the colour
         segments and the edge-aware fit have no image to follow, and the pairs' matches are the only evidence
@@ -316,6 +323,8 @@ class PipelineConfig:
     footing_bound: float = 1.0
     footing_violation: float = 1.25
     fill_blind_surround: bool = False
+    plane_local_deg: float = 5.0
+    plane_local_tolerance: float = 0.1
     blind_rim_deg: float = 1.5
 
     def __post_init__(self):
@@ -327,6 +336,9 @@ class PipelineConfig:
             raise ValueError(f"plane_unmeasured_extruded is a share in [0, 1], got {self.plane_unmeasured_extruded}")
         if self.fill_extent != 0 and self.fill_extent < 1:
             raise ValueError(f"fill_extent is a factor: 1 or more (0: off), got {self.fill_extent}")
+        if self.plane_local_deg < 0 or self.plane_local_tolerance <= 0:
+            raise ValueError(f"plane_local_deg (0: off) must be >= 0 and plane_local_tolerance > 0, got "
+                             f"{self.plane_local_deg} and {self.plane_local_tolerance}")
         if self.blind_rim_deg < 0:
             raise ValueError(f"blind_rim_deg is an angle: 0 or more, got {self.blind_rim_deg}")
         if self.footing_bound != 0 and self.footing_bound < 1 or self.footing_violation < 1:
@@ -871,6 +883,12 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             fit = np.where(extruded > 0, capped, fit).astype(np.float32)
         if band is not None:  # where the data allow a family of planes, the fit stays in it
             fit = plane_band(fit, band)
+        if config.plane_local_deg > 0 and not single:  # a merged surface's measurements say the plane is not there
+            radius = max(1, round(config.plane_local_deg * grid.width / 360.0))
+            textured = ~plain & (plane > 0)
+            off = contradicted_plane_fills(seg_data, seg_measured & ~plain, plane, textured & ~measured, radius,
+                                           tolerance=config.plane_local_tolerance)
+            plane = np.where(off, 0.0, plane).astype(np.float32)
         fit = np.where(plane > 0, plane, fit)
         if config.skyline_extrusion > 0 and far_known and up is not None:  # a facade's roof line against the sky
             longest = max((p.baseline for p in geometry.pairs), default=0.0) if geometry is not None else 0.0
