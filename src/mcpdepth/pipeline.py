@@ -322,9 +322,9 @@ class PipelineConfig:
     fill_extent: float = 1.5
     footing_bound: float = 1.0
     footing_violation: float = 1.25
-    fill_blind_surround: bool = False
     plane_local_deg: float = 5.0
     plane_local_tolerance: float = 0.1
+    fill_blind_surround: bool = False
     blind_rim_deg: float = 1.5
 
     def __post_init__(self):
@@ -593,7 +593,7 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
     # gray images for the photometric check of the pairs without the reference camera (3+ cameras), once each
     checked = config.photo_max > 0 and len(rig.cameras) > 2
     grays = {c.name: _gray(ref_img if c.name == ref.name else images[c.name]) for c in rig.cameras} if checked else {}
-    ref_sees = sees_in_grid(ref, images[ref.name].shape[:2], grid) if checked else None
+    ref_sees = sees_in_grid(ref, images[ref.name].shape[:2], grid)  # all of it for an ERP reference
     d_min = min_resolvable_disparity(matcher, pair_h, config.max_range_error)
     pairs = rig.pairs()
 
@@ -682,9 +682,8 @@ def predict(rig: Rig, images: Mapping[str, np.ndarray], matcher: Matcher, config
         depth, conf, measured = complete_prediction(depth, conf, pair_ranges, ref_img, grid, config, geometry,
                                                     pair_confs, far=far)
     timings = {"pairs": t1 - t0, "fusion": t2 - t1, "completion": time.perf_counter() - t2}
-    if not MODELS[ref.model].panoramic:  # the point cloud behind a fisheye: the other cameras' colours
-        ref_img = colours_behind(ref_img, depth, grid, rig, images,
-                                 sees_in_grid(ref, images[ref.name].shape[:2], grid))
+    if not ref_sees.all():  # the point cloud behind a fisheye: the other cameras' colours
+        ref_img = colours_behind(ref_img, depth, grid, rig, images, ref_sees)
     return Prediction(depth=depth, confidence=conf, grid=grid, reference=ref, image=ref_img, pairs=results,
                       measured=measured, timings=timings)
 
