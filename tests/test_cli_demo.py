@@ -23,11 +23,11 @@ def test_demo_writes_figure_outputs_and_tables(tmp_path, capsys):
     assert fig.shape[0] > 300 and fig.shape[1] > 600 and fig.std() > 10  # a real picture, not a blank page
     m = json.loads((out / "metrics.json").read_text())
     assert set(m["pairs"]) == {"cam1-cam2", "cam1-cam3", "cam1-cam4", "cam2-cam3", "cam2-cam4", "cam3-cam4"}
-    # a regression band, not a target: SGBM on the 32 x 64 outdoor demo scene measures AbsRel 0.180 at 89 %
+    # a regression band, not a target: SGBM on the 32 x 64 outdoor demo scene measures AbsRel 0.162 at 82 %
     # coverage (at the demo's 512 x 1024, 0.0107 at 99.8 %); the band fails a change that makes this tiny case
-    # 25 % worse. (0.201 at 92 % before the far evidence: its 64-row pairs reach only ~10 m, and fills nearer
-    # than what they matched beyond are dropped.)
-    assert m["depth"]["coverage"] > 0.85 and m["depth"]["absrel"] < 1.25 * 0.180
+    # 25 % worse. Its 64-row pairs reach only ~10 m: fills where they matched beyond are dropped (0.201 at 92 %
+    # before the far evidence, 0.180 at 89 % while fills farther than the reach were kept, docs/results.md al).
+    assert m["depth"]["coverage"] > 0.78 and m["depth"]["absrel"] < 1.25 * 0.162
     assert np.load(out / "depth.npy").shape == (32, 64)
 
 
