@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     ap.add_argument("--kinds", nargs="*", default=["indoor", "outdoor"], choices=["indoor", "outdoor"])
     ap.add_argument("--size", type=int, default=640, help="fisheye image side (px)")
     ap.add_argument("--height", type=int, default=512, help="output ERP height")
-    ap.add_argument("--seed", type=int, default=HELD_OUT_SEED + 4500)
+    ap.add_argument("--seed", type=int, default=HELD_OUT_SEED + 5000)  # 95000: the figures of docs/results.md al
     ap.add_argument("--capture", default="", help="capture-mode effects, as benchmarks/pipeline.py --capture")
     ap.add_argument("--refine", action="store_true", help="self-calibrate the rig from the images first")
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="override PipelineConfig fields")
