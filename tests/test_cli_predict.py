@@ -94,7 +94,9 @@ def test_set_overrides_reach_the_pipeline_as_their_flags_do(tmp_path, capsys, ri
                                          ("plain_extrusion=0.5", ["--set", "plain_extrusion (0.5)", "factors"]),
                                          ("plane_unmeasured_extruded=2", ["--set", "share in [0, 1]", "got 2.0"]),
                                          ("fill_extent=0.5", ["--set", "fill_extent is a factor", "got 0.5"]),
-                                         ("footing_bound=0.9", ["--set", "footing_bound (0: off)", "got 0.9"])])
+                                         ("footing_bound=0.9", ["--set", "footing_bound (0: off)", "got 0.9"]),
+                                         ("plane_local_deg=-1", ["--set", "plane_local_deg (0: off)", "-1.0"]),
+                                         ("blind_rim_deg=-2", ["--set", "blind_rim_deg is an angle", "got -2.0"])])
 def test_bad_set_overrides_are_one_line(tmp_path, capsys, rig_dir, item, words):
     rig, _ = rig_dir
     code, _, err = _run(capsys, "--rig", rig, "--out", tmp_path / "o", "--set", item)
