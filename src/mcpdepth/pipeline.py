@@ -56,6 +56,7 @@ from .fusion.contradicted import contradicted_plane_fills
 from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
+from .geometry.base import cached_rays
 from .geometry.cylindrical import Cylindrical
 from .geometry.erp import ERP, erp_angular_distance
 from .io.images import read_image
@@ -541,7 +542,7 @@ def colours_behind(image: np.ndarray, depth: np.ndarray, grid: ERP, rig: Rig,
         return out
     ref = rig.reference_camera
     ref_rot, ref_pos = np.asarray(ref.rotation, np.float64), np.asarray(ref.position, np.float64)
-    rays = grid.rays(np.float64)[0][todo] @ ref_rot.T  # rig frame
+    rays = cached_rays(grid)[0][todo] @ ref_rot.T  # rig frame
     points = ref_pos + rays * np.asarray(depth, np.float64)[todo][:, None]
     best = np.full(len(points), np.inf)
     colour = out[todo]
@@ -1027,7 +1028,7 @@ def sees_in_grid(camera: Camera, shape: tuple[int, int] | None, grid: ERP) -> np
     panoramic camera, or without a shape)."""
     if shape is None or MODELS[camera.model].panoramic:
         return np.ones(grid.shape, bool)
-    _, _, valid = camera_projection(camera, *shape).ray_to_pixel(grid.rays(np.float64)[0])
+    _, _, valid = camera_projection(camera, *shape).ray_to_pixel(cached_rays(grid)[0])
     return np.asarray(valid, bool)
 
 
