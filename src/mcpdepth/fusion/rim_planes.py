@@ -6,6 +6,11 @@ the range is continuous across it: those matches lie on the wall. A plane throug
 a segment is interpolated between its creases, not extrapolated (docs/results.md section ab). At an occluding
 edge the rim's matches are the occluder's; they fit no plane with the rest of the rim, and the rival test
 refuses a rim that does not pick one.
+
+Where the rim runs along one side only (a fisheye's ceiling, cut off by its lens's field of view) no plane
+with three degrees of freedom is fixed by it; but a ceiling is level, and among level planes about the
+scene's up (one degree of freedom) its creases pick one (:func:`level_rim_planes`, docs/results.md
+section an).
 """
 
 from __future__ import annotations
@@ -13,10 +18,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.erp import ERP
-from .planes import (_check_shapes, _edge_rays, _flat_rays, _log_ratio, _open_plain_segments, _segment_ransac,
-                     _within_hull, segment_interior)
+from .planes import (_check_shapes, _edge_rays, _flat_rays, _log_ratio, _open_plain_segments, _scoring_pixels,
+                     _segment_ransac, _within_hull, segment_edges, segment_interior)
 
-__all__ = ["rim_planes"]
+__all__ = ["level_rim_planes", "rim_planes"]
 
 
 def rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
@@ -93,6 +98,117 @@ def rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid
                 continue
         p = rays[idx] @ best
         fill = hull & (p > 0)
+        out[idx[fill]] = 1.0 / p[fill]
+        acc[idx] = True
+    return out.reshape(grid.shape), acc.reshape(grid.shape)
+
+
+def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
+                     accepted: np.ndarray, plain: np.ndarray, up: np.ndarray, rim: int = 3, tolerance: float = 0.05,
+                     own_tolerance: float = 0.1, min_inliers: int = 50, min_inlier_fraction: float = 0.6,
+                     hypotheses: int = 400, max_samples: int = 4000, seed: int = 4, max_rival: float = 0.9,
+                     distinct: float = 0.1, min_front: float = 0.9, foot_deg: float = 10.0, hull_margin: float = 0.1,
+                     check_interior: bool = True, max_through: float = 1.0, sky: np.ndarray | None = None,
+                     max_sky_edge: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """A plane pass over the plain segments the others left without one: a level plane about ``up`` through
+    their rim's matches.
+
+    Args:
+        depth, measured, labels, grid, plane, accepted, plain, rim: as for :func:`rim_planes`.
+        up: ``(3,)`` the scene's up direction in ``grid``'s camera frame
+            (:func:`~mcpdepth.fusion.upright.scene_up`; any length, any sign).
+        tolerance, min_inliers: RANSAC's inlier tolerance (log range) and the rim inliers the plane needs.
+        own_tolerance, min_inlier_fraction: this share of the rim's matches must lie within ``own_tolerance``
+            of the plane: the rim is the plane's crease all around where the matcher saw it.
+        hypotheses, max_samples, seed: level candidates (one rim pixel each), scoring pixels, RANSAC's seed.
+        max_rival, distinct: a level plane more than ``distinct`` (log range) from the best one that scores
+            ``max_rival`` times as well: the rim does not pick one, no plane.
+        min_front: at least this share of the segment's pixels must look toward the plane (above the camera's
+            horizon for a ceiling, below for a floor): a wall measured only along its top crease is not the
+            ceiling's plane.
+        foot_deg: the segment must reach within this of the plane's foot (the camera's perpendicular on it: a
+            ceiling's zenith, a floor's nadir): a level surface seen around it, where no vertical one can stand.
+            A small plain object whose top edge happens to be level is left to the other rules.
+        hull_margin: the plane fills the segment's pixels inside its inliers' convex hull grown by this share,
+            and those nearer than all its inliers (toward the plane's foot, a ceiling's zenith).
+        check_interior, max_through: with ``check_interior``, the segment's measured pixels farther inside
+            than ``rim`` that lie more than ``own_tolerance`` behind the plane (seen through it) may number at
+            most ``max_through`` times its rim inliers: the creases are the evidence for the plane, what is
+            measured through it the evidence against (on a plain interior the pairs can agree on one wrong
+            disparity). Pass False where the interior's matches are one pair's unchecked guesses.
+        sky, max_sky_edge: with ``sky`` ``(H, W)`` bool (the pixels the pairs saw past their reach), a segment
+            with more than ``max_sky_edge`` of its edge against it gets no plane: a ceiling meets no sky, but
+            the strip of a far facade seen above a nearer roof does, and its rim carries the roof's range.
+
+    Returns:
+        ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
+    """
+    depth = np.asarray(depth, np.float32)
+    measured = np.asarray(measured, bool)
+    labels = np.asarray(labels)
+    _check_shapes(depth, measured, labels, grid)
+    if rim < 1:
+        raise ValueError(f"rim must be at least 1 px, got {rim}")
+    up = np.asarray(up, np.float64)
+    if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-9:
+        raise ValueError(f"up must be a finite non-zero 3-vector, got {up!r}")
+    up = up / np.linalg.norm(up)
+    plain = np.asarray(plain, bool).ravel()
+    rays = _flat_rays(grid)
+    out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
+    flat_depth = depth.ravel()
+    known = measured.ravel() & (flat_depth > 0) & np.isfinite(flat_depth)
+    on_rim = (~segment_interior(labels, rim)).ravel()
+    data, inside = known & on_rim, known & ~on_rim
+    inv = np.where(known, 1.0 / np.where(known, flat_depth, 1.0), 0.0)
+    edge_rays = _edge_rays(labels, rays, rim)  # each rim pixel's ray on its edge
+    height = edge_rays @ up
+    against_sky = None
+    if sky is not None:
+        sky = np.asarray(sky, bool)
+        if sky.shape != labels.shape:
+            raise ValueError(f"sky must be {labels.shape} like labels, got {sky.shape}")
+        p_edge, q_edge = segment_edges(labels).T
+        flat_labels = labels.ravel()
+        n = int(flat_labels.max()) + 1
+        edge_count = np.bincount(flat_labels[p_edge], minlength=n)
+        sky_count = np.bincount(flat_labels[p_edge], weights=sky.ravel()[q_edge], minlength=n)
+        against_sky = sky_count > max_sky_edge * np.maximum(edge_count, 1)
+    rng = np.random.default_rng(seed)
+    for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
+        if against_sky is not None and against_sky[labels.ravel()[idx[0]]]:
+            continue
+        di = di[np.abs(height[di]) > 1e-3]  # a ray along the horizon meets no level plane
+        s, y = height[di], inv[di]
+        if len(y) < min_inliers:
+            continue
+        coef = y / s  # the plane a . ray = 1 / range with a = coef * up through each rim pixel
+        candidates = coef[rng.integers(0, len(coef), hypotheses)]
+        score = _scoring_pixels(len(y), max_samples, rng)
+        q = candidates[:, None] * s[score][None]  # (k, n) the candidates' inverse ranges on the scoring pixels
+        votes = ((q > 0) & (np.abs(_log_ratio(q, y[score][None])) < tolerance)).sum(1)
+        best = int(votes.argmax())
+        apart = (np.sign(candidates) != np.sign(candidates[best])) | (
+            np.abs(np.log(np.abs(candidates) / abs(candidates[best]))) > distinct)
+        if (apart & (votes >= max_rival * votes[best])).any():
+            continue
+        q = candidates[best] * s
+        inliers = (q > 0) & (np.abs(_log_ratio(q, y)) < tolerance)
+        if inliers.sum() < min_inliers or ((q > 0) & (np.abs(_log_ratio(q, y)) < own_tolerance)).mean() < (
+                min_inlier_fraction):
+            continue
+        c = float(np.linalg.lstsq(s[inliers, None], y[inliers], rcond=None)[0][0])  # refit its one parameter
+        p = rays[idx] @ (c * up)
+        if (p > 0).mean() < min_front or (rays[idx] @ (np.sign(c) * up)).max() < np.cos(np.radians(foot_deg)):
+            continue
+        own = idx[inside[idx]]
+        if check_interior and len(own):
+            through = (rays[own] @ (c * up) > 0) & (_log_ratio(rays[own] @ (c * up), inv[own]) > own_tolerance)
+            if through.sum() > max_through * inliers.sum():
+                continue
+        edge = edge_rays[di[inliers]]
+        hull = _within_hull(edge / np.linalg.norm(edge, axis=1, keepdims=True), rays[idx], hull_margin)
+        fill = (p > 0) & (hull | (p >= (c * s[inliers]).max()))
         out[idx[fill]] = 1.0 / p[fill]
         acc[idx] = True
     return out.reshape(grid.shape), acc.reshape(grid.shape)
