@@ -20,8 +20,29 @@ import numpy as np
 from ..geometry.erp import ERP
 from .planes import (_check_shapes, _edge_rays, _flat_rays, _log_ratio, _open_plain_segments, _scoring_pixels,
                      _segment_ransac, _within_hull, segment_edges, segment_interior)
+from .upright import _unit
 
 __all__ = ["level_rim_planes", "rim_planes"]
+
+
+def _rim_data(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
+              accepted: np.ndarray, plain: np.ndarray, rim: int):
+    """The rim passes' flat inputs, checked: ``(plain, rays, plane out, accepted out, rim data, interior data,
+    inverse range, edge rays)``; the data are measured pixels within ``rim`` px of their segment's edge, or
+    farther inside, and a rim pixel's ray is its nearest edge pixel's (the matcher took the edge's disparity)."""
+    depth = np.asarray(depth, np.float32)
+    measured = np.asarray(measured, bool)
+    _check_shapes(depth, measured, labels, grid)
+    if rim < 1:
+        raise ValueError(f"rim must be at least 1 px, got {rim}")
+    rays = _flat_rays(grid)
+    out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
+    flat_depth = depth.ravel()
+    known = measured.ravel() & (flat_depth > 0) & np.isfinite(flat_depth)
+    on_rim = (~segment_interior(labels, rim)).ravel()
+    inv = np.where(known, 1.0 / np.where(known, flat_depth, 1.0), 0.0)
+    return (np.asarray(plain, bool).ravel(), rays, out, acc, known & on_rim, known & ~on_rim, inv,
+            _edge_rays(labels, rays, rim))
 
 
 def rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
@@ -62,21 +83,9 @@ def rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid
         the plane is not held to ``extent`` of its inliers' ranges: they surround it, and a ceiling's zenith
         lies nearer than any of its creases.
     """
-    depth = np.asarray(depth, np.float32)
-    measured = np.asarray(measured, bool)
     labels = np.asarray(labels)
-    _check_shapes(depth, measured, labels, grid)
-    if rim < 1:
-        raise ValueError(f"rim must be at least 1 px, got {rim}")
-    plain = np.asarray(plain, bool).ravel()
-    rays = _flat_rays(grid)
-    out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
-    flat_depth = depth.ravel()
-    known = measured.ravel() & (flat_depth > 0) & np.isfinite(flat_depth)
-    on_rim = (~segment_interior(labels, rim)).ravel()
-    data, inside = known & on_rim, known & ~on_rim
-    inv = np.where(known, 1.0 / np.where(known, flat_depth, 1.0), 0.0)
-    edge_rays = _edge_rays(labels, rays, rim)
+    plain, rays, out, acc, data, inside, inv, edge_rays = _rim_data(depth, measured, labels, grid, plane, accepted,
+                                                                    plain, rim)
     rng = np.random.default_rng(seed)
     for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
         x, y = edge_rays[di], inv[di]
@@ -143,26 +152,11 @@ def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
     Returns:
         ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
     """
-    depth = np.asarray(depth, np.float32)
-    measured = np.asarray(measured, bool)
     labels = np.asarray(labels)
-    _check_shapes(depth, measured, labels, grid)
-    if rim < 1:
-        raise ValueError(f"rim must be at least 1 px, got {rim}")
-    up = np.asarray(up, np.float64)
-    if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-9:
-        raise ValueError(f"up must be a finite non-zero 3-vector, got {up!r}")
-    up = up / np.linalg.norm(up)
-    plain = np.asarray(plain, bool).ravel()
-    rays = _flat_rays(grid)
-    out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
-    flat_depth = depth.ravel()
-    known = measured.ravel() & (flat_depth > 0) & np.isfinite(flat_depth)
-    on_rim = (~segment_interior(labels, rim)).ravel()
-    data, inside = known & on_rim, known & ~on_rim
-    inv = np.where(known, 1.0 / np.where(known, flat_depth, 1.0), 0.0)
-    edge_rays = _edge_rays(labels, rays, rim)  # each rim pixel's ray on its edge
-    height = edge_rays @ up
+    plain, rays, out, acc, data, inside, inv, edge_rays = _rim_data(depth, measured, labels, grid, plane, accepted,
+                                                                    plain, rim)
+    up = _unit(up, "up")
+    height = edge_rays @ up  # each rim pixel's ray on its edge, along up
     against_sky = None
     if sky is not None:
         sky = np.asarray(sky, bool)
