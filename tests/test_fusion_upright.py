@@ -1,7 +1,8 @@
 """Upright planes: the scene's up direction from its planes in any camera orientation, level and vertical planes
 for plain segments whose scattered data pick no free plane, or whose matches are all unmeasured, a prior where the planes leave the up open, level
 planes filled to their pole, vertical ones nearer than their data within extent, other fills kept to the data's
-hull, bad inputs."""
+hull, a level plane seen around its foot carried out to its farthest fill (not tilted or vertical ones, not away
+from the foot, under a floor or against the sky), bad inputs."""
 
 from __future__ import annotations
 
@@ -278,3 +279,63 @@ def test_upright_rejects_bad_inputs():
         scene_up(room[:-1], wall[:-1], labels[:-1], GRID)
     with pytest.raises(ValueError, match="prior"):
         scene_up(room, np.ones(GRID.shape, bool), labels, GRID, prior=np.zeros(3))
+
+
+def _ceiling_filled_on_one_side(room, labels):
+    """The ceiling (label 0) with its plane filled only toward the wall x = +2.5 (room frame), as a pass leaves
+    a ceiling matched along that crease: its inliers' hull does not reach the far side."""
+    rays = GRID.rays()[0] @ ROTATION.T  # in the room frame
+    ceiling = labels == 0
+    part = ceiling & (rays[..., 0] > 0.3 * np.linalg.norm(rays[..., [0, 2]], axis=-1))
+    return np.where(part, room, 0.0).astype(np.float32), ceiling
+
+
+def test_a_level_plane_seen_around_its_foot_reaches_out_to_its_farthest_fill():
+    from mcpdepth.fusion.upright import level_plane_reach
+
+    room, labels = _room(rooms.BOX_ROOM)
+    plane, ceiling = _ceiling_filled_on_one_side(room, labels)
+    farthest = plane[plane > 0].max()
+    out = level_plane_reach(plane, ceiling, labels, GRID, UP, ceiling)
+    np.testing.assert_array_equal(out[plane > 0], plane[plane > 0])  # what was filled stays
+    new = (out > 0) & (plane <= 0)
+    assert new.sum() > 0.2 * ceiling.sum() and not new[~ceiling].any()
+    assert np.abs(out[new] / room[new] - 1).max() < 1e-3
+    np.testing.assert_array_equal(new, ceiling & (plane <= 0) & (room <= farthest * (1 + 1e-5)))
+    # the up direction's sign and length do not matter
+    np.testing.assert_allclose(level_plane_reach(plane, ceiling, labels, GRID, -2.0 * UP, ceiling), out, rtol=1e-6)
+
+
+def test_level_plane_reach_leaves_tilted_planes_segments_away_from_the_foot_and_the_sky():
+    from mcpdepth.fusion.upright import level_plane_reach
+
+    room, labels = _room(rooms.BOX_ROOM)
+    plane, ceiling = _ceiling_filled_on_one_side(room, labels)
+    # not segments it may not extend (textured ones)
+    np.testing.assert_array_equal(level_plane_reach(plane, ceiling, labels, GRID, UP, ~ceiling), plane)
+    # a tilted "ceiling" (the up 20 degrees off) is no level plane
+    tilt = ROTATION.T @ np.array([0.0, -np.cos(np.radians(20)), np.sin(np.radians(20))])
+    np.testing.assert_array_equal(level_plane_reach(plane, ceiling, labels, GRID, tilt, ceiling), plane)
+    # a wall's vertical plane, its top crease level: not level
+    wall = labels == 3
+    half = np.where(wall & (np.arange(GRID.width)[None] % 2 == 0), room, 0.0).astype(np.float32)
+    np.testing.assert_array_equal(level_plane_reach(half, wall, labels, GRID, UP, wall), half)
+    # a segment that does not reach its plane's foot: the ceiling without its zenith cap
+    zenith = GRID.rays()[0] @ UP > np.cos(np.radians(30))
+    cut = np.where(zenith & ceiling, 99, labels).astype(np.int32)
+    capless = np.where(zenith, 0.0, plane).astype(np.float32)
+    np.testing.assert_array_equal(level_plane_reach(capless, cut == 0, cut, GRID, UP, cut == 0), capless)
+    # only ceilings where the image's up is given: a floor's plane would take what stands on it
+    np.testing.assert_array_equal(level_plane_reach(plane, ceiling, labels, GRID, UP, ceiling, above=-UP), plane)
+    assert (level_plane_reach(plane, ceiling, labels, GRID, UP, ceiling, above=UP) > plane).any()
+    # against the sky
+    sky = labels == 4
+    np.testing.assert_array_equal(level_plane_reach(plane, ceiling, labels, GRID, UP, ceiling, sky=sky), plane)
+    with pytest.raises(ValueError, match="sky"):
+        level_plane_reach(plane, ceiling, labels, GRID, UP, ceiling, sky=sky[:-1])
+    with pytest.raises(ValueError, match="up"):
+        level_plane_reach(plane, ceiling, labels, GRID, np.zeros(3), ceiling)
+    with pytest.raises(ValueError, match="above"):
+        level_plane_reach(plane, ceiling, labels, GRID, UP, ceiling, above=np.ones(2))
+    with pytest.raises(ValueError, match="grid"):
+        level_plane_reach(plane[:-1], ceiling[:-1], labels[:-1], GRID, UP, ceiling[:-1])

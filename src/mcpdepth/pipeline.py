@@ -48,7 +48,7 @@ from .fusion.planes import (_segment_share, neighbour_planes, occluded_rims, pla
                             segment_planes)
 from .fusion.extrusion import vertical_extrusions
 from .fusion.rim_planes import level_rim_planes, rim_planes
-from .fusion.upright import plane_band, scene_up, unmeasured_upright_planes, upright_planes
+from .fusion.upright import level_plane_reach, plane_band, scene_up, unmeasured_upright_planes, upright_planes
 from .fusion.far import far_segments, splat_directions
 from .fusion.skyline import skyline_extrusions
 from .fusion.footing import footing_bounds
@@ -178,6 +178,10 @@ class PipelineConfig:
     plane_level_rims: a plain segment still without a plane gets the level plane about the scene's up that its
         rim's matches pick (:func:`~mcpdepth.fusion.rim_planes.level_rim_planes`): a ceiling whose creases run
         along one side only, as a fisheye's field of view cuts it, fixes no other plane.
+    plane_level_reach: a plain segment's level plane above the camera (about the image's up) that it holds
+        around the plane's foot (a ceiling's zenith) fills all of the segment out to its farthest fill, not only
+        its inliers' hull (:func:`~mcpdepth.fusion.upright.level_plane_reach`); not against the sky, not with one
+        pair (whose ceiling lies along its baseline, where it measures nothing).
     edge_band, edge_ratio: measured pixels within ``edge_band`` px of a range jump (the largest and smallest
         range of their window differ by more than ``edge_ratio``) count as weak, not measured: SGBM's windows
         straddle the jump and put the near range on the far side (pairs with similar baselines agree on it).
@@ -315,6 +319,7 @@ class PipelineConfig:
     plain_own_fit: bool = True
     plane_rims: bool = True
     plane_level_rims: bool = True
+    plane_level_reach: bool = True
     plain_extrusion: float = 1.3
     extrusion_side_deg: float = 8.4
     extrusion_near: float = 1.1
@@ -781,7 +786,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
       edges, ``config.plane_neighbours``; a level or vertical plane about the scene's up, ``config.plane_upright``
       and ``config.upright_prior_deg``, from its measured pixels, else from all its matches
       (``config.plane_unmeasured``); the plane of its rim's matches, ``config.plane_rims``, or the level one,
-      ``config.plane_level_rims``), else the local
+      ``config.plane_level_rims``; a level plane seen around its foot over all of the segment out to its farthest
+      fill, ``config.plane_level_reach``), else the local
       fits: held inside the planes a segment's data allow (``config.plane_band_fit``); on a plain segment the
       farther of it and the fit from the segment's own matches (``config.plain_own_fit``), moved toward the
       vertical extrusion of its matches (``config.plain_extrusion``, ``config.extrusion_near``); under a plain
@@ -872,10 +878,13 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if config.plane_rims:  # the rest: the plane of their creases, where those surround them
             plane, accepted = rim_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain,
                                          check_interior=not single)
+        seen_past = ((sky_bound > 0) | (np.asarray(far) > 0)) if far_known else None  # the sky, for ceilings
         if config.plane_level_rims and up is not None:  # the rest: a level plane through their creases
-            seen_past = ((sky_bound > 0) | (np.asarray(far) > 0)) if far_known else None
             plane, accepted = level_rim_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain, up,
                                                check_interior=not single, sky=seen_past)
+        if config.plane_level_reach and up is not None and not single:  # a ceiling's plane out to its creases
+            plane = level_plane_reach(plane, accepted, labels, grid, up, plain, sky=seen_past,
+                                      above=np.array([0.0, -1.0, 0.0]))  # the image's up
         snapped_to = plane  # a one-pair rig's textured segments: no fill from their plane, but their matches snap
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)

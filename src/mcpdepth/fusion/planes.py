@@ -373,13 +373,27 @@ def _plane_coefficients(plane: np.ndarray, accepted: np.ndarray, labels: np.ndar
     pr, acc = plane.ravel(), accepted.ravel()
     out = {}
     for s, idx in enumerate(_segment_pixels(labels)):
-        if not acc[idx[0]]:
+        if len(idx) == 0 or not acc[idx[0]]:
             continue
         idx = idx[pr[idx] > 0]
         if len(idx) >= 3:
             idx = idx[:: max(1, len(idx) // samples)]
             out[s] = np.linalg.lstsq(rays[idx], 1.0 / pr[idx], rcond=None)[0]
     return out
+
+
+def _edge_share(labels: np.ndarray, mask: np.ndarray, name: str = "mask") -> np.ndarray:
+    """``(n,)`` float: each segment's share of its edge (4-neighbour pairs across it, :func:`segment_edges`) whose
+    other side lies in ``mask`` ``(H, W)`` bool (0 for a segment without edges); a ValueError naming ``name``
+    if the shapes differ."""
+    mask = np.asarray(mask, bool)
+    if mask.shape != labels.shape:
+        raise ValueError(f"{name} must be {labels.shape} like labels, got {mask.shape}")
+    p, q = segment_edges(labels).T
+    flat = labels.ravel()
+    n = int(flat.max()) + 1
+    count = np.bincount(flat[p], minlength=n)
+    return np.bincount(flat[p], weights=mask.ravel()[q], minlength=n) / np.maximum(count, 1)
 
 
 def _hull_share(support: np.ndarray, rays: np.ndarray, margin: float = 0.1, size: int = 512) -> float:

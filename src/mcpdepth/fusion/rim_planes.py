@@ -18,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.erp import ERP
-from .planes import (_check_shapes, _edge_rays, _flat_rays, _log_ratio, _open_plain_segments, _scoring_pixels,
-                     _segment_ransac, _within_hull, segment_edges, segment_interior)
+from .planes import (_check_shapes, _edge_rays, _edge_share, _flat_rays, _log_ratio, _open_plain_segments,
+                     _scoring_pixels, _segment_ransac, _within_hull, segment_interior)
 from .upright import _unit
 
 __all__ = ["level_rim_planes", "rim_planes"]
@@ -157,17 +157,7 @@ def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
                                                                     plain, rim)
     up = _unit(up, "up")
     height = edge_rays @ up  # each rim pixel's ray on its edge, along up
-    against_sky = None
-    if sky is not None:
-        sky = np.asarray(sky, bool)
-        if sky.shape != labels.shape:
-            raise ValueError(f"sky must be {labels.shape} like labels, got {sky.shape}")
-        p_edge, q_edge = segment_edges(labels).T
-        flat_labels = labels.ravel()
-        n = int(flat_labels.max()) + 1
-        edge_count = np.bincount(flat_labels[p_edge], minlength=n)
-        sky_count = np.bincount(flat_labels[p_edge], weights=sky.ravel()[q_edge], minlength=n)
-        against_sky = sky_count > max_sky_edge * np.maximum(edge_count, 1)
+    against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
     rng = np.random.default_rng(seed)
     for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
         if against_sky is not None and against_sky[labels.ravel()[idx[0]]]:

@@ -15,11 +15,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.erp import ERP
-from .planes import (_best_plane, _check_shapes, _edge_rays, _flat_rays, _log_ratio, _open_plain_segments,
-                     _perpendicular_basis, _plane_coefficients, _plane_data, _plane_fill, _probe_rays,
-                     _scoring_pixels, _segment_share)
+from .planes import (_best_plane, _check_shapes, _edge_rays, _edge_share, _flat_rays, _log_ratio,
+                     _open_plain_segments, _perpendicular_basis, _plane_coefficients, _plane_data, _plane_fill,
+                     _probe_rays, _scoring_pixels, _segment_pixels, _segment_share)
 
-__all__ = ["scene_up", "upright_planes", "unmeasured_upright_planes", "plane_band"]
+__all__ = ["scene_up", "upright_planes", "unmeasured_upright_planes", "plane_band", "level_plane_reach"]
 
 
 def _solid_angle(labels: np.ndarray) -> np.ndarray:
@@ -266,3 +266,60 @@ def unmeasured_upright_planes(depth: np.ndarray, labels: np.ndarray, grid: ERP, 
         plain = plain & (_segment_share(labels, covered)[labels] <= max_covered)
     return upright_planes(depth, matched, labels, grid, plane, accepted, plain, up,
                           min_inlier_fraction=min_inlier_fraction, **kwargs)
+
+
+def level_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: ERP, up: np.ndarray,
+                      segments: np.ndarray, sky: np.ndarray | None = None, level_deg: float = 5.0,
+                      foot_deg: float = 10.0, max_sky_edge: float = 0.05, above: np.ndarray | None = None,
+                      above_deg: float = 45.0) -> np.ndarray:
+    """``plane`` ``(H, W)`` (m, 0 = none) with each level plane seen around its foot carried over its whole
+    segment, out to the farthest range it already fills.
+
+    A plane pass fills its inliers' hull and the pixels nearer than all of them; a ceiling's creases matched on
+    part of its rim only (a fisheye's view, a plain wall's crease) leave the rest of it, between the zenith and
+    the creases, to the local fits, which carry the plain ceiling's wrong matches (docs/results.md section an).
+    Between the foot and the plane's farthest fill no other face of a level surface can stand in a room; what a
+    segment joins beyond that range (a box merged with the ceiling's colour, below it) is left alone.
+
+    Args:
+        plane, accepted: the plane passes' ``(H, W)`` plane range (m) and accepted segments.
+        labels: ``(H, W)`` segment labels; grid: their ERP grid.
+        up: ``(3,)`` the scene's up (:func:`scene_up`; any length, any sign).
+        segments: ``(H, W)`` bool, the segments this may extend (the plain ones).
+        sky, max_sky_edge: with ``sky`` ``(H, W)`` bool (the pixels the pairs saw past their reach), a segment
+            with more than ``max_sky_edge`` of its edge against it is not extended: a facade's top reaching the
+            zenith beside the camera is no ceiling.
+        level_deg: a plane is level when its normal lies within this of ``up``.
+        foot_deg: the segment must reach within this of the plane's foot (the zenith for a ceiling).
+        above, above_deg: with ``above`` ``(3,)`` (the image's up; any length), only planes whose foot lies
+            within ``above_deg`` of it: ceilings. A floor's or the ground's farthest fill runs out to the horizon,
+            and what stands on it in its colour would be taken under its plane.
+
+    Returns:
+        float32 ``(H, W)``: ``plane`` with the new fills (accepted segments stay accepted).
+    """
+    plane, accepted, labels = np.asarray(plane, np.float32), np.asarray(accepted, bool), np.asarray(labels)
+    _check_shapes(plane, accepted, labels, grid)
+    up = _unit(up, "up")
+    above = None if above is None else _unit(above, "above")
+    segments = np.asarray(segments, bool).ravel()
+    against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
+    rays = _flat_rays(grid)
+    out = plane.ravel().copy()
+    coefficients = _plane_coefficients(plane, accepted, labels, rays)
+    for s, idx in enumerate(_segment_pixels(labels)):
+        a = coefficients.get(s)
+        if a is None or not segments[idx[0]] or (against_sky is not None and against_sky[s]):
+            continue
+        normal = a / np.linalg.norm(a)
+        if abs(normal @ up) < np.cos(np.radians(level_deg)):
+            continue
+        if (rays[idx] @ normal).max() < np.cos(np.radians(foot_deg)):  # the plane's foot is along its normal
+            continue
+        if above is not None and normal @ above < np.cos(np.radians(above_deg)):
+            continue
+        p = rays[idx] @ a
+        filled = out[idx] > 0
+        fill = ~filled & (p > 0) & (p >= p[filled].min())  # nearer than its farthest fill
+        out[idx[fill]] = 1.0 / p[fill]
+    return out.reshape(grid.shape)
