@@ -1,5 +1,6 @@
 """Contradicted plane fills: a bump of measurements off the plane takes its inferred pixels off the plane, the plane's
-own agreeing measurements keep them on it, the window wraps the 360° seam, too few contradictions change nothing;
+own agreeing measurements keep them on it, the window wraps the 360° seam, too few contradictions change nothing, only nearer ones
+count when asked;
 and in the completion the merged surface is filled from its own measurements; bad inputs."""
 
 from __future__ import annotations
@@ -85,6 +86,17 @@ def test_in_the_completion_a_surface_merged_into_a_textured_segment_is_filled_fr
     near_box = np.zeros((H, W), bool)
     near_box[30:46, 40:76] = True
     np.testing.assert_array_equal(on[~near_box], off[~near_box])
+
+
+def test_nearer_only_counts_measurements_in_front_of_the_plane():
+    depth, measured, plane, bump, inferred = _floor_with_a_bump()
+    near = contradicted_plane_fills(depth, measured, plane, inferred, radius=4, nearer_only=True)
+    np.testing.assert_array_equal(near, contradicted_plane_fills(depth, measured, plane, inferred, radius=4))
+    assert near[bump].mean() > 0.5
+    # the same bump behind the plane (a plain surface's wrong, far matches): no contradiction
+    far = np.where(bump, 2.0 / 0.7, depth).astype(np.float32)
+    assert contradicted_plane_fills(far, measured, plane, inferred, radius=4)[bump].mean() > 0.5
+    assert not contradicted_plane_fills(far, measured, plane, inferred, radius=4, nearer_only=True).any()
 
 
 @pytest.mark.parametrize("kwargs", [dict(radius=0), dict(radius=3, tolerance=0.0), dict(radius=3, min_count=0)])

@@ -339,3 +339,21 @@ def test_level_plane_reach_leaves_tilted_planes_segments_away_from_the_foot_and_
         level_plane_reach(plane, ceiling, labels, GRID, UP, ceiling, above=np.ones(2))
     with pytest.raises(ValueError, match="grid"):
         level_plane_reach(plane[:-1], ceiling[:-1], labels[:-1], GRID, UP, ceiling[:-1])
+
+
+def test_level_plane_reach_keeps_off_where_the_matches_lie_in_front_of_the_plane():
+    """A curved ceiling leaves its plane: where the segment's matches lie nearer than the plane the reach stops;
+    where they lie behind it (a plain ceiling's wrong, far matches) it goes on."""
+    from mcpdepth.fusion.upright import level_plane_reach
+
+    room, labels = _room(rooms.BOX_ROOM)
+    plane, ceiling = _ceiling_filled_on_one_side(room, labels)
+    free = level_plane_reach(plane, ceiling, labels, GRID, UP, ceiling)
+    new = (free > 0) & (plane <= 0)
+    sparse = ceiling & (np.add.outer(np.arange(GRID.height), np.arange(GRID.width)) % 3 == 0)
+    behind = np.where(sparse, 5.0 * room, 0.0).astype(np.float32)
+    np.testing.assert_array_equal(level_plane_reach(plane, ceiling, labels, GRID, UP, ceiling, data=behind), free)
+    nearer = np.where(sparse & new, 0.7 * room, behind).astype(np.float32)
+    kept = level_plane_reach(plane, ceiling, labels, GRID, UP, ceiling, data=nearer)
+    np.testing.assert_array_equal(kept[plane > 0], plane[plane > 0])
+    assert ((kept > 0) & new).sum() < 0.2 * new.sum()

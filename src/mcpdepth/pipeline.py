@@ -884,7 +884,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
                                                check_interior=not single, sky=seen_past)
         if config.plane_level_reach and up is not None and not single:  # a ceiling's plane out to its creases
             plane = level_plane_reach(plane, accepted, labels, grid, up, plain, sky=seen_past,
-                                      above=np.array([0.0, -1.0, 0.0]))  # the image's up
+                                      above=np.array([0.0, -1.0, 0.0]), data=seg_data)  # above: the image's up
         snapped_to = plane  # a one-pair rig's textured segments: no fill from their plane, but their matches snap
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)

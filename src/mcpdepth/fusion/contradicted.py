@@ -16,7 +16,8 @@ __all__ = ["contradicted_plane_fills"]
 
 
 def contradicted_plane_fills(depth: np.ndarray, measured: np.ndarray, plane: np.ndarray, where: np.ndarray,
-                             radius: int, tolerance: float = 0.1, min_count: int = 5) -> np.ndarray:
+                             radius: int, tolerance: float = 0.1, min_count: int = 5,
+                             nearer_only: bool = False) -> np.ndarray:
     """``(H, W)`` bool: the ``where`` pixels around which the measured pixels mostly lie off their planes.
 
     Args:
@@ -27,6 +28,8 @@ def contradicted_plane_fills(depth: np.ndarray, measured: np.ndarray, plane: np.
             mirrored at the poles.
         tolerance: a measured pixel within this of its plane (``|log|`` of the range ratio) agrees with it.
         min_count: at least this many disagreeing measured pixels in the window, and more than agree.
+        nearer_only: only measured pixels more than ``tolerance`` nearer than their plane disagree: where a
+            plain surface's wrong matches run far (behind it), a nearer surface is still what the plane hides.
 
     Each measured pixel with a plane is compared with its own segment's plane, so along a segment's edge the
     neighbour's agreeing pixels count for the plane too (the check errs toward keeping it).
@@ -41,7 +44,8 @@ def contradicted_plane_fills(depth: np.ndarray, measured: np.ndarray, plane: np.
     if not where.any():
         return np.zeros(where.shape, bool)
     judged = measured & (plane > 0) & (depth > 0)
-    off = np.abs(np.log(np.maximum(depth, 1e-9) / np.maximum(plane, 1e-9))) >= tolerance
+    log_ratio = np.log(np.maximum(depth, 1e-9) / np.maximum(plane, 1e-9))
+    off = -log_ratio >= tolerance if nearer_only else np.abs(log_ratio) >= tolerance
     agree, disagree = (_window_count(judged & m, radius) for m in (~off, off))
     return where & (disagree > agree) & (disagree >= min_count)
 

@@ -114,7 +114,7 @@ def rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid
 
 def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
                      accepted: np.ndarray, plain: np.ndarray, up: np.ndarray, rim: int = 3, tolerance: float = 0.05,
-                     own_tolerance: float = 0.1, min_inliers: int = 50, min_inlier_fraction: float = 0.6,
+                     own_tolerance: float = 0.1, min_inliers: int = 50, min_inlier_fraction: float = 0.5,
                      hypotheses: int = 400, max_samples: int = 4000, seed: int = 4, max_rival: float = 0.9,
                      distinct: float = 0.1, min_front: float = 0.9, foot_deg: float = 10.0, hull_margin: float = 0.1,
                      check_interior: bool = True, max_through: float = 1.0, sky: np.ndarray | None = None,
@@ -128,7 +128,8 @@ def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
             (:func:`~mcpdepth.fusion.upright.scene_up`; any length, any sign).
         tolerance, min_inliers: RANSAC's inlier tolerance (log range) and the rim inliers the plane needs.
         own_tolerance, min_inlier_fraction: this share of the rim's matches must lie within ``own_tolerance``
-            of the plane: the rim is the plane's crease all around where the matcher saw it.
+            of the plane: the rim is the plane's crease where the matcher saw it; the rest are the edges of what
+            stands in front of the ceiling.
         hypotheses, max_samples, seed: level candidates (one rim pixel each), scoring pixels, RANSAC's seed.
         max_rival, distinct: a level plane more than ``distinct`` (log range) from the best one that scores
             ``max_rival`` times as well: the rim does not pick one, no plane.

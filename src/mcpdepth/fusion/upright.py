@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.erp import ERP
+from .contradicted import contradicted_plane_fills
 from .planes import (_best_plane, _check_shapes, _edge_rays, _edge_share, _flat_rays, _log_ratio,
                      _open_plain_segments, _perpendicular_basis, _plane_coefficients, _plane_data, _plane_fill,
                      _probe_rays, _scoring_pixels, _segment_pixels, _segment_share)
@@ -271,7 +272,8 @@ def unmeasured_upright_planes(depth: np.ndarray, labels: np.ndarray, grid: ERP, 
 def level_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: ERP, up: np.ndarray,
                       segments: np.ndarray, sky: np.ndarray | None = None, level_deg: float = 5.0,
                       foot_deg: float = 10.0, max_sky_edge: float = 0.05, above: np.ndarray | None = None,
-                      above_deg: float = 45.0) -> np.ndarray:
+                      above_deg: float = 45.0, data: np.ndarray | None = None, window_deg: float = 5.0,
+                      tolerance: float = 0.1) -> np.ndarray:
     """``plane`` ``(H, W)`` (m, 0 = none) with each level plane seen around its foot carried over its whole
     segment, out to the farthest range it already fills.
 
@@ -294,6 +296,11 @@ def level_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarra
         above, above_deg: with ``above`` ``(3,)`` (the image's up; any length), only planes whose foot lies
             within ``above_deg`` of it: ceilings. A floor's or the ground's farthest fill runs out to the horizon,
             and what stands on it in its colour would be taken under its plane.
+        data, window_deg, tolerance: with ``data`` ``(H, W)`` (the fused ranges, m, 0 = none), a new fill is
+            dropped where, within ``window_deg`` of it, more of the segment's matches lie more than
+            ``tolerance`` (log range) nearer than the plane than not
+            (:func:`~mcpdepth.fusion.contradicted.contradicted_plane_fills`): a curved ceiling leaves its plane
+            there, while a plain ceiling's wrong matches run far, behind it.
 
     Returns:
         float32 ``(H, W)``: ``plane`` with the new fills (accepted segments stay accepted).
@@ -306,6 +313,8 @@ def level_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarra
     against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
     rays = _flat_rays(grid)
     out = plane.ravel().copy()
+    candidate = np.zeros_like(out)  # each extended segment's plane over all its pixels in front of it
+    reach = np.zeros(out.shape, bool)
     coefficients = _plane_coefficients(plane, accepted, labels, rays)
     for s, idx in enumerate(_segment_pixels(labels)):
         a = coefficients.get(s)
@@ -320,6 +329,13 @@ def level_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarra
             continue
         p = rays[idx] @ a
         filled = out[idx] > 0
-        fill = ~filled & (p > 0) & (p >= p[filled].min())  # nearer than its farthest fill
-        out[idx[fill]] = 1.0 / p[fill]
-    return out.reshape(grid.shape)
+        front = p > 0
+        candidate[idx[front]] = 1.0 / p[front]
+        reach[idx] = ~filled & front & (p >= p[filled].min())  # nearer than its farthest fill
+    reach = reach.reshape(grid.shape)
+    if data is not None and reach.any():
+        data = np.asarray(data, np.float32)
+        radius = max(1, round(window_deg * grid.width / 360.0))
+        reach &= ~contradicted_plane_fills(data, data > 0, candidate.reshape(grid.shape), reach, radius,
+                                           tolerance=tolerance, nearer_only=True)
+    return np.where(reach, candidate.reshape(grid.shape), plane).astype(np.float32)
