@@ -179,3 +179,15 @@ def test_a_segment_against_the_sky_gets_no_level_plane():
     assert ok[ceiling].all()
     with pytest.raises(ValueError, match="sky"):
         level_rim_planes(depth, depth > 0, labels, GRID, *NONE, ceiling, UP, sky=sky[:-1])
+
+
+def test_with_the_images_up_only_ceilings_take_a_level_rim_plane():
+    room, labels = rooms.room(GRID, rooms.BOX_ROOM, ROTATION)
+    depth = _one_crease(room, labels, CEILING, WALL)
+    ceiling = labels == CEILING
+    _, ok = level_rim_planes(depth, depth > 0, labels, GRID, *NONE, ceiling, UP, above=UP)
+    assert ok[ceiling].all()
+    fill, ok = level_rim_planes(depth, depth > 0, labels, GRID, *NONE, ceiling, UP, above=-UP)  # a "floor"
+    assert not ok.any() and not fill.any()
+    with pytest.raises(ValueError, match="above"):
+        level_rim_planes(depth, depth > 0, labels, GRID, *NONE, ceiling, UP, above=np.zeros(3))

@@ -175,9 +175,9 @@ class PipelineConfig:
         they surround it (:mod:`~mcpdepth.fusion.rim_planes`): at its creases with other surfaces a window
         matcher has texture, in its interior one pair's matches are noise. With two or more pairs a plane that
         would hide more of the segment's cross-checked measurements than ``max_behind`` allows is refused.
-    plane_level_rims: a plain segment still without a plane gets the level plane about the scene's up that its
-        rim's matches pick (:func:`~mcpdepth.fusion.rim_planes.level_rim_planes`): a ceiling whose creases run
-        along one side only, as a fisheye's field of view cuts it, fixes no other plane.
+    plane_level_rims: a plain segment still without a plane gets the level plane above the camera (about the
+        image's up) that its rim's matches pick (:func:`~mcpdepth.fusion.rim_planes.level_rim_planes`): a
+        ceiling whose creases run along one side only, as a fisheye's field of view cuts it, fixes no other plane.
     plane_level_reach: a plain segment's level plane above the camera (about the image's up) that it holds
         around the plane's foot (a ceiling's zenith) fills all of the segment out to its farthest fill, not only
         its inliers' hull (:func:`~mcpdepth.fusion.upright.level_plane_reach`); not against the sky, not with one
@@ -879,12 +879,13 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
             plane, accepted = rim_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain,
                                          check_interior=not single)
         seen_past = ((sky_bound > 0) | (np.asarray(far) > 0)) if far_known else None  # the sky, for ceilings
+        image_up = np.array([0.0, -1.0, 0.0])  # ceilings lie that way: 360° cameras are mostly held upright
         if config.plane_level_rims and up is not None:  # the rest: a level plane through their creases
             plane, accepted = level_rim_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain, up,
-                                               check_interior=not single, sky=seen_past)
+                                               check_interior=not single, sky=seen_past, above=image_up)
         if config.plane_level_reach and up is not None and not single:  # a ceiling's plane out to its creases
-            plane = level_plane_reach(plane, accepted, labels, grid, up, plain, sky=seen_past,
-                                      above=np.array([0.0, -1.0, 0.0]), data=seg_data)  # above: the image's up
+            plane = level_plane_reach(plane, accepted, labels, grid, up, plain, sky=seen_past, above=image_up,
+                                      data=seg_data)
         snapped_to = plane  # a one-pair rig's textured segments: no fill from their plane, but their matches snap
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)

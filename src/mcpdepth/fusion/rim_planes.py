@@ -118,7 +118,8 @@ def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
                      hypotheses: int = 400, max_samples: int = 4000, seed: int = 4, max_rival: float = 0.9,
                      distinct: float = 0.1, min_front: float = 0.9, foot_deg: float = 10.0, hull_margin: float = 0.1,
                      check_interior: bool = True, max_through: float = 1.0, sky: np.ndarray | None = None,
-                     max_sky_edge: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+                     max_sky_edge: float = 0.05, above: np.ndarray | None = None,
+                     above_deg: float = 45.0) -> tuple[np.ndarray, np.ndarray]:
     """A plane pass over the plain segments the others left without one: a level plane about ``up`` through
     their rim's matches.
 
@@ -149,6 +150,8 @@ def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         sky, max_sky_edge: with ``sky`` ``(H, W)`` bool (the pixels the pairs saw past their reach), a segment
             with more than ``max_sky_edge`` of its edge against it gets no plane: a ceiling meets no sky, but
             the strip of a far facade seen above a nearer roof does, and its rim carries the roof's range.
+        above, above_deg: with ``above`` ``(3,)`` (the image's up; any length), only planes whose foot lies
+            within ``above_deg`` of it: ceilings. A plain floor's rim runs along what stands on it.
 
     Returns:
         ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
@@ -157,6 +160,7 @@ def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
     plain, rays, out, acc, data, inside, inv, edge_rays = _rim_data(depth, measured, labels, grid, plane, accepted,
                                                                     plain, rim)
     up = _unit(up, "up")
+    above = None if above is None else _unit(above, "above")
     height = edge_rays @ up  # each rim pixel's ray on its edge, along up
     against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
     rng = np.random.default_rng(seed)
@@ -184,7 +188,10 @@ def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
             continue
         c = float(np.linalg.lstsq(s[inliers, None], y[inliers], rcond=None)[0][0])  # refit its one parameter
         p = rays[idx] @ (c * up)
-        if (p > 0).mean() < min_front or (rays[idx] @ (np.sign(c) * up)).max() < np.cos(np.radians(foot_deg)):
+        foot = np.sign(c) * up  # toward the plane
+        if (p > 0).mean() < min_front or (rays[idx] @ foot).max() < np.cos(np.radians(foot_deg)):
+            continue
+        if above is not None and foot @ above < np.cos(np.radians(above_deg)):
             continue
         own = idx[inside[idx]]
         if check_interior and len(own):
