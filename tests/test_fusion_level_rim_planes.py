@@ -137,14 +137,16 @@ def test_in_the_completion_a_plain_ceiling_seen_along_one_crease_is_filled_at_it
     the local fit carries the wrong matches there, so far that the fills are dropped."""
     from mcpdepth.pipeline import PipelineConfig, complete_prediction
 
-    room, labels = rooms.room(GRID, rooms.BOX_ROOM, ROTATION)
+    a = np.radians(30.0)  # an upright camera (the pipeline takes ceilings to lie toward the image's up), turned
+    turn = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    room, labels = rooms.room(GRID, rooms.BOX_ROOM, turn)
     rng = np.random.default_rng(2)
     base = np.array([[70, 70, 70], [150, 110, 60], [60, 150, 110], [110, 60, 150], [150, 150, 60], [60, 110, 150]])
     texture = rng.integers(-20, 21, size=GRID.shape + (1,))  # textured walls and floor, each its own colour
     ceiling = labels == CEILING
     image = np.clip(base[labels] + np.where(ceiling[..., None], 0, texture), 0, 255).astype(np.uint8)
     crease = _one_crease(room, labels, CEILING, WALL) > 0
-    zenith = GRID.rays()[0] @ UP > np.cos(np.radians(45))
+    zenith = GRID.rays()[0] @ (turn.T @ np.array([0.0, -1.0, 0.0])) > np.cos(np.radians(45))
     fused = np.where(~ceiling & (rng.random(GRID.shape) < 0.5), room, 0.0)
     fused = np.where(crease, room, fused)
     wrong = ceiling & zenith & (rng.random(GRID.shape) < 0.5)
