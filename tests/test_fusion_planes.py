@@ -388,6 +388,28 @@ def test_a_ceiling_measured_on_one_side_takes_its_plane_from_the_walls_it_meets(
     assert not strict_ok[ceiling].any()
 
 
+def test_a_neighbour_plane_its_own_creases_contradict_is_refused():
+    """The walls' planes 0.72x too near, the ceiling's interior patch with them, but its matches along its
+    creases (its rim) at the truth: the plane the walls give it is not the ceiling's."""
+    room, labels = _box_room()
+    plane, accepted = _wall_planes(room, labels)
+    wrong = np.where(accepted, 0.72 * plane, 0.0).astype(np.float32)
+    ceiling = labels == 0
+    patch = ceiling & (np.arange(GRID.width)[None, :] < 8) & (np.arange(GRID.height)[:, None] > 20)
+    patch &= segment_interior(labels, 3)
+    rim = ceiling & ~segment_interior(labels, 3) & (np.arange(GRID.width)[None, :] % 2 == 0)
+    edge_range = room.ravel()[nearest_edge_pixel(labels, 3)].reshape(GRID.shape)
+    depth = np.where(patch, 0.72 * room, np.where(rim, edge_range, 0.0)).astype(np.float32)
+    measured = depth > 0
+    plain = np.ones(GRID.shape, bool)
+    assert rim.sum() >= 50
+    _, ok = neighbour_planes(depth, measured, labels, GRID, wrong, accepted, plain)
+    assert not ok[ceiling].any()
+    # control: without the check it takes the walls' wrong plane
+    fill, ok = neighbour_planes(depth, measured, labels, GRID, wrong, accepted, plain, min_rim_fit=0.0)
+    assert ok[ceiling].all() and np.median(fill[ceiling] / room[ceiling]) < 0.75
+
+
 def test_support_along_one_edge_does_not_fix_a_plane():
     room, labels = _box_room()
     ceiling = labels == 0

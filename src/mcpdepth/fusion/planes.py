@@ -439,8 +439,8 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
                      min_inliers: int = 200, min_inlier_fraction: float = 0.6, own_weight: float = 2.0,
                      min_edge: int = 5, min_hull_share: float = 0.8, margin: int = 3, hypotheses: int = 2000,
                      max_samples: int = 6000, seed: int = 1, extent: float = 0.0, edge_rim: int = 0,
-                     own_tolerance: float = 0.1, max_rival: float = 0.9, probes: int = 256
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     own_tolerance: float = 0.1, max_rival: float = 0.9, probes: int = 256,
+                     min_rim_fit: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
     """A second plane pass over the plain segments :func:`segment_planes` left without one: their own data
     plus, along each edge they share with a segment that has a plane, that plane's range on the ray between
     each pair of edge pixels (where the edge is).
@@ -465,6 +465,10 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
             on the sphere (grown by a tenth): support along one edge leaves the plane free to turn about it.
         hypotheses, max_samples, seed: RANSAC samples, scoring pixels and seed (deterministic).
         max_rival, probes: as for :func:`segment_planes` (a rival plane scoring this well: no plane).
+        min_rim_fit: where the segment has at least ``min_data`` measured pixels within ``margin`` px of its edge
+            (on their edge's rays), this share of them must lie within ``own_tolerance`` of the plane: at the
+            segment's creases its matches lie on its plane, and a plane they contradict is a neighbour's
+            extrapolated (docs/results.md section ap). 0 = no check.
 
     Returns:
         ``(plane_range, accepted)`` as :func:`segment_planes`, with the new planes added.
@@ -487,6 +491,11 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
     starts = np.searchsorted(flat[edges[:, 0]], np.arange(n_segments + 1))
     data, inv = _plane_data(depth, measured, labels, margin)
     own_rays = _edge_rays(labels, rays, edge_rim) if edge_rim > 0 else rays  # as in segment_planes
+    flat_depth = depth.ravel()
+    rim_data = measured.ravel() & (flat_depth > 0) & np.isfinite(flat_depth)
+    rim_data &= (~segment_interior(labels, margin)).ravel()  # the creases' matches, for the rim check
+    rim_inv = np.where(rim_data, 1.0 / np.where(rim_data, flat_depth, 1.0), 0.0)
+    rim_rays = _edge_rays(labels, rays, margin) if min_rim_fit > 0 else rays
     rng = np.random.default_rng(seed)
     for s, idx in enumerate(_segment_pixels(labels)):
         if has_plane[s] or not plain[idx[0]] or starts[s + 1] == starts[s]:
@@ -522,6 +531,11 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         best, *_ = np.linalg.lstsq(xs[inliers] * w[:, None], ys[inliers] * w, rcond=None)  # weighted refit
         if _hull_share(xs[inliers] / np.linalg.norm(xs[inliers], axis=1, keepdims=True), rays[idx]) < min_hull_share:
             continue
+        ri = idx[rim_data[idx]]
+        if min_rim_fit > 0 and margin >= 1 and len(ri) >= min_data:
+            q = rim_rays[ri] @ best
+            if ((q > 0) & (np.abs(_log_ratio(q, rim_inv[ri])) < own_tolerance)).mean() < min_rim_fit:
+                continue
         p = rays[idx] @ best
         front = _within_extent(p, ys[inliers], extent)
         out[idx[front]] = 1.0 / p[front]
