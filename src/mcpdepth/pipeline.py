@@ -839,6 +839,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         data = np.where(borrowed, 0.0, depth).astype(np.float32)
     # the colour segments that see the sky, over the final measured pixels: for the skyline and the far limit
     sky_bound = far_segments(far, measured, labels) if far_known else None
+    limit = np.maximum(np.asarray(far, np.float32), sky_bound) if far_known else None  # seen past the reach
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(data, weight, image, grid, smoothness=config.completion_smoothness)
     if planes:
@@ -878,7 +879,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if config.plane_rims:  # the rest: the plane of their creases, where those surround them
             plane, accepted = rim_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain,
                                          check_interior=not single)
-        seen_past = ((sky_bound > 0) | (np.asarray(far) > 0)) if far_known else None  # the sky, for ceilings
+        seen_past = limit > 0 if far_known else None  # the sky, which no ceiling meets
         image_up = np.array([0.0, -1.0, 0.0])  # ceilings lie that way: 360° cameras are mostly held upright
         if config.plane_level_rims and up is not None:  # the rest: a level plane through their creases
             plane, accepted = level_rim_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain, up,
@@ -949,7 +950,6 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         out = np.where(~measured & ~seen, 0.0, out).astype(np.float32)
     if far_known:  # where the pairs saw past their reach no fill is kept: nearer ones are contradicted, farther
         # ones unresolvable
-        limit = np.maximum(np.asarray(far, np.float32), sky_bound)
         nothing = ~measured & (limit > 0)
         out = np.where(nothing, 0.0, out).astype(np.float32)
         weak &= ~nothing

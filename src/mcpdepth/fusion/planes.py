@@ -382,6 +382,17 @@ def _plane_coefficients(plane: np.ndarray, accepted: np.ndarray, labels: np.ndar
     return out
 
 
+def _rim_matches(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, rim: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat ``(on the rim, farther inside, inverse range)``: a segment's measured pixels (finite, > 0) within
+    ``rim`` px of its edge, those farther inside, and every measured pixel's inverse range (0 elsewhere)."""
+    flat_depth = np.asarray(depth, np.float32).ravel()
+    known = np.asarray(measured, bool).ravel() & (flat_depth > 0) & np.isfinite(flat_depth)
+    on_rim = (~segment_interior(labels, rim)).ravel()
+    inv = np.where(known, 1.0 / np.where(known, flat_depth, 1.0), 0.0)
+    return known & on_rim, known & ~on_rim, inv
+
+
 def _edge_share(labels: np.ndarray, mask: np.ndarray, name: str = "mask") -> np.ndarray:
     """``(n,)`` float: each segment's share of its edge (4-neighbour pairs across it, :func:`segment_edges`) whose
     other side lies in ``mask`` ``(H, W)`` bool (0 for a segment without edges); a ValueError naming ``name``
@@ -491,11 +502,10 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
     starts = np.searchsorted(flat[edges[:, 0]], np.arange(n_segments + 1))
     data, inv = _plane_data(depth, measured, labels, margin)
     own_rays = _edge_rays(labels, rays, edge_rim) if edge_rim > 0 else rays  # as in segment_planes
-    flat_depth = depth.ravel()
-    rim_data = measured.ravel() & (flat_depth > 0) & np.isfinite(flat_depth)
-    rim_data &= (~segment_interior(labels, margin)).ravel()  # the creases' matches, for the rim check
-    rim_inv = np.where(rim_data, 1.0 / np.where(rim_data, flat_depth, 1.0), 0.0)
-    rim_rays = _edge_rays(labels, rays, margin) if min_rim_fit > 0 else rays
+    rim_check = min_rim_fit > 0 and margin >= 1  # the creases' matches, on their edges' rays
+    if rim_check:
+        rim_data, _, rim_inv = _rim_matches(depth, measured, labels, margin)
+        rim_rays = _edge_rays(labels, rays, margin)
     rng = np.random.default_rng(seed)
     for s, idx in enumerate(_segment_pixels(labels)):
         if has_plane[s] or not plain[idx[0]] or starts[s + 1] == starts[s]:
@@ -531,8 +541,8 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         best, *_ = np.linalg.lstsq(xs[inliers] * w[:, None], ys[inliers] * w, rcond=None)  # weighted refit
         if _hull_share(xs[inliers] / np.linalg.norm(xs[inliers], axis=1, keepdims=True), rays[idx]) < min_hull_share:
             continue
-        ri = idx[rim_data[idx]]
-        if min_rim_fit > 0 and margin >= 1 and len(ri) >= min_data:
+        ri = idx[rim_data[idx]] if rim_check else None
+        if ri is not None and len(ri) >= min_data:
             q = rim_rays[ri] @ best
             if ((q > 0) & (np.abs(_log_ratio(q, rim_inv[ri])) < own_tolerance)).mean() < min_rim_fit:
                 continue

@@ -19,8 +19,8 @@ import numpy as np
 
 from ..geometry.erp import ERP
 from .planes import (_check_shapes, _edge_rays, _edge_share, _flat_rays, _log_ratio, _open_plain_segments,
-                     _scoring_pixels, _segment_ransac, _within_hull, segment_interior)
-from .upright import _unit
+                     _rim_matches, _scoring_pixels, _segment_ransac, _within_hull)
+from .upright import _seen_around_foot, _unit
 
 __all__ = ["level_rim_planes", "rim_planes"]
 
@@ -37,12 +37,8 @@ def _rim_data(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid:
         raise ValueError(f"rim must be at least 1 px, got {rim}")
     rays = _flat_rays(grid)
     out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
-    flat_depth = depth.ravel()
-    known = measured.ravel() & (flat_depth > 0) & np.isfinite(flat_depth)
-    on_rim = (~segment_interior(labels, rim)).ravel()
-    inv = np.where(known, 1.0 / np.where(known, flat_depth, 1.0), 0.0)
-    return (np.asarray(plain, bool).ravel(), rays, out, acc, known & on_rim, known & ~on_rim, inv,
-            _edge_rays(labels, rays, rim))
+    on_rim, inside, inv = _rim_matches(depth, measured, labels, rim)
+    return np.asarray(plain, bool).ravel(), rays, out, acc, on_rim, inside, inv, _edge_rays(labels, rays, rim)
 
 
 def rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
@@ -182,20 +178,19 @@ def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         if (apart & (votes >= max_rival * votes[best])).any():
             continue
         q = candidates[best] * s
-        inliers = (q > 0) & (np.abs(_log_ratio(q, y)) < tolerance)
-        if inliers.sum() < min_inliers or ((q > 0) & (np.abs(_log_ratio(q, y)) < own_tolerance)).mean() < (
-                min_inlier_fraction):
+        off = np.where(q > 0, np.abs(_log_ratio(q, y)), np.inf)
+        inliers = off < tolerance
+        if inliers.sum() < min_inliers or (off < own_tolerance).mean() < min_inlier_fraction:
             continue
         c = float(np.linalg.lstsq(s[inliers, None], y[inliers], rcond=None)[0][0])  # refit its one parameter
         p = rays[idx] @ (c * up)
-        foot = np.sign(c) * up  # toward the plane
-        if (p > 0).mean() < min_front or (rays[idx] @ foot).max() < np.cos(np.radians(foot_deg)):
-            continue
-        if above is not None and foot @ above < np.cos(np.radians(above_deg)):
+        if (p > 0).mean() < min_front or not _seen_around_foot(rays[idx], np.sign(c) * up, foot_deg, above,
+                                                                above_deg):
             continue
         own = idx[inside[idx]]
         if check_interior and len(own):
-            through = (rays[own] @ (c * up) > 0) & (_log_ratio(rays[own] @ (c * up), inv[own]) > own_tolerance)
+            q_own = rays[own] @ (c * up)
+            through = (q_own > 0) & (_log_ratio(q_own, inv[own]) > own_tolerance)
             if through.sum() > max_through * inliers.sum():
                 continue
         edge = edge_rays[di[inliers]]

@@ -103,6 +103,16 @@ def scene_up(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: 
     return up
 
 
+def _seen_around_foot(rays: np.ndarray, foot: np.ndarray, foot_deg: float, above: np.ndarray | None,
+                      above_deg: float) -> bool:
+    """Whether a segment (its unit ``rays`` ``(m, 3)``) reaches within ``foot_deg`` of its level plane's foot
+    (``foot``, the unit direction of the camera's perpendicular on it) and, with ``above`` (a unit vector), that
+    foot lies within ``above_deg`` of it: a ceiling seen around its zenith, where no vertical face can stand."""
+    if (rays @ foot).max() < np.cos(np.radians(foot_deg)):
+        return False
+    return above is None or foot @ above >= np.cos(np.radians(above_deg))
+
+
 def _upright_candidates(x: np.ndarray, y: np.ndarray, up: np.ndarray, across: np.ndarray, rng: np.random.Generator,
                         hypotheses: int) -> np.ndarray:
     """``(k, 3)`` plane candidates ``a`` (inverse range ``a . ray``) through data rays ``x`` ``(n, 3)`` with inverse
@@ -312,9 +322,9 @@ def level_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarra
     segments = np.asarray(segments, bool).ravel()
     against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
     rays = _flat_rays(grid)
-    out = plane.ravel().copy()
-    candidate = np.zeros_like(out)  # each extended segment's plane over all its pixels in front of it
-    reach = np.zeros(out.shape, bool)
+    flat = plane.ravel()
+    candidate = np.zeros_like(flat)  # each extended segment's plane over all its pixels in front of it
+    reach = np.zeros(flat.shape, bool)
     coefficients = _plane_coefficients(plane, accepted, labels, rays)
     for s, idx in enumerate(_segment_pixels(labels)):
         a = coefficients.get(s)
@@ -323,12 +333,10 @@ def level_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarra
         normal = a / np.linalg.norm(a)
         if abs(normal @ up) < np.cos(np.radians(level_deg)):
             continue
-        if (rays[idx] @ normal).max() < np.cos(np.radians(foot_deg)):  # the plane's foot is along its normal
-            continue
-        if above is not None and normal @ above < np.cos(np.radians(above_deg)):
+        if not _seen_around_foot(rays[idx], normal, foot_deg, above, above_deg):  # its foot: along its normal
             continue
         p = rays[idx] @ a
-        filled = out[idx] > 0
+        filled = flat[idx] > 0
         front = p > 0
         candidate[idx[front]] = 1.0 / p[front]
         reach[idx] = ~filled & front & (p >= p[filled].min())  # nearer than its farthest fill
