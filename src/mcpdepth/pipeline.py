@@ -53,6 +53,7 @@ from .fusion.far import far_segments, splat_directions
 from .fusion.skyline import skyline_extrusions
 from .fusion.footing import footing_bounds
 from .fusion.contradicted import contradicted_plane_fills
+from .fusion.far_outliers import far_outliers
 from .fusion.visibility import PairView
 from .fusion.precision import relative_precision
 from .fusion.splat import panoramas_in_grid, splat_pair
@@ -256,6 +257,12 @@ class PipelineConfig:
         least 5; :func:`~mcpdepth.fusion.contradicted.contradicted_plane_fills`): they are another surface the
         segmentation merged with the plane's, and the local fit from them fills it (docs/results.md section am).
         0 = off.
+    far_outlier_ratio, far_outlier_deg, far_outlier_count: with two or more pairs, an unconfirmed match of a
+        textured segment more than ``far_outlier_ratio`` times farther than every measured pixel of its segment
+        within ``far_outlier_deg`` (a square window that holds at least ``far_outlier_count`` of them) is no data
+        for the completion (:func:`~mcpdepth.fusion.far_outliers.far_outliers`): one pair locked onto a repeated
+        texture's wrong period, or matched the wall behind a face it does not see (docs/results.md section aq).
+        0 = off.
     fill_blind_surround: with a fisheye reference, whether the completion may fill the directions its own image
         does not see (its blank surround, :meth:`RigGeometry.reference_sees`). Off by default: there the colour
         segments and the edge-aware fit have no image to follow, and the pairs' matches are the only evidence
@@ -334,6 +341,9 @@ class PipelineConfig:
     footing_violation: float = 1.25
     plane_local_deg: float = 5.0
     plane_local_tolerance: float = 0.1
+    far_outlier_ratio: float = 1.5
+    far_outlier_deg: float = 11.25
+    far_outlier_count: int = 20
     fill_blind_surround: bool = False
     blind_rim_deg: float = 1.5
 
@@ -349,6 +359,10 @@ class PipelineConfig:
         if self.plane_local_deg < 0 or self.plane_local_tolerance <= 0:
             raise ValueError(f"plane_local_deg (0: off) must be >= 0 and plane_local_tolerance > 0, got "
                              f"{self.plane_local_deg} and {self.plane_local_tolerance}")
+        if self.far_outlier_ratio != 0 and (self.far_outlier_ratio <= 1 or self.far_outlier_deg <= 0
+                                             or self.far_outlier_count < 1):
+            raise ValueError(f"far_outlier_ratio (0: off) must be > 1, far_outlier_deg > 0 and far_outlier_count >= 1, "
+                             f"got {self.far_outlier_ratio}, {self.far_outlier_deg} and {self.far_outlier_count}")
         if self.blind_rim_deg < 0:
             raise ValueError(f"blind_rim_deg is an angle: 0 or more, got {self.blind_rim_deg}")
         if self.footing_bound != 0 and self.footing_bound < 1 or self.footing_violation < 1:
@@ -826,7 +840,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     planes = config.segment_planes
     rims = config.rim_front > 0 and not single
     far_known = far is not None and bool((np.asarray(far) > 0).any())
-    labels = segment_image(image) if planes or rims or far_known else None
+    outliers = config.far_outlier_ratio > 0 and not single
+    labels = segment_image(image) if planes or rims or far_known or outliers else None
     data = depth
     blind = None  # a fisheye reference's blank surround, and a rim inside its edge where the image fades out
     if geometry is not None and not MODELS[geometry.reference.model].panoramic:
@@ -840,6 +855,12 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     # the colour segments that see the sky, over the final measured pixels: for the skyline and the far limit
     sky_bound = far_segments(far, measured, labels) if far_known else None
     limit = np.maximum(np.asarray(far, np.float32), sky_bound) if far_known else None  # seen past the reach
+    plain = plain_segments(image, labels, config.plane_plain_gradient) if labels is not None else None
+    if outliers:  # one pair's alias of a repeated texture, or the wall behind a face it does not see
+        radius = max(1, round(config.far_outlier_deg * grid.width / 360.0))
+        behind = far_outliers(data, measured, labels, (data > 0) & ~measured & ~plain, radius,
+                              ratio=config.far_outlier_ratio, min_count=config.far_outlier_count)
+        data = np.where(behind, 0.0, data).astype(np.float32)
     weight = np.where(measured, confidence, config.single_pair_weight * confidence).astype(np.float32)
     fit, support = complete_range(data, weight, image, grid, smoothness=config.completion_smoothness)
     if planes:
@@ -847,7 +868,6 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         seg_data, seg_measured = data, measured
         if blind is not None:
             seg_data, seg_measured = np.where(blind, 0.0, data).astype(np.float32), measured & ~blind
-        plain = plain_segments(image, labels, config.plane_plain_gradient)
         plane, accepted = segment_planes(seg_data, seg_measured, labels, grid, extent=config.plane_extent,
                                          min_inlier_fraction=config.plane_inlier_fraction,
                                          edge_rim=config.plane_edge_rim, plain=plain,
