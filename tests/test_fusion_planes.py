@@ -452,3 +452,23 @@ def test_neighbour_planes_rejects_mismatched_shapes():
     plane, accepted = _wall_planes(room, labels)
     with pytest.raises(ValueError, match="grid"):
         neighbour_planes(room[:-1], labels[:-1] >= 0, labels[:-1], GRID, plane, accepted, accepted)
+
+
+def test_a_segments_plane_does_not_depend_on_the_segments_before_it():
+    """RANSAC's draws are seeded per segment: the floor's plane (segment 1) comes out bit for bit the same whether
+    or not segment 0 (a wall, before it in the pass) has data, though both are noisy and have outliers."""
+    floor, wall = _plane_range([0, 1, 0], 1.5), _plane_range([0, 0, 1], 3.0)
+    labels = np.where(floor > 0, 1, 0).astype(np.int32)
+    rng = np.random.default_rng(7)
+    noise = np.exp(rng.normal(0, 0.03, GRID.shape)) * np.where(rng.random(GRID.shape) < 0.2, 1.5, 1.0)
+    data = rng.random(GRID.shape) < 0.2
+    depth = np.where(data, np.where(labels == 1, floor, wall) * noise, 0.0).astype(np.float32)
+    wall_part = (labels == 0) & (wall > 0)
+    depth = np.where((labels == 0) & ~wall_part, 0.0, depth).astype(np.float32)
+    both, ok_both = segment_planes(depth, depth > 0, labels, GRID, min_inlier_fraction=0.5)
+    alone_depth = np.where(labels == 1, depth, 0.0).astype(np.float32)
+    alone, ok_alone = segment_planes(alone_depth, alone_depth > 0, labels, GRID, min_inlier_fraction=0.5)
+    assert ok_both[labels == 0].all() and not ok_alone[labels == 0].any()  # the wall took a plane in one run only
+    assert ok_both[labels == 1].all()
+    np.testing.assert_array_equal(both[labels == 1], alone[labels == 1])
+    assert np.median(np.abs(both[labels == 1] / floor[labels == 1] - 1)) < 0.02

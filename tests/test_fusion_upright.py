@@ -357,3 +357,30 @@ def test_level_plane_reach_keeps_off_where_the_matches_lie_in_front_of_the_plane
     kept = level_plane_reach(plane, ceiling, labels, GRID, UP, ceiling, data=nearer)
     np.testing.assert_array_equal(kept[plane > 0], plane[plane > 0])
     assert ((kept > 0) & new).sum() < 0.2 * new.sum()
+
+
+def test_a_plane_its_own_creases_contradict_is_not_the_segments():
+    """A plain ceiling whose interior matches all lie 1.25x too far (a level plane 1.5 m up instead of 1.2 m),
+    while along its creases, within 3 px of its edge, it is matched at the truth: the interior's plane is refused.
+    Without the check the ceiling takes it."""
+    from mcpdepth.fusion.planes import segment_interior
+
+    room, labels = _room(ROOM[:6])
+    ceiling = labels == 0
+    rng = np.random.default_rng(12)
+    data = ceiling & (rng.random(GRID.shape) < 0.3)
+    rim = ceiling & ~segment_interior(labels, 3)
+    depth = np.where(data, np.where(rim, room, 1.25 * room), 0.0).astype(np.float32)
+    none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    plain = np.ones(GRID.shape, bool)
+    assert (data & rim).sum() >= 50 and (data & ~rim).sum() >= 100
+    off, off_ok = upright_planes(depth, data, labels, GRID, *none, plain, UP, min_rim_fit=0.0)
+    assert off_ok[ceiling].all()
+    filled = ceiling & (off > 0)
+    np.testing.assert_allclose(off[filled] / room[filled], 1.25, rtol=1e-3)
+    fill, ok = upright_planes(depth, data, labels, GRID, *none, plain, UP)
+    assert not ok[ceiling].any() and not (fill[ceiling] > 0).any()
+    # with the creases at the interior's plane as well, the plane stands
+    agreeing = np.where(data, 1.25 * room, 0.0).astype(np.float32)
+    _, ok = upright_planes(agreeing, data, labels, GRID, *none, plain, UP)
+    assert ok[ceiling].all()

@@ -137,6 +137,12 @@ def _segment_share(labels: np.ndarray, mask: np.ndarray, n: int | None = None) -
     return np.bincount(flat, np.asarray(mask, bool).ravel(), n) / np.maximum(np.bincount(flat, None, n), 1)
 
 
+def _segment_rng(seed: int, labels: np.ndarray, idx: np.ndarray) -> np.random.Generator:
+    """RANSAC's generator for the segment whose flat pixel indices are ``idx``: seeded by the pass's ``seed`` and the
+    segment's label, so that a segment's planes do not depend on which other segments a pass saw before it."""
+    return np.random.default_rng((int(seed), int(np.asarray(labels).ravel()[idx[0]])))
+
+
 def _open_plain_segments(labels: np.ndarray, accepted: np.ndarray, plain: np.ndarray, data: np.ndarray,
                          min_data: int):
     """For the later plane passes: each plain segment (``plain``, flat bool) not yet ``accepted`` (flat bool,
@@ -305,11 +311,11 @@ def segment_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         edge_rays = _edge_rays(labels, rays, edge_rim)
     out = np.zeros(labels.size, np.float32)
     accepted = np.zeros(labels.size, bool)
-    rng = np.random.default_rng(seed)
     for idx in _segment_pixels(labels):
         di = idx[data[idx]]
         if len(di) < max(min_inliers, min_data_fraction * len(idx)):
             continue
+        rng = _segment_rng(seed, labels, idx)
         x, y = rays[di], inv[di]
         fit = _segment_ransac(x, y, rng, rays, idx, hypotheses, max_samples, tolerance, probes, max_rival)
         if fit is None:
@@ -506,10 +512,10 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
     if rim_check:
         rim_data, _, rim_inv = _rim_matches(depth, measured, labels, margin)
         rim_rays = _edge_rays(labels, rays, margin)
-    rng = np.random.default_rng(seed)
     for s, idx in enumerate(_segment_pixels(labels)):
         if has_plane[s] or not plain[idx[0]] or starts[s + 1] == starts[s]:
             continue
+        rng = _segment_rng(seed, labels, idx)
         di = idx[data[idx]]
         if len(di) < min_data:
             continue
@@ -585,11 +591,11 @@ def occluded_rims(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, g
     on_rim = (~segment_interior(labels, rim)).ravel()
     inv = np.where(data, 1.0 / np.where(data, depth.ravel(), 1.0), 0.0)
     flagged = np.zeros(labels.size, bool)
-    rng = np.random.default_rng(seed)
     for idx in _segment_pixels(labels):
         di = idx[data[idx]]
         if len(di) < min_inliers or len(di) > max_measured_share * len(idx):
             continue
+        rng = _segment_rng(seed, labels, idx)
         x, y = rays[di], inv[di]
         best = _ransac_plane(x, y, rng, hypotheses, max_samples, tolerance, behind_weight)
         if best is None:

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..geometry.erp import ERP
 from .planes import (_check_shapes, _edge_rays, _edge_share, _flat_rays, _log_ratio, _open_plain_segments,
-                     _rim_matches, _scoring_pixels, _segment_ransac, _within_hull)
+                     _rim_matches, _scoring_pixels, _segment_ransac, _segment_rng, _within_hull)
 from .upright import _seen_around_foot, _unit
 
 __all__ = ["level_rim_planes", "rim_planes"]
@@ -82,8 +82,8 @@ def rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid
     labels = np.asarray(labels)
     plain, rays, out, acc, data, inside, inv, edge_rays = _rim_data(depth, measured, labels, grid, plane, accepted,
                                                                     plain, rim)
-    rng = np.random.default_rng(seed)
     for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
+        rng = _segment_rng(seed, labels, idx)
         x, y = edge_rays[di], inv[di]
         fit = _segment_ransac(x, y, rng, rays, idx, hypotheses, max_samples, tolerance, probes, max_rival)
         if fit is None:
@@ -159,10 +159,10 @@ def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
     above = None if above is None else _unit(above, "above")
     height = edge_rays @ up  # each rim pixel's ray on its edge, along up
     against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
-    rng = np.random.default_rng(seed)
     for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
         if against_sky is not None and against_sky[labels.ravel()[idx[0]]]:
             continue
+        rng = _segment_rng(seed, labels, idx)
         di = di[np.abs(height[di]) > 1e-3]  # a ray along the horizon meets no level plane
         s, y = height[di], inv[di]
         if len(y) < min_inliers:

@@ -18,7 +18,7 @@ from ..geometry.erp import ERP
 from .contradicted import contradicted_plane_fills
 from .planes import (_best_plane, _check_shapes, _edge_rays, _edge_share, _flat_rays, _log_ratio,
                      _open_plain_segments, _perpendicular_basis, _plane_coefficients, _plane_data, _plane_fill,
-                     _probe_rays, _scoring_pixels, _segment_pixels, _segment_share)
+                     _probe_rays, _rim_matches, _scoring_pixels, _segment_pixels, _segment_rng, _segment_share)
 
 __all__ = ["scene_up", "upright_planes", "unmeasured_upright_planes", "plane_band", "level_plane_reach"]
 
@@ -163,7 +163,8 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
                    min_inlier_fraction: float = 0.6, margin: int = 3, hypotheses: int = 400, max_samples: int = 4000,
                    seed: int = 2, extent: float = 0.0, edge_rim: int = 0, max_rival: float = 0.9, probes: int = 256,
                    hull_margin: float | None = 0.1, band: np.ndarray | None = None, band_fit: float = 0.8,
-                   level_whole: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                   level_whole: bool = True, min_rim_fit: float = 0.5, min_rim_data: int = 50
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """A last plane pass over the plain segments the others left without one: a level or vertical plane
     about ``up``, from the segment's own data.
 
@@ -193,6 +194,11 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             inliers, in front of the camera, beyond ``extent`` too: they lie toward the foot of the camera's
             perpendicular on it, where no other face of the surface can hide, and a plain ceiling's matches lie
             along its creases, far from its pole (docs/results.md section ae). False: as a vertical plane.
+        min_rim_fit, min_rim_data: where the segment has at least ``min_rim_data`` measured pixels within
+            ``margin`` px of its edge (on their edge's rays), this share of them must lie within ``own_tolerance``
+            of the plane, as for :func:`~mcpdepth.fusion.planes.neighbour_planes`: a plain ceiling's creases are
+            matched right where its interior's matches run far, and a plane through those is not its own
+            (docs/results.md section ar). 0 = no check.
 
     Returns:
         ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
@@ -208,8 +214,12 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
     out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
     data, inv = _plane_data(depth, measured, labels, margin)
     own_rays = _edge_rays(labels, rays, edge_rim) if edge_rim > 0 else rays  # as in segment_planes
-    rng = np.random.default_rng(seed)
+    rim_check = min_rim_fit > 0 and margin >= 1  # the creases' matches, on their edges' rays
+    if rim_check:
+        rim_data, _, rim_inv = _rim_matches(depth, measured, labels, margin)
+        rim_rays = _edge_rays(labels, rays, margin)
     for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
+        rng = _segment_rng(seed, labels, idx)
         x, y = own_rays[di], inv[di]
         candidates = _upright_candidates(x, y, up, across, rng, hypotheses)
         if not len(candidates):
@@ -230,6 +240,11 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             best = np.linalg.lstsq((x[inliers] @ up)[:, None], y[inliers], rcond=None)[0][0] * up
         else:  # vertical: its two
             best = across @ np.linalg.lstsq(x[inliers] @ across, y[inliers], rcond=None)[0]
+        ri = idx[rim_data[idx]] if rim_check else None
+        if ri is not None and len(ri) >= min_rim_data:
+            q = rim_rays[ri] @ best
+            if ((q > 0) & (np.abs(_log_ratio(q, rim_inv[ri])) < own_tolerance)).mean() < min_rim_fit:
+                continue
         p = rays[idx] @ best
         fill = _plane_fill(p, y[inliers], x[inliers], rays[idx], extent, hull_margin)
         if level and level_whole:  # nearer than all its inliers is nearer its foot: no other face there
@@ -275,6 +290,9 @@ def unmeasured_upright_planes(depth: np.ndarray, labels: np.ndarray, grid: ERP, 
         if np.shape(covered) != grid.shape:
             raise ValueError(f"covered must be the grid's {grid.shape}, got {np.shape(covered)}")
         plain = plain & (_segment_share(labels, covered)[labels] <= max_covered)
+    # no crease check: here every match is data, and a plain surface's unmeasured rim matches are no evidence
+    # against a plane (with it, right facade planes were refused; docs/results.md section ar)
+    kwargs.setdefault("min_rim_fit", 0.0)
     return upright_planes(depth, matched, labels, grid, plane, accepted, plain, up,
                           min_inlier_fraction=min_inlier_fraction, **kwargs)
 
