@@ -808,6 +808,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
       segment's roof line against the sky, the roof line's vertical extrusion where the fill lies far off it
       (``config.skyline_extrusion``). On a plain segment no fill lies beyond the floor's distance along its foot
       (``config.footing_bound``; not in a fisheye reference's blank surround, :meth:`RigGeometry.reference_sees`).
+    - Unconfirmed matches far behind every measurement of their textured segment around them are no data for
+      the inferred pixels (``config.far_outlier_ratio``; one pair's alias of a repeated texture).
     - **Unknown** stay the pixels farther than ``config.max_gap_deg`` from a measured one and, with ``geometry``,
       those no pair could have measured at that range or no other camera sees (:func:`pairs_covering`,
       :func:`seen_by_another_camera`): the rig cannot observe them, and a fill there would be a guess.
