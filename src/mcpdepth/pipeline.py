@@ -857,7 +857,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
     # the colour segments that see the sky, over the final measured pixels: for the skyline and the far limit
     sky_bound = far_segments(far, measured, labels) if far_known else None
     limit = np.maximum(np.asarray(far, np.float32), sky_bound) if far_known else None  # seen past the reach
-    plain = plain_segments(image, labels, config.plane_plain_gradient) if labels is not None else None
+    plain = plain_segments(image, labels, config.plane_plain_gradient) if planes or outliers else None
     if outliers:  # one pair's alias of a repeated texture, or the wall behind a face it does not see
         radius = max(1, round(config.far_outlier_deg * grid.width / 360.0))
         behind = far_outliers(data, measured, labels, (data > 0) & ~measured & ~plain, radius,

@@ -399,6 +399,27 @@ def _rim_matches(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, ri
     return known & on_rim, known & ~on_rim, inv
 
 
+def _crease_data(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, rays: np.ndarray, rim: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The crease check's flat inputs: ``(measured pixels within rim px of their segment's edge, every measured
+    pixel's inverse range, each pixel's nearest edge ray)`` (:func:`_crease_contradicts`)."""
+    on_rim, _, inv = _rim_matches(depth, measured, labels, rim)
+    return on_rim, inv, _edge_rays(labels, rays, rim)
+
+
+def _crease_contradicts(plane: np.ndarray, idx: np.ndarray, creases: tuple[np.ndarray, np.ndarray, np.ndarray],
+                        min_data: int, tolerance: float, min_fit: float) -> bool:
+    """Whether fewer than ``min_fit`` of the segment's (flat pixels ``idx``) crease matches (``creases`` from
+    :func:`_crease_data`, at least ``min_data`` of them, else False) lie within ``tolerance`` (log range) of
+    ``plane`` ``(3,)``: at its creases a plain segment's matches lie on its own plane."""
+    on_rim, inv, edge_rays = creases
+    ri = idx[on_rim[idx]]
+    if len(ri) < min_data:
+        return False
+    q = edge_rays[ri] @ plane
+    return bool(((q > 0) & (np.abs(_log_ratio(q, inv[ri])) < tolerance)).mean() < min_fit)
+
+
 def _edge_share(labels: np.ndarray, mask: np.ndarray, name: str = "mask") -> np.ndarray:
     """``(n,)`` float: each segment's share of its edge (4-neighbour pairs across it, :func:`segment_edges`) whose
     other side lies in ``mask`` ``(H, W)`` bool (0 for a segment without edges); a ValueError naming ``name``
@@ -508,10 +529,7 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
     starts = np.searchsorted(flat[edges[:, 0]], np.arange(n_segments + 1))
     data, inv = _plane_data(depth, measured, labels, margin)
     own_rays = _edge_rays(labels, rays, edge_rim) if edge_rim > 0 else rays  # as in segment_planes
-    rim_check = min_rim_fit > 0 and margin >= 1  # the creases' matches, on their edges' rays
-    if rim_check:
-        rim_data, _, rim_inv = _rim_matches(depth, measured, labels, margin)
-        rim_rays = _edge_rays(labels, rays, margin)
+    creases = _crease_data(depth, measured, labels, rays, margin) if min_rim_fit > 0 and margin >= 1 else None
     for s, idx in enumerate(_segment_pixels(labels)):
         if has_plane[s] or not plain[idx[0]] or starts[s + 1] == starts[s]:
             continue
@@ -547,11 +565,8 @@ def neighbour_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         best, *_ = np.linalg.lstsq(xs[inliers] * w[:, None], ys[inliers] * w, rcond=None)  # weighted refit
         if _hull_share(xs[inliers] / np.linalg.norm(xs[inliers], axis=1, keepdims=True), rays[idx]) < min_hull_share:
             continue
-        ri = idx[rim_data[idx]] if rim_check else None
-        if ri is not None and len(ri) >= min_data:
-            q = rim_rays[ri] @ best
-            if ((q > 0) & (np.abs(_log_ratio(q, rim_inv[ri])) < own_tolerance)).mean() < min_rim_fit:
-                continue
+        if creases is not None and _crease_contradicts(best, idx, creases, min_data, own_tolerance, min_rim_fit):
+            continue
         p = rays[idx] @ best
         front = _within_extent(p, ys[inliers], extent)
         out[idx[front]] = 1.0 / p[front]

@@ -16,9 +16,10 @@ import numpy as np
 
 from ..geometry.erp import ERP
 from .contradicted import contradicted_plane_fills
-from .planes import (_best_plane, _check_shapes, _edge_rays, _edge_share, _flat_rays, _log_ratio,
-                     _open_plain_segments, _perpendicular_basis, _plane_coefficients, _plane_data, _plane_fill,
-                     _probe_rays, _rim_matches, _scoring_pixels, _segment_pixels, _segment_rng, _segment_share)
+from .planes import (_best_plane, _check_shapes, _crease_contradicts, _crease_data, _edge_rays, _edge_share,
+                     _flat_rays, _log_ratio, _open_plain_segments, _perpendicular_basis, _plane_coefficients,
+                     _plane_data, _plane_fill, _probe_rays, _scoring_pixels, _segment_pixels, _segment_rng,
+                     _segment_share)
 
 __all__ = ["scene_up", "upright_planes", "unmeasured_upright_planes", "plane_band", "level_plane_reach"]
 
@@ -214,10 +215,7 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
     out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
     data, inv = _plane_data(depth, measured, labels, margin)
     own_rays = _edge_rays(labels, rays, edge_rim) if edge_rim > 0 else rays  # as in segment_planes
-    rim_check = min_rim_fit > 0 and margin >= 1  # the creases' matches, on their edges' rays
-    if rim_check:
-        rim_data, _, rim_inv = _rim_matches(depth, measured, labels, margin)
-        rim_rays = _edge_rays(labels, rays, margin)
+    creases = _crease_data(depth, measured, labels, rays, margin) if min_rim_fit > 0 and margin >= 1 else None
     for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
         rng = _segment_rng(seed, labels, idx)
         x, y = own_rays[di], inv[di]
@@ -240,11 +238,8 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             best = np.linalg.lstsq((x[inliers] @ up)[:, None], y[inliers], rcond=None)[0][0] * up
         else:  # vertical: its two
             best = across @ np.linalg.lstsq(x[inliers] @ across, y[inliers], rcond=None)[0]
-        ri = idx[rim_data[idx]] if rim_check else None
-        if ri is not None and len(ri) >= min_rim_data:
-            q = rim_rays[ri] @ best
-            if ((q > 0) & (np.abs(_log_ratio(q, rim_inv[ri])) < own_tolerance)).mean() < min_rim_fit:
-                continue
+        if creases is not None and _crease_contradicts(best, idx, creases, min_rim_data, own_tolerance, min_rim_fit):
+            continue
         p = rays[idx] @ best
         fill = _plane_fill(p, y[inliers], x[inliers], rays[idx], extent, hull_margin)
         if level and level_whole:  # nearer than all its inliers is nearer its foot: no other face there
