@@ -93,6 +93,7 @@ def test_set_overrides_reach_the_pipeline_as_their_flags_do(tmp_path, capsys, ri
                                          ("complete=maybe", ["complete takes a bool", "'maybe'"]),
                                          ("plain_extrusion=0.5", ["--set", "plain_extrusion (0.5)", "factors"]),
                                          ("plane_unmeasured_extruded=2", ["--set", "share in [0, 1]", "got 2.0"]),
+                                         ("plane_split_share=-1", ["--set", "plane_split_share", "got -1.0"]),
                                          ("fill_extent=0.5", ["--set", "fill_extent is a factor", "got 0.5"]),
                                          ("footing_bound=0.9", ["--set", "footing_bound (0: off)", "got 0.9"]),
                                          ("plane_local_deg=-1", ["--set", "plane_local_deg (0: off)", "-1.0"]),

@@ -384,3 +384,61 @@ def test_a_plane_its_own_creases_contradict_is_not_the_segments():
     agreeing = np.where(data, 1.25 * room, 0.0).astype(np.float32)
     _, ok = upright_planes(agreeing, data, labels, GRID, *none, plain, UP)
     assert ok[ceiling].all()
+
+
+def _merged_matches(segment, seed=3):
+    """Matches over a third of ``segment``'s pixels, 80 % of them within 3 % of the truth and the rest 0.5-2x off,
+    none measured: a plain surface the pairs did not agree on."""
+    room, _ = _room(ROOM[:6])
+    rng = np.random.default_rng(seed)
+    matched = segment & (rng.random(GRID.shape) < 0.35)
+    good = rng.random(GRID.shape) < 0.8
+    noise = np.where(good, np.exp(rng.uniform(-0.03, 0.03, GRID.shape)), np.exp(rng.uniform(-0.7, 0.7, GRID.shape)))
+    return np.where(matched, room * noise, 0.0).astype(np.float32)
+
+
+def test_a_segment_of_a_level_and_a_vertical_surface_takes_both_planes():
+    """A plain floor and the plain wall it meets in one colour segment (a table top before a wall of the same
+    grey): the matches the floor's plane leaves hold the wall's plane, and each pixel takes the plane of the nearer
+    matches. Without the split the floor's plane fills a sixth of the wall, 1.24x far, and nothing the rest."""
+    room, labels = _room(ROOM[:6])
+    wall = labels == 4
+    floor = (labels == 1) & ((GRID.rays()[0] @ ROTATION.T)[..., 2] < -0.2)  # the floor's part before that wall
+    segment = wall | floor
+    merged = np.where(segment, 0, 1 + labels).astype(np.int32)
+    depth = _merged_matches(segment)
+    none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    plain = np.ones(GRID.shape, bool)
+    one, one_ok = unmeasured_upright_planes(depth, merged, GRID, *none, plain, UP, split_share=0.0)
+    assert one_ok[segment].all()
+    on_wall = wall & (one > 0)
+    assert on_wall.sum() < 0.3 * wall.sum() and np.median(one[on_wall] / room[on_wall]) > 1.15
+    two, two_ok = unmeasured_upright_planes(depth, merged, GRID, *none, plain, UP, split_share=0.5)
+    assert two_ok[segment].all() and not two_ok[~segment].any()
+    for part in (wall, floor):
+        filled = part & (two > 0)
+        assert filled.sum() > 0.9 * part.sum()
+        rel = np.abs(two[filled] / room[filled] - 1)
+        assert np.median(rel) < 0.01 and np.percentile(rel, 95) < 0.05, (np.median(rel), np.percentile(rel, 95))
+    # a share higher than the wall's matches hold: no split
+    high, _ = unmeasured_upright_planes(depth, merged, GRID, *none, plain, UP, split_share=1.5)
+    np.testing.assert_array_equal(high, one)
+    with pytest.raises(ValueError, match="split_share"):
+        unmeasured_upright_planes(depth, merged, GRID, *none, plain, UP, split_share=-0.1)
+
+
+def test_two_walls_in_one_segment_are_not_split():
+    """Two plain walls meeting at a corner (a vertical plane's leftover data hold another vertical one): no split,
+    the same fill with it as without. A second vertical plane through scattered matches is as often a chord as a
+    wall (docs/results.md section as)."""
+    room, labels = _room(ROOM[:6])
+    segment = (labels == 2) | (labels == 5)  # the second wall's matches: 0.39x as many on its plane as the first's
+    merged = np.where(segment, 0, 1 + labels).astype(np.int32)
+    depth = _merged_matches(segment, seed=5)
+    none = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    plain = np.ones(GRID.shape, bool)
+    one, one_ok = unmeasured_upright_planes(depth, merged, GRID, *none, plain, UP, split_share=0.0)
+    two, two_ok = unmeasured_upright_planes(depth, merged, GRID, *none, plain, UP, split_share=0.3)
+    assert one_ok[segment].all()
+    np.testing.assert_array_equal(two, one)
+    np.testing.assert_array_equal(two_ok, one_ok)

@@ -151,6 +151,11 @@ class PipelineConfig:
         the vertical extrusion of its measured matches fills more than ``plane_unmeasured_extruded`` of it (a
         segment of two faces): on a plain wall the pairs seldom agree, yet the bulk of their matches lies on it
         (docs/results.md section aj).
+    plane_split_share: where the matches such an unmeasured plane leaves hold a plane of the other kind (level for
+        a vertical one, vertical for a level one) with this share as many within 10 %, the segment is two
+        surfaces its colour merged (a plain table top before a plain wall of the same grey), and each pixel takes
+        the plane of the nearer of the two planes' matches (``upright_planes``' ``split_share``; docs/results.md
+        section as; 0 = off).
     plane_band_fit: a plain segment whose data fit several upright planes about as well (the rival test gives it
         none), one of them this share of its data within 10 %, keeps its local fit inside their envelope: the
         fit, extrapolated inward from the matches on its rim, otherwise drifts off every plane they allow
@@ -322,6 +327,7 @@ class PipelineConfig:
     plane_band_fit: float = 0.8
     plane_unmeasured: float = 0.4
     plane_unmeasured_extruded: float = 0.5
+    plane_split_share: float = 0.5
     upright_prior_deg: float = 10.0
     plain_own_fit: bool = True
     plane_rims: bool = True
@@ -354,6 +360,8 @@ class PipelineConfig:
                              f"are factors: 1 or more (plain_extrusion 0: off)")
         if not 0 <= self.plane_unmeasured_extruded <= 1:
             raise ValueError(f"plane_unmeasured_extruded is a share in [0, 1], got {self.plane_unmeasured_extruded}")
+        if self.plane_split_share < 0:
+            raise ValueError(f"plane_split_share is a share: 0 or more (0: off), got {self.plane_split_share}")
         if self.fill_extent != 0 and self.fill_extent < 1:
             raise ValueError(f"fill_extent is a factor: 1 or more (0: off), got {self.fill_extent}")
         if self.plane_local_deg < 0 or self.plane_local_tolerance <= 0:
@@ -897,6 +905,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
                                                         covered=extruded > 0,
                                                         max_covered=config.plane_unmeasured_extruded,
                                                         min_inlier_fraction=config.plane_unmeasured,
+                                                        split_share=config.plane_split_share,
                                                         extent=config.plane_extent, edge_rim=config.plane_edge_rim)
         if config.plane_rims:  # the rest: the plane of their creases, where those surround them
             plane, accepted = rim_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain,

@@ -12,6 +12,7 @@ direction gets no upright planes.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from ..geometry.erp import ERP
@@ -129,6 +130,62 @@ def _upright_candidates(x: np.ndarray, y: np.ndarray, up: np.ndarray, across: np
     return np.concatenate([level, vertical])
 
 
+def _refit_upright(x: np.ndarray, y: np.ndarray, inliers: np.ndarray, level: bool, up: np.ndarray,
+                   across: np.ndarray) -> np.ndarray:
+    """The level (one parameter along ``up``) or vertical (two, in the plane of ``across`` ``(3, 2)``) plane ``a``
+    ``(3,)`` fitting the ``inliers`` (bool) of data rays ``x`` ``(n, 3)`` with inverse ranges ``y`` ``(n,)``, by
+    least squares."""
+    if level:
+        return np.linalg.lstsq((x[inliers] @ up)[:, None], y[inliers], rcond=None)[0][0] * up
+    return across @ np.linalg.lstsq(x[inliers] @ across, y[inliers], rcond=None)[0]
+
+
+def _other_upright_plane(x: np.ndarray, y: np.ndarray, own: np.ndarray, level: bool, up: np.ndarray,
+                         across: np.ndarray, rng: np.random.Generator, hypotheses: int, max_samples: int,
+                         tolerance: float, own_tolerance: float, min_inliers: int, min_share: float):
+    """A second surface in a segment's data: the best upright plane through the data its plane leaves (``~own``,
+    bool over rays ``x`` ``(n, 3)`` with inverse ranges ``y``) is of the other kind (vertical for a ``level``
+    plane, level for a vertical one) and has ``min_inliers`` within ``tolerance`` and at least ``min_share`` times
+    as many data within ``own_tolerance`` as ``own`` counts. ``(plane (3,), its inliers within tolerance, within
+    own_tolerance)`` (bool over the data), else None."""
+    rest = ~own
+    if rest.sum() < min_inliers:
+        return None
+    candidates = _upright_candidates(x[rest], y[rest], up, across, rng, hypotheses)
+    if not len(candidates):
+        return None
+    second = _best_plane(x[rest], y[rest], candidates, _scoring_pixels(int(rest.sum()), max_samples, rng), tolerance)
+    if (abs(second @ up) > 0.5 * np.linalg.norm(second)) == level:  # two walls: a corner, or a chord's echo
+        return None
+    off = np.abs(_log_ratio(x @ second, y))
+    inliers = rest & (x @ second > 0) & (off < tolerance)
+    if inliers.sum() < min_inliers:
+        return None
+    second = _refit_upright(x, y, inliers, not level, up, across)
+    q = x @ second
+    off = np.abs(_log_ratio(q, y))
+    inliers, near = rest & (q > 0) & (off < tolerance), rest & (q > 0) & (off < own_tolerance)
+    if inliers.sum() < min_inliers or near.sum() < min_share * own.sum():
+        return None
+    return second, inliers, near
+
+
+def _nearer_first(shape: tuple[int, int], idx: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """``(m,)`` bool: which of the pixels ``idx`` (flat indices into an ERP grid of ``shape``) lie nearer (in
+    pixels, columns wrapping at the seam) to one of the ``first`` pixels than to any of the ``second``."""
+    h, w = shape
+    pad = w // 4
+
+    def distance(pixels: np.ndarray) -> np.ndarray:
+        free = np.ones(h * w, np.uint8)
+        free[pixels] = 0
+        free = free.reshape(h, w)
+        wrapped = np.concatenate([free[:, w - pad:], free, free[:, :pad]], axis=1)
+        return cv2.distanceTransform(wrapped, cv2.DIST_L2, 3)[:, pad:pad + w].ravel()[idx]
+
+    return distance(first) <= distance(second)
+
+
 def _write_band(band: np.ndarray, idx: np.ndarray, rays: np.ndarray, x: np.ndarray, y: np.ndarray,
                 rivals: np.ndarray, tolerance: float, min_fit: float) -> None:
     """Write into ``band`` ``(2, H, W)`` the nearest and farthest range of the planes ``rivals`` ``(k, 3)`` at the
@@ -164,8 +221,8 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
                    min_inlier_fraction: float = 0.6, margin: int = 3, hypotheses: int = 400, max_samples: int = 4000,
                    seed: int = 2, extent: float = 0.0, edge_rim: int = 0, max_rival: float = 0.9, probes: int = 256,
                    hull_margin: float | None = 0.1, band: np.ndarray | None = None, band_fit: float = 0.8,
-                   level_whole: bool = True, min_rim_fit: float = 0.5, min_rim_data: int = 50
-                   ) -> tuple[np.ndarray, np.ndarray]:
+                   level_whole: bool = True, min_rim_fit: float = 0.5, min_rim_data: int = 50,
+                   split_share: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """A last plane pass over the plain segments the others left without one: a level or vertical plane
     about ``up``, from the segment's own data.
 
@@ -200,10 +257,16 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
             of the plane, as for :func:`~mcpdepth.fusion.planes.neighbour_planes`: a plain ceiling's creases are
             matched right where its interior's matches run far, and a plane through those is not its own
             (docs/results.md section ar). 0 = no check.
+        split_share: where the data the plane leaves hold a plane of the other kind (level for a vertical one,
+            vertical for a level one) with at least this share as many data within ``own_tolerance``, the segment
+            is two surfaces its colour merged (a plain table top before a plain wall of the same grey): each of
+            its pixels takes the plane of the nearer of the two planes' data (docs/results.md section as). 0 = off.
 
     Returns:
         ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
     """
+    if split_share < 0:
+        raise ValueError(f"split_share must be >= 0, got {split_share}")
     depth = np.asarray(depth, np.float32)
     measured = np.asarray(measured, bool)
     labels = np.asarray(labels)
@@ -234,17 +297,24 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         if inliers.sum() < min_inliers or ((p > 0) & (off < own_tolerance)).mean() < min_inlier_fraction:
             continue
         level = abs(best @ up) > 0.5 * np.linalg.norm(best)
-        if level:  # level: refit its one parameter on the inliers
-            best = np.linalg.lstsq((x[inliers] @ up)[:, None], y[inliers], rcond=None)[0][0] * up
-        else:  # vertical: its two
-            best = across @ np.linalg.lstsq(x[inliers] @ across, y[inliers], rcond=None)[0]
+        best = _refit_upright(x, y, inliers, level, up, across)
         if creases is not None and _crease_contradicts(best, idx, creases, min_rim_data, own_tolerance, min_rim_fit):
             continue
-        p = rays[idx] @ best
-        fill = _plane_fill(p, y[inliers], x[inliers], rays[idx], extent, hull_margin)
-        if level and level_whole:  # nearer than all its inliers is nearer its foot: no other face there
-            fill |= p >= y[inliers].max()
-        out[idx[fill]] = 1.0 / p[fill]
+        parts = [(idx, best, inliers, level)]
+        if split_share > 0:
+            p = x @ best
+            own = (p > 0) & (np.abs(_log_ratio(p, y)) < own_tolerance)
+            second = _other_upright_plane(x, y, own, level, up, across, rng, hypotheses, max_samples, tolerance,
+                                          own_tolerance, min_inliers, split_share)
+            if second is not None:
+                first = _nearer_first(grid.shape, idx, di[own], di[second[2]])
+                parts = [(idx[first], best, inliers, level), (idx[~first], second[0], second[1], not level)]
+        for pixels, a, on, is_level in parts:
+            p = rays[pixels] @ a
+            fill = _plane_fill(p, y[on], x[on], rays[pixels], extent, hull_margin)
+            if is_level and level_whole:  # nearer than all its inliers is nearer its foot: no other face there
+                fill |= p >= y[on].max()
+            out[pixels[fill]] = 1.0 / p[fill]
         acc[idx] = True
     return out.reshape(grid.shape), acc.reshape(grid.shape)
 
