@@ -47,7 +47,7 @@ from .fusion.completion import (_points, complete_range, complete_within_segment
 from .fusion.planes import (_segment_share, neighbour_planes, occluded_rims, plain_segments, segment_image,
                             segment_planes)
 from .fusion.extrusion import vertical_extrusions
-from .fusion.rim_planes import level_rim_planes, rim_planes
+from .fusion.rim_planes import level_rim_planes, rim_planes, vertical_rim_planes
 from .fusion.upright import level_plane_reach, plane_band, scene_up, unmeasured_upright_planes, upright_planes
 from .fusion.far import far_segments, splat_directions
 from .fusion.skyline import skyline_extrusions
@@ -184,6 +184,9 @@ class PipelineConfig:
     plane_level_rims: a plain segment still without a plane gets the level plane above the camera (about the
         image's up) that its rim's matches pick (:func:`~mcpdepth.fusion.rim_planes.level_rim_planes`): a
         ceiling whose creases run along one side only, as a fisheye's field of view cuts it, fixes no other plane.
+    plane_vertical_rims: a plain segment still without a plane gets the vertical plane that its rim's matches
+        pick (:func:`~mcpdepth.fusion.rim_planes.vertical_rim_planes`): a wall whose creases a tilted camera sees
+        along two sides, its interior's matches scattered (docs/results.md section as).
     plane_level_reach: a plain segment's level plane above the camera (about the image's up) that it holds
         around the plane's foot (a ceiling's zenith) fills all of the segment out to its farthest fill, not only
         its inliers' hull (:func:`~mcpdepth.fusion.upright.level_plane_reach`); not against the sky, not with one
@@ -332,6 +335,7 @@ class PipelineConfig:
     plain_own_fit: bool = True
     plane_rims: bool = True
     plane_level_rims: bool = True
+    plane_vertical_rims: bool = True
     plane_level_reach: bool = True
     plain_extrusion: float = 1.3
     extrusion_side_deg: float = 8.4
@@ -915,6 +919,10 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if config.plane_level_rims and up is not None:  # the rest: a level plane through their creases
             plane, accepted = level_rim_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain, up,
                                                check_interior=not single, sky=seen_past, above=image_up)
+        if config.plane_vertical_rims and up is not None:  # the rest: a vertical plane through their creases
+            plane, accepted = vertical_rim_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain, up,
+                                                  extent=config.plane_extent, check_interior=not single,
+                                                  sky=seen_past)
         if config.plane_level_reach and up is not None and not single:  # a ceiling's plane out to its creases
             plane = level_plane_reach(plane, accepted, labels, grid, up, plain, sky=seen_past, above=image_up,
                                       data=seg_data)

@@ -10,7 +10,8 @@ refuses a rim that does not pick one.
 Where the rim runs along one side only (a fisheye's ceiling, cut off by its lens's field of view) no plane
 with three degrees of freedom is fixed by it; but a ceiling is level, and among level planes about the
 scene's up (one degree of freedom) its creases pick one (:func:`level_rim_planes`, docs/results.md
-section an).
+section an). A wall seen by a tilted camera, its creases along two sides, is vertical, and among vertical planes
+(two degrees of freedom) they pick one as well (:func:`vertical_rim_planes`, section as).
 """
 
 from __future__ import annotations
@@ -18,11 +19,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.erp import ERP
-from .planes import (_check_shapes, _edge_rays, _edge_share, _flat_rays, _log_ratio, _open_plain_segments,
-                     _rim_matches, _scoring_pixels, _segment_ransac, _segment_rng, _within_hull)
-from .upright import _seen_around_foot, _unit
+from .planes import (_best_plane, _check_shapes, _edge_rays, _edge_share, _flat_rays, _log_ratio,
+                     _open_plain_segments, _perpendicular_basis, _plane_fill, _probe_rays, _rim_matches,
+                     _scoring_pixels, _segment_ransac, _segment_rng, _within_hull)
+from .upright import _refit_upright, _seen_around_foot, _unit, _upright_candidates
 
-__all__ = ["level_rim_planes", "rim_planes"]
+__all__ = ["level_rim_planes", "rim_planes", "vertical_rim_planes"]
 
 
 def _rim_data(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
@@ -196,6 +198,75 @@ def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
         edge = edge_rays[di[inliers]]
         hull = _within_hull(edge / np.linalg.norm(edge, axis=1, keepdims=True), rays[idx], hull_margin)
         fill = (p > 0) & (hull | (p >= (c * s[inliers]).max()))
+        out[idx[fill]] = 1.0 / p[fill]
+        acc[idx] = True
+    return out.reshape(grid.shape), acc.reshape(grid.shape)
+
+
+def vertical_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
+                        accepted: np.ndarray, plain: np.ndarray, up: np.ndarray, rim: int = 3,
+                        tolerance: float = 0.05, own_tolerance: float = 0.1, min_inliers: int = 50,
+                        min_inlier_fraction: float = 0.7, hypotheses: int = 400, max_samples: int = 4000,
+                        seed: int = 5, max_rival: float = 0.9, probes: int = 256, min_front: float = 0.9,
+                        extent: float = 0.0, hull_margin: float = 0.1, check_interior: bool = True,
+                        max_through: float = 1.0, sky: np.ndarray | None = None, max_sky_edge: float = 0.05
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """A plane pass over the plain segments the others left without one: a vertical plane about ``up`` through
+    their rim's matches.
+
+    Args:
+        depth, measured, labels, grid, plane, accepted, plain, rim, up, tolerance, own_tolerance, min_inliers,
+            min_inlier_fraction, hypotheses, max_samples, seed, min_front, check_interior, max_through, sky,
+            max_sky_edge: as for :func:`level_rim_planes`, but for ``min_inlier_fraction`` (higher: a
+            vertical plane is fixed by one level crease, and half the rim on one crease would fix it about any
+            up), ``min_front`` (the share of the segment's pixels in front of the plane) and ``max_through``: the interior's measured pixels seen through the
+            plane may number this many times its rim inliers and the interior's pixels on it together. A plain
+            wall's interior matches run far as often as not (docs/results.md section ak), and a third of them
+            behind the plane is no evidence of another surface; a majority is.
+        max_rival, probes: as for :func:`~mcpdepth.fusion.planes.segment_planes`: a vertical plane that differs
+            from the best over the segment and scores ``max_rival`` times as well, no plane (a rim along one
+            straight crease fits every plane turned about it).
+        extent, hull_margin: the plane fills as :func:`~mcpdepth.fusion.upright.upright_planes`' vertical ones
+            (:func:`~mcpdepth.fusion.planes._plane_fill` over its inliers on their edge rays).
+
+    Returns:
+        ``(plane_range, accepted)`` as :func:`~mcpdepth.fusion.planes.segment_planes`.
+    """
+    labels = np.asarray(labels)
+    plain, rays, out, acc, data, inside, inv, edge_rays = _rim_data(depth, measured, labels, grid, plane, accepted,
+                                                                    plain, rim)
+    up = _unit(up, "up")
+    across = _perpendicular_basis(up)  # (3, 2): the normals of vertical planes
+    against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
+    for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
+        if against_sky is not None and against_sky[labels.ravel()[idx[0]]]:
+            continue
+        rng = _segment_rng(seed, labels, idx)
+        x, y = edge_rays[di], inv[di]
+        candidates = _upright_candidates(x, y, up, across, rng, hypotheses)
+        candidates = candidates[np.abs(candidates @ up) <= 0.5 * np.linalg.norm(candidates, axis=1)]
+        if not len(candidates):
+            continue
+        best = _best_plane(x, y, candidates, _scoring_pixels(len(x), max_samples, rng), tolerance,
+                           probe=_probe_rays(rays, idx, probes), max_rival=max_rival)
+        if best is None:
+            continue
+        q = x @ best
+        off = np.where(q > 0, np.abs(_log_ratio(q, y)), np.inf)
+        inliers = off < tolerance
+        if inliers.sum() < min_inliers or (off < own_tolerance).mean() < min_inlier_fraction:
+            continue
+        best = _refit_upright(x, y, inliers, False, up, across)
+        p = rays[idx] @ best
+        if (p > 0).mean() < min_front:
+            continue
+        own = idx[inside[idx]]
+        if check_interior and len(own):  # measured through the plane more often than on it: another surface's
+            q_own = rays[own] @ best
+            off_own = np.where(q_own > 0, _log_ratio(q_own, inv[own]), np.inf)
+            if (off_own > own_tolerance).sum() > max_through * (inliers.sum() + (np.abs(off_own) < own_tolerance).sum()):
+                continue
+        fill = (p > 0) & _plane_fill(p, y[inliers], x[inliers], rays[idx], extent, hull_margin)
         out[idx[fill]] = 1.0 / p[fill]
         acc[idx] = True
     return out.reshape(grid.shape), acc.reshape(grid.shape)
