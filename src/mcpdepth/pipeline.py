@@ -811,9 +811,10 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
       a segment's plane (``config.segment_planes``; for a plain segment also its neighbours' planes along its
       edges, ``config.plane_neighbours``; a level or vertical plane about the scene's up, ``config.plane_upright``
       and ``config.upright_prior_deg``, from its measured pixels, else from all its matches
-      (``config.plane_unmeasured``); the plane of its rim's matches, ``config.plane_rims``, or the level one,
-      ``config.plane_level_rims``; a level plane seen around its foot over all of the segment out to its farthest
-      fill, ``config.plane_level_reach``), else the local
+      (``config.plane_unmeasured``; two of them, level and vertical, where its matches hold both,
+      ``config.plane_split_share``); the plane of its rim's matches, ``config.plane_rims``, or the level one,
+      ``config.plane_level_rims``, or the vertical one, ``config.plane_vertical_rims``; a level plane seen around
+      its foot over all of the segment out to its farthest fill, ``config.plane_level_reach``), else the local
       fits: held inside the planes a segment's data allow (``config.plane_band_fit``); on a plain segment the
       farther of it and the fit from the segment's own matches (``config.plain_own_fit``), moved toward the
       vertical extrusion of its matches (``config.plain_extrusion``, ``config.extrusion_near``); under a plain
