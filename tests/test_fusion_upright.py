@@ -442,3 +442,56 @@ def test_two_walls_in_one_segment_are_not_split():
     assert one_ok[segment].all()
     np.testing.assert_array_equal(two, one)
     np.testing.assert_array_equal(two_ok, one_ok)
+
+
+def test_a_vertical_plane_reaches_over_its_segment_out_to_its_farthest_fill():
+    """A wall's plane filled on a band of it (ranges between the 30th and 70th percentile: an inliers' hull) is
+    carried over the rest of the wall nearer than the band's farthest pixel; farther pixels, a level plane's segment
+    and a segment against the sky are left as they are."""
+    from mcpdepth.fusion.upright import vertical_plane_reach
+
+    room, labels = _room(ROOM[:6])
+    wall, floor = labels == 4, labels == 1
+    low, high = np.percentile(room[wall], [30, 70])
+    band = wall & (room >= low) & (room <= high)
+    floor_band = floor & (room <= np.percentile(room[floor], 50))
+    plane = np.where(band | floor_band, room, 0.0).astype(np.float32)
+    accepted = wall | floor
+    plain = np.ones(GRID.shape, bool)
+    nothing = np.zeros(GRID.shape, np.float32), np.zeros(GRID.shape, bool)
+    out = vertical_plane_reach(plane, accepted, labels, GRID, UP, plain, *nothing)
+    reached = wall & (room <= high * (1 - 1e-4))
+    assert (out[reached] > 0).all()
+    np.testing.assert_allclose(out[reached], room[reached], rtol=1e-4)
+    beyond = wall & (room > high * 1.001)
+    assert beyond.sum() > 100 and not (out[beyond] > 0).any()
+    np.testing.assert_array_equal(out[~wall], plane[~wall])  # the floor's level plane is not carried
+    # the up direction's sign and length do not matter
+    np.testing.assert_array_equal(vertical_plane_reach(plane, accepted, labels, GRID, -3.0 * UP, plain, *nothing), out)
+    # a textured segment, or one against the sky, keeps its plane where it was
+    np.testing.assert_array_equal(vertical_plane_reach(plane, accepted, labels, GRID, UP, ~wall, *nothing), plane)
+    sky = labels == 0  # the ceiling as the sky: the wall's top edge against it
+    np.testing.assert_array_equal(vertical_plane_reach(plane, accepted, labels, GRID, UP, plain, *nothing, sky=sky),
+                                  plane)
+    with pytest.raises(ValueError, match="measured"):
+        vertical_plane_reach(plane, accepted, labels, GRID, UP, plain, nothing[0], nothing[1][:-1])
+
+
+def test_measured_pixels_off_a_vertical_plane_stop_its_reach_and_unchecked_ones_do_not():
+    """Past its band the wall is measured 30 % behind its plane (another face the colour merged with it): the
+    plane is not carried there. The same ranges as one pair's unchecked matches (not measured) do not stop it."""
+    from mcpdepth.fusion.upright import vertical_plane_reach
+
+    room, labels = _room(ROOM[:6])
+    wall = labels == 4
+    high = np.percentile(room[wall], 70)
+    band = wall & (room >= np.percentile(room[wall], 30)) & (room <= high)
+    plane = np.where(band, room, 0.0).astype(np.float32)
+    plain = np.ones(GRID.shape, bool)
+    near = wall & (room < np.percentile(room[wall], 30))  # the part the reach would fill
+    sparse = near & (np.random.default_rng(4).random(GRID.shape) < 0.2)
+    depth = np.where(sparse, 1.3 * room, 0.0).astype(np.float32)
+    stopped = vertical_plane_reach(plane, wall, labels, GRID, UP, plain, depth, sparse)
+    assert (stopped[near] > 0).mean() < 0.1
+    unchecked = vertical_plane_reach(plane, wall, labels, GRID, UP, plain, depth, np.zeros(GRID.shape, bool))
+    assert (unchecked[near] > 0).all()

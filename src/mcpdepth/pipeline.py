@@ -48,7 +48,8 @@ from .fusion.planes import (_segment_share, neighbour_planes, occluded_rims, pla
                             segment_planes)
 from .fusion.extrusion import vertical_extrusions
 from .fusion.rim_planes import level_rim_planes, rim_planes, vertical_rim_planes
-from .fusion.upright import level_plane_reach, plane_band, scene_up, unmeasured_upright_planes, upright_planes
+from .fusion.upright import (level_plane_reach, plane_band, scene_up, unmeasured_upright_planes, upright_planes,
+                             vertical_plane_reach)
 from .fusion.far import far_segments, splat_directions
 from .fusion.skyline import skyline_extrusions
 from .fusion.footing import footing_bounds
@@ -191,6 +192,11 @@ class PipelineConfig:
         around the plane's foot (a ceiling's zenith) fills all of the segment out to its farthest fill, not only
         its inliers' hull (:func:`~mcpdepth.fusion.upright.level_plane_reach`); not against the sky, not with one
         pair (whose ceiling lies along its baseline, where it measures nothing).
+    plane_vertical_reach: a plain segment's vertical plane from measured data (not from all its matches) fills all of
+        the segment out to its farthest fill, not only its inliers' hull, but where the measured pixels near a pixel
+        mostly lie off it (:func:`~mcpdepth.fusion.upright.vertical_plane_reach`); not against the sky, not with
+        one pair: a plain wall measured on part of it otherwise leaves the rest to the local fits and its wrong
+        matches (docs/results.md section as).
     edge_band, edge_ratio: measured pixels within ``edge_band`` px of a range jump (the largest and smallest
         range of their window differ by more than ``edge_ratio``) count as weak, not measured: SGBM's windows
         straddle the jump and put the near range on the far side (pairs with similar baselines agree on it).
@@ -337,6 +343,7 @@ class PipelineConfig:
     plane_level_rims: bool = True
     plane_vertical_rims: bool = True
     plane_level_reach: bool = True
+    plane_vertical_reach: bool = True
     plain_extrusion: float = 1.3
     extrusion_side_deg: float = 8.4
     extrusion_near: float = 1.1
@@ -814,7 +821,8 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
       (``config.plane_unmeasured``; two of them, level and vertical, where its matches hold both,
       ``config.plane_split_share``); the plane of its rim's matches, ``config.plane_rims``, or the level one,
       ``config.plane_level_rims``, or the vertical one, ``config.plane_vertical_rims``; a level plane seen around
-      its foot over all of the segment out to its farthest fill, ``config.plane_level_reach``), else the local
+      its foot over all of the segment out to its farthest fill, ``config.plane_level_reach``, and a vertical one
+      from measured data likewise, ``config.plane_vertical_reach``), else the local
       fits: held inside the planes a segment's data allow (``config.plane_band_fit``); on a plain segment the
       farther of it and the fit from the segment's own matches (``config.plain_own_fit``), moved toward the
       vertical extrusion of its matches (``config.plain_extrusion``, ``config.extrusion_near``); under a plain
@@ -905,6 +913,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if config.plain_extrusion > 0 and up is not None and (plain & (plane <= 0)).any():
             extruded = vertical_extrusions(seg_data, seg_measured, labels, grid, plain & (plane <= 0), plain, up,
                                            lateral_rim_deg=config.extrusion_side_deg)
+        before_unmeasured = accepted
         if config.plane_unmeasured > 0 and up is not None and not single:  # the rest: from all their matches
             plane, accepted = unmeasured_upright_planes(seg_data, labels, grid, plane, accepted, plain, up,
                                                         covered=extruded > 0,
@@ -912,6 +921,7 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
                                                         min_inlier_fraction=config.plane_unmeasured,
                                                         split_share=config.plane_split_share,
                                                         extent=config.plane_extent, edge_rim=config.plane_edge_rim)
+        from_all_matches = accepted & ~before_unmeasured  # planes through unchecked matches: kept to their hull
         if config.plane_rims:  # the rest: the plane of their creases, where those surround them
             plane, accepted = rim_planes(seg_data, seg_measured, labels, grid, plane, accepted, plain,
                                          check_interior=not single)
@@ -927,6 +937,9 @@ def complete_prediction(depth: np.ndarray, confidence: np.ndarray, pair_ranges: 
         if config.plane_level_reach and up is not None and not single:  # a ceiling's plane out to its creases
             plane = level_plane_reach(plane, accepted, labels, grid, up, plain, sky=seen_past, above=image_up,
                                       data=seg_data)
+        if config.plane_vertical_reach and up is not None and not single:  # a wall's plane past its inliers' hull
+            plane = vertical_plane_reach(plane, accepted, labels, grid, up, plain & ~from_all_matches, seg_data,
+                                         seg_measured, sky=seen_past)
         snapped_to = plane  # a one-pair rig's textured segments: no fill from their plane, but their matches snap
         if single:  # one pair's plane is contradicted by nothing: only where its matches cannot be better
             plane = np.where(plain, plane, 0.0)

@@ -22,7 +22,8 @@ from .planes import (_best_plane, _check_shapes, _crease_contradicts, _crease_da
                      _plane_data, _plane_fill, _probe_rays, _scoring_pixels, _segment_pixels, _segment_rng,
                      _segment_share)
 
-__all__ = ["scene_up", "upright_planes", "unmeasured_upright_planes", "plane_band", "level_plane_reach"]
+__all__ = ["scene_up", "upright_planes", "unmeasured_upright_planes", "plane_band", "level_plane_reach",
+           "vertical_plane_reach"]
 
 
 def _solid_angle(labels: np.ndarray) -> np.ndarray:
@@ -429,4 +430,69 @@ def level_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarra
         radius = max(1, round(window_deg * grid.width / 360.0))
         reach &= ~contradicted_plane_fills(data, data > 0, candidate.reshape(grid.shape), reach, radius,
                                            tolerance=tolerance, nearer_only=True)
+    return np.where(reach, candidate.reshape(grid.shape), plane).astype(np.float32)
+
+
+def vertical_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: ERP, up: np.ndarray,
+                         segments: np.ndarray, depth: np.ndarray, measured: np.ndarray,
+                         sky: np.ndarray | None = None, vertical_deg: float = 5.0, max_sky_edge: float = 0.05,
+                         window_deg: float = 5.0, tolerance: float = 0.1) -> np.ndarray:
+    """``plane`` ``(H, W)`` (m, 0 = none) with each vertical plane carried over its whole segment, out to the
+    farthest range it already fills, but where the segment's measured pixels nearby contradict it.
+
+    A plane pass fills its inliers' hull (and what lies nearer than all of them), so that a segment joining two
+    faces of a building does not take one face's plane across the corner (docs/results.md section af). A plain
+    wall measured on part of it leaves the rest to the local fits, which carry its wrong matches (a near object's
+    range smeared onto it, section as). Past the hull the plane is kept where no measured pixel says otherwise:
+    the other face of a corner is measured somewhere near it, or stays with the local fits.
+
+    Args:
+        plane, accepted: the plane passes' ``(H, W)`` plane range (m) and accepted segments.
+        labels: ``(H, W)`` segment labels; grid: their ERP grid.
+        up: ``(3,)`` the scene's up (:func:`scene_up`; any length, any sign).
+        segments: ``(H, W)`` bool, the segments this may extend (the plain ones).
+        depth, measured: ``(H, W)`` the fused ranges (m, 0 = none) and the measured (cross-checked) pixels: a new
+            fill is dropped where, within ``window_deg`` of it, more of the measured pixels lie more than
+            ``tolerance`` (log range) off their planes than on them
+            (:func:`~mcpdepth.fusion.contradicted.contradicted_plane_fills`). One pair's unchecked matches do
+            not count: on a plain wall they are what the plane replaces.
+        sky, max_sky_edge: with ``sky`` ``(H, W)`` bool (the pixels the pairs saw past their reach), a segment
+            with more than ``max_sky_edge`` of its edge against it is not extended: a facade's strip seen above a
+            roof may run on behind it.
+        vertical_deg: a plane is vertical when its normal lies within this of perpendicular to ``up``.
+
+    Returns:
+        float32 ``(H, W)``: ``plane`` with the new fills (accepted segments stay accepted).
+    """
+    plane, accepted, labels = np.asarray(plane, np.float32), np.asarray(accepted, bool), np.asarray(labels)
+    _check_shapes(plane, accepted, labels, grid)
+    depth, measured = np.asarray(depth, np.float32), np.asarray(measured, bool)
+    if depth.shape != grid.shape or measured.shape != grid.shape:
+        raise ValueError(f"depth and measured must be the grid's {grid.shape}, got {depth.shape} and {measured.shape}")
+    up = _unit(up, "up")
+    segments = np.asarray(segments, bool).ravel()
+    against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
+    rays = _flat_rays(grid)
+    flat = plane.ravel()
+    candidate = np.zeros_like(flat)  # each extended segment's plane over all its pixels in front of it
+    reach = np.zeros(flat.shape, bool)
+    coefficients = _plane_coefficients(plane, accepted, labels, rays)
+    for s, idx in enumerate(_segment_pixels(labels)):
+        a = coefficients.get(s)
+        if a is None or not segments[idx[0]] or (against_sky is not None and against_sky[s]):
+            continue
+        if abs(a @ up) > np.sin(np.radians(vertical_deg)) * np.linalg.norm(a):  # level or tilted: not here
+            continue
+        p = rays[idx] @ a
+        filled = flat[idx] > 0
+        if not filled.any():
+            continue
+        front = p > 0
+        candidate[idx[front]] = 1.0 / p[front]
+        reach[idx] = ~filled & front & (p >= p[filled].min())  # nearer than its farthest fill
+    reach = reach.reshape(grid.shape)
+    if reach.any():
+        radius = max(1, round(window_deg * grid.width / 360.0))
+        reach &= ~contradicted_plane_fills(depth, measured, candidate.reshape(grid.shape), reach, radius,
+                                           tolerance=tolerance)
     return np.where(reach, candidate.reshape(grid.shape), plane).astype(np.float32)
