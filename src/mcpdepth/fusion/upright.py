@@ -363,6 +363,34 @@ def unmeasured_upright_planes(depth: np.ndarray, labels: np.ndarray, grid: ERP, 
                           min_inlier_fraction=min_inlier_fraction, **kwargs)
 
 
+def _plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: ERP, rays: np.ndarray,
+                 segments: np.ndarray, sky: np.ndarray | None, max_sky_edge: float, extends) -> tuple[np.ndarray,
+                                                                                                  np.ndarray]:
+    """For the reach passes: ``(candidate, reach)``, ``(H, W)`` float32 and bool. Each accepted plane of a
+    ``segments`` segment (bool ``(H, W)``) not against ``sky`` (more than ``max_sky_edge`` of its edge, when given)
+    for which ``extends(a, idx)`` (its coefficients ``(3,)``, its flat pixels) holds gives its range at all the
+    segment's pixels in front of it (``candidate``) and marks those it does not fill yet, nearer than its farthest
+    fill (``reach``)."""
+    segments = np.asarray(segments, bool).ravel()
+    against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
+    flat = plane.ravel()
+    candidate = np.zeros_like(flat)
+    reach = np.zeros(flat.shape, bool)
+    coefficients = _plane_coefficients(plane, accepted, labels, rays)
+    for s, idx in enumerate(_segment_pixels(labels)):
+        a = coefficients.get(s)
+        if a is None or not segments[idx[0]] or (against_sky is not None and against_sky[s]) or not extends(a, idx):
+            continue
+        p = rays[idx] @ a
+        filled = flat[idx] > 0
+        if not filled.any():
+            continue
+        front = p > 0
+        candidate[idx[front]] = 1.0 / p[front]
+        reach[idx] = ~filled & front & (p >= p[filled].min())  # nearer than its farthest fill
+    return candidate.reshape(grid.shape), reach.reshape(grid.shape)
+
+
 def level_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: ERP, up: np.ndarray,
                       segments: np.ndarray, sky: np.ndarray | None = None, level_deg: float = 5.0,
                       foot_deg: float = 10.0, max_sky_edge: float = 0.05, above: np.ndarray | None = None,
@@ -403,34 +431,21 @@ def level_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarra
     _check_shapes(plane, accepted, labels, grid)
     up = _unit(up, "up")
     above = None if above is None else _unit(above, "above")
-    segments = np.asarray(segments, bool).ravel()
-    against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
     rays = _flat_rays(grid)
-    flat = plane.ravel()
-    candidate = np.zeros_like(flat)  # each extended segment's plane over all its pixels in front of it
-    reach = np.zeros(flat.shape, bool)
-    coefficients = _plane_coefficients(plane, accepted, labels, rays)
-    for s, idx in enumerate(_segment_pixels(labels)):
-        a = coefficients.get(s)
-        if a is None or not segments[idx[0]] or (against_sky is not None and against_sky[s]):
-            continue
+
+    def seen_around_foot(a: np.ndarray, idx: np.ndarray) -> bool:  # level, its foot (along its normal) in view
         normal = a / np.linalg.norm(a)
-        if abs(normal @ up) < np.cos(np.radians(level_deg)):
-            continue
-        if not _seen_around_foot(rays[idx], normal, foot_deg, above, above_deg):  # its foot: along its normal
-            continue
-        p = rays[idx] @ a
-        filled = flat[idx] > 0
-        front = p > 0
-        candidate[idx[front]] = 1.0 / p[front]
-        reach[idx] = ~filled & front & (p >= p[filled].min())  # nearer than its farthest fill
-    reach = reach.reshape(grid.shape)
+        return abs(normal @ up) >= np.cos(np.radians(level_deg)) and _seen_around_foot(rays[idx], normal, foot_deg,
+                                                                                        above, above_deg)
+
+    candidate, reach = _plane_reach(plane, accepted, labels, grid, rays, segments, sky, max_sky_edge,
+                                    seen_around_foot)
     if data is not None and reach.any():
         data = np.asarray(data, np.float32)
         radius = max(1, round(window_deg * grid.width / 360.0))
-        reach &= ~contradicted_plane_fills(data, data > 0, candidate.reshape(grid.shape), reach, radius,
+        reach &= ~contradicted_plane_fills(data, data > 0, candidate, reach, radius,
                                            tolerance=tolerance, nearer_only=True)
-    return np.where(reach, candidate.reshape(grid.shape), plane).astype(np.float32)
+    return np.where(reach, candidate, plane).astype(np.float32)
 
 
 def vertical_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.ndarray, grid: ERP, up: np.ndarray,
@@ -470,29 +485,10 @@ def vertical_plane_reach(plane: np.ndarray, accepted: np.ndarray, labels: np.nda
     if depth.shape != grid.shape or measured.shape != grid.shape:
         raise ValueError(f"depth and measured must be the grid's {grid.shape}, got {depth.shape} and {measured.shape}")
     up = _unit(up, "up")
-    segments = np.asarray(segments, bool).ravel()
-    against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
-    rays = _flat_rays(grid)
-    flat = plane.ravel()
-    candidate = np.zeros_like(flat)  # each extended segment's plane over all its pixels in front of it
-    reach = np.zeros(flat.shape, bool)
-    coefficients = _plane_coefficients(plane, accepted, labels, rays)
-    for s, idx in enumerate(_segment_pixels(labels)):
-        a = coefficients.get(s)
-        if a is None or not segments[idx[0]] or (against_sky is not None and against_sky[s]):
-            continue
-        if abs(a @ up) > np.sin(np.radians(vertical_deg)) * np.linalg.norm(a):  # level or tilted: not here
-            continue
-        p = rays[idx] @ a
-        filled = flat[idx] > 0
-        if not filled.any():
-            continue
-        front = p > 0
-        candidate[idx[front]] = 1.0 / p[front]
-        reach[idx] = ~filled & front & (p >= p[filled].min())  # nearer than its farthest fill
-    reach = reach.reshape(grid.shape)
+    candidate, reach = _plane_reach(plane, accepted, labels, grid, _flat_rays(grid), segments, sky, max_sky_edge,
+                                    lambda a, idx: abs(a @ up) <= np.sin(np.radians(vertical_deg)) * np.linalg.norm(a))
     if reach.any():
         radius = max(1, round(window_deg * grid.width / 360.0))
-        reach &= ~contradicted_plane_fills(depth, measured, candidate.reshape(grid.shape), reach, radius,
+        reach &= ~contradicted_plane_fills(depth, measured, candidate, reach, radius,
                                            tolerance=tolerance)
-    return np.where(reach, candidate.reshape(grid.shape), plane).astype(np.float32)
+    return np.where(reach, candidate, plane).astype(np.float32)
