@@ -495,3 +495,14 @@ def test_measured_pixels_off_a_vertical_plane_stop_its_reach_and_unchecked_ones_
     assert (stopped[near] > 0).mean() < 0.1
     unchecked = vertical_plane_reach(plane, wall, labels, GRID, UP, plain, depth, np.zeros(GRID.shape, bool))
     assert (unchecked[near] > 0).all()
+
+
+def test_nearer_first_wraps_at_the_seam():
+    """A pixel in the last column lies one pixel from a first-plane datum in column 0, across the seam."""
+    from mcpdepth.fusion.upright import _nearer_first
+
+    h, w = 16, 64
+    flat = lambda r, c: np.array([r * w + c])  # noqa: E731
+    query = np.array([5 * w + (w - 1), 5 * w + w // 2 - 2])
+    near = _nearer_first((h, w), query, flat(5, 0), flat(5, w // 2 + 4))
+    np.testing.assert_array_equal(near, [True, False])
