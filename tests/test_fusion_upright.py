@@ -1,8 +1,10 @@
 """Upright planes: the scene's up direction from its planes in any camera orientation, level and vertical planes
-for plain segments whose scattered data pick no free plane, or whose matches are all unmeasured, a prior where the planes leave the up open, level
-planes filled to their pole, vertical ones nearer than their data within extent, other fills kept to the data's
-hull, a level plane seen around its foot carried out to its farthest fill (not tilted or vertical ones, not away
-from the foot, under a floor or against the sky), bad inputs."""
+for plain segments whose scattered data pick no free plane, or whose matches are all unmeasured, a prior where the
+planes leave the up open, level planes filled to their pole, vertical ones nearer than their data within extent,
+other fills kept to the data's hull, a level plane seen around its foot carried out to its farthest fill (not tilted
+or vertical ones, not away from the foot, under a floor or against the sky), a plane its own creases contradict, a
+segment of a level and a vertical surface split between their planes (two walls not), a vertical plane carried out
+to its farthest fill where measurements do not contradict it, bad inputs."""
 
 from __future__ import annotations
 

@@ -22,7 +22,7 @@ from ..geometry.erp import ERP
 from .planes import (_best_plane, _check_shapes, _edge_rays, _edge_share, _flat_rays, _log_ratio,
                      _open_plain_segments, _perpendicular_basis, _plane_fill, _probe_rays, _rim_matches,
                      _scoring_pixels, _segment_ransac, _segment_rng, _within_hull)
-from .upright import _refit_upright, _seen_around_foot, _unit, _upright_candidates
+from .upright import _is_level, _refit_upright, _seen_around_foot, _unit, _upright_candidates
 
 __all__ = ["level_rim_planes", "rim_planes", "vertical_rim_planes"]
 
@@ -41,6 +41,17 @@ def _rim_data(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid:
     out, acc = np.asarray(plane, np.float32).ravel().copy(), np.asarray(accepted, bool).ravel().copy()
     on_rim, inside, inv = _rim_matches(depth, measured, labels, rim)
     return np.asarray(plain, bool).ravel(), rays, out, acc, on_rim, inside, inv, _edge_rays(labels, rays, rim)
+
+
+def _open_rim_segments(labels: np.ndarray, acc: np.ndarray, plain: np.ndarray, data: np.ndarray, min_inliers: int,
+                       seed: int, sky: np.ndarray | None, max_sky_edge: float):
+    """The level and vertical rim passes' segments: :func:`~mcpdepth.fusion.planes._open_plain_segments`' ``(its
+    pixels, its rim data)``, but those with more than ``max_sky_edge`` of their edge against ``sky`` (when given),
+    each with its RANSAC generator (:func:`~mcpdepth.fusion.planes._segment_rng`)."""
+    against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
+    for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
+        if against_sky is None or not against_sky[labels.ravel()[idx[0]]]:
+            yield idx, di, _segment_rng(seed, labels, idx)
 
 
 def rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, grid: ERP, plane: np.ndarray,
@@ -160,11 +171,7 @@ def level_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray
     up = _unit(up, "up")
     above = None if above is None else _unit(above, "above")
     height = edge_rays @ up  # each rim pixel's ray on its edge, along up
-    against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
-    for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
-        if against_sky is not None and against_sky[labels.ravel()[idx[0]]]:
-            continue
-        rng = _segment_rng(seed, labels, idx)
+    for idx, di, rng in _open_rim_segments(labels, acc, plain, data, min_inliers, seed, sky, max_sky_edge):
         di = di[np.abs(height[di]) > 1e-3]  # a ray along the horizon meets no level plane
         s, y = height[di], inv[di]
         if len(y) < min_inliers:
@@ -219,8 +226,9 @@ def vertical_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndar
             min_inlier_fraction, hypotheses, max_samples, seed, min_front, check_interior, max_through, sky,
             max_sky_edge: as for :func:`level_rim_planes`, but for ``min_inlier_fraction`` (higher: a
             vertical plane is fixed by one level crease, and half the rim on one crease would fix it about any
-            up), ``min_front`` (the share of the segment's pixels in front of the plane) and ``max_through``: the interior's measured pixels seen through the
-            plane may number this many times its rim inliers and the interior's pixels on it together. A plain
+            up), ``min_front`` (the share of the segment's pixels in front of the plane) and ``max_through``: the
+            interior's measured pixels seen through the plane may number this many times its rim inliers and the
+            interior's pixels on it together. A plain
             wall's interior matches run far as often as not (docs/results.md section ak), and a third of them
             behind the plane is no evidence of another surface; a majority is.
         max_rival, probes: as for :func:`~mcpdepth.fusion.planes.segment_planes`: a vertical plane that differs
@@ -237,14 +245,10 @@ def vertical_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndar
                                                                     plain, rim)
     up = _unit(up, "up")
     across = _perpendicular_basis(up)  # (3, 2): the normals of vertical planes
-    against_sky = None if sky is None else _edge_share(labels, sky, "sky") > max_sky_edge
-    for idx, di in _open_plain_segments(labels, acc, plain, data, min_inliers):
-        if against_sky is not None and against_sky[labels.ravel()[idx[0]]]:
-            continue
-        rng = _segment_rng(seed, labels, idx)
+    for idx, di, rng in _open_rim_segments(labels, acc, plain, data, min_inliers, seed, sky, max_sky_edge):
         x, y = edge_rays[di], inv[di]
         candidates = _upright_candidates(x, y, up, across, rng, hypotheses)
-        candidates = candidates[np.abs(candidates @ up) <= 0.5 * np.linalg.norm(candidates, axis=1)]
+        candidates = candidates[~_is_level(candidates, up)]
         if not len(candidates):
             continue
         best = _best_plane(x, y, candidates, _scoring_pixels(len(x), max_samples, rng), tolerance,
@@ -264,9 +268,10 @@ def vertical_rim_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndar
         if check_interior and len(own):  # measured through the plane more often than on it: another surface's
             q_own = rays[own] @ best
             off_own = np.where(q_own > 0, _log_ratio(q_own, inv[own]), np.inf)
-            if (off_own > own_tolerance).sum() > max_through * (inliers.sum() + (np.abs(off_own) < own_tolerance).sum()):
+            support = inliers.sum() + (np.abs(off_own) < own_tolerance).sum()
+            if (off_own > own_tolerance).sum() > max_through * support:
                 continue
-        fill = (p > 0) & _plane_fill(p, y[inliers], x[inliers], rays[idx], extent, hull_margin)
+        fill = _plane_fill(p, y[inliers], x[inliers], rays[idx], extent, hull_margin)  # in front of the camera too
         out[idx[fill]] = 1.0 / p[fill]
         acc[idx] = True
     return out.reshape(grid.shape), acc.reshape(grid.shape)

@@ -131,6 +131,12 @@ def _upright_candidates(x: np.ndarray, y: np.ndarray, up: np.ndarray, across: np
     return np.concatenate([level, vertical])
 
 
+def _is_level(a: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Whether planes ``a`` (``(3,)`` or ``(k, 3)``, inverse range ``a . ray``) are level rather than vertical about
+    the unit ``up``: their normals lie within 60 degrees of it (upright candidates are one or the other)."""
+    return np.abs(a @ up) > 0.5 * np.linalg.norm(a, axis=-1)
+
+
 def _refit_upright(x: np.ndarray, y: np.ndarray, inliers: np.ndarray, level: bool, up: np.ndarray,
                    across: np.ndarray) -> np.ndarray:
     """The level (one parameter along ``up``) or vertical (two, in the plane of ``across`` ``(3, 2)``) plane ``a``
@@ -156,10 +162,10 @@ def _other_upright_plane(x: np.ndarray, y: np.ndarray, own: np.ndarray, level: b
     if not len(candidates):
         return None
     second = _best_plane(x[rest], y[rest], candidates, _scoring_pixels(int(rest.sum()), max_samples, rng), tolerance)
-    if (abs(second @ up) > 0.5 * np.linalg.norm(second)) == level:  # two walls: a corner, or a chord's echo
+    if _is_level(second, up) == level:  # two walls: a corner, or a chord's echo
         return None
-    off = np.abs(_log_ratio(x @ second, y))
-    inliers = rest & (x @ second > 0) & (off < tolerance)
+    q = x @ second
+    inliers = rest & (q > 0) & (np.abs(_log_ratio(q, y)) < tolerance)
     if inliers.sum() < min_inliers:
         return None
     second = _refit_upright(x, y, inliers, not level, up, across)
@@ -297,7 +303,7 @@ def upright_planes(depth: np.ndarray, measured: np.ndarray, labels: np.ndarray, 
         inliers = (p > 0) & (off < tolerance)
         if inliers.sum() < min_inliers or ((p > 0) & (off < own_tolerance)).mean() < min_inlier_fraction:
             continue
-        level = abs(best @ up) > 0.5 * np.linalg.norm(best)
+        level = bool(_is_level(best, up))
         best = _refit_upright(x, y, inliers, level, up, across)
         if creases is not None and _crease_contradicts(best, idx, creases, min_rim_data, own_tolerance, min_rim_fit):
             continue
